@@ -1,0 +1,1 @@
+"""Ground-station library and CLI: speaks only MAVLink, imports neither ``flightstack`` nor ``sim``."""

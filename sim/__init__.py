@@ -1,0 +1,5 @@
+"""Software-in-the-loop world of the holonomic tricopter: plant dynamics, wind, sensors, devices.
+
+Physics modules import only the vehicle-model schema from ``flightstack`` (``flightstack.model``,
+``flightstack.geometry``); ``sim.harness`` is the one place that runs a flight stack inside the world.
+"""
