@@ -298,3 +298,79 @@ def gimbal_basis(r_leg: np.ndarray, q: np.ndarray) -> np.ndarray:
     B[:, 1] = a_i
     B[:, 2] = q
     return B
+
+
+# --- gimbal-angle parametrisation of ^0 R_i (shared schema: the encoders and the gimbal option) -----
+#
+# For leg i let a_o = ^0 r_i / |^0 r_i| (the outer gimbal axis, fixed in body 0), a_in0 = e3 x a_o
+# (the inner axis at zero outer angle) and G_i = [a_o, a_in0, a_o x a_in0] (columns; a right-handed
+# orthonormal frame, the third column is ^0 e3 for Table 1's planar legs). Then
+#     ^0 R_i = G_i Rx(theta_outer) Ry(theta_inner) Rz(psi_spin) G_i^T,
+# i.e. a rotation about a_o, then about the carried inner axis, then about the propeller axis: the
+# XYZ Euler angles of G_i^T ^0 R_i G_i. theta_inner = +-pi/2 is the gimbal lock (propeller axis along
+# the outer axis); there the split between theta_outer and psi_spin is arbitrary and theta_outer = 0
+# is returned.
+
+
+@njit(cache=True)
+def gimbal_frame(r_leg: np.ndarray) -> np.ndarray:
+    """G (3, 3) = [a_o, a_in0, a_o x a_in0] (columns, body-0 frame) of the gimbal on leg ``r_leg`` (3,) [m].
+
+    a_o is the leg direction (outer axis), a_in0 = normalise(e3 x a_o) the inner axis at zero outer
+    angle. The leg must not be parallel to ^0 e3.
+    """
+    a_o = r_leg / np.sqrt(r_leg[0] * r_leg[0] + r_leg[1] * r_leg[1] + r_leg[2] * r_leg[2])
+    a_i = np.array([-a_o[1], a_o[0], 0.0])  # e3 x a_o
+    a_i = a_i / np.sqrt(a_i[0] * a_i[0] + a_i[1] * a_i[1])
+    G = np.empty((3, 3))
+    G[:, 0] = a_o
+    G[:, 1] = a_i
+    G[:, 2] = np.cross(a_o, a_i)
+    return G
+
+
+@njit(cache=True)
+def gimbal_angles(r_leg: np.ndarray, R0i: np.ndarray) -> np.ndarray:
+    """Gimbal angles (3,) [theta_outer, theta_inner, psi_spin] [rad] of ^0 R_i ``R0i`` (3, 3).
+
+    XYZ Euler angles of G^T ^0R_i G (``gimbal_frame``): theta_outer and psi_spin in (-pi, pi],
+    theta_inner in [-pi/2, pi/2]. ``gimbal_rotation`` inverts it (away from the gimbal lock
+    |theta_inner| = pi/2, where theta_outer = 0 is returned and psi_spin absorbs the rest).
+    """
+    G = gimbal_frame(r_leg)
+    M = G.T @ R0i @ G
+    # M = Rx(a) Ry(b) Rz(c): M[0] = [cb cc, -cb sc, sb], M[1, 2] = -sa cb, M[2, 2] = ca cb
+    cb = np.sqrt(M[0, 0] * M[0, 0] + M[0, 1] * M[0, 1])
+    out = np.empty(3)
+    out[1] = np.arctan2(M[0, 2], cb)
+    if cb > 1e-12:
+        out[0] = np.arctan2(-M[1, 2], M[2, 2])
+        out[2] = np.arctan2(-M[0, 1], M[0, 0])
+    else:
+        # gimbal lock: M[1, 0] = sin(c +- a), M[1, 1] = cos(c +- a); take a = 0
+        out[0] = 0.0
+        out[2] = np.arctan2(M[1, 0], M[1, 1])
+    return out
+
+
+@njit(cache=True)
+def gimbal_rotation(r_leg: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """^0 R_i (3, 3) = G Rx(theta_outer) Ry(theta_inner) Rz(psi_spin) G^T for ``angles`` (3,) [rad]."""
+    ca, sa = np.cos(angles[0]), np.sin(angles[0])
+    cb, sb = np.cos(angles[1]), np.sin(angles[1])
+    cc, sc = np.cos(angles[2]), np.sin(angles[2])
+    M = np.empty((3, 3))
+    M[0, 0] = cb * cc
+    M[0, 1] = -cb * sc
+    M[0, 2] = sb
+    M[1, 0] = ca * sc + sa * sb * cc
+    M[1, 1] = ca * cc - sa * sb * sc
+    M[1, 2] = -sa * cb
+    M[2, 0] = sa * sc - ca * sb * cc
+    M[2, 1] = sa * cc + ca * sb * sc
+    M[2, 2] = ca * cb
+    G = gimbal_frame(r_leg)
+    return G @ M @ G.T
+
+
+__all__ += ["gimbal_frame", "gimbal_angles", "gimbal_rotation"]
