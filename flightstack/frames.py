@@ -1,0 +1,309 @@
+"""Frame conversions: the one module that converts between the paper's frames and MAVLink's.
+
+Inside the stack (DESIGN.md "Conventions") the paper's frames are used:
+
+- inertial frame I: East-North-Up (E1 east, E2 north, E3 up, gravity -g E3);
+- body-0 frame: Right-Forward-Up (^0e1 right, ^0e2 forward along leg 3, ^0e3 up);
+  ``R0`` is ^I R_0 (body-0 RFU -> inertial ENU), ``w0`` is ^0 omega_0 (in RFU).
+
+At the MAVLink boundary (PX4) the frames are local NED and body FRD. One permutation
+
+    P = [[0, 1, 0], [1, 0, 0], [0, 0, -1]]
+
+maps both ENU -> NED and RFU -> FRD. P is a proper rotation (det P = +1, a half turn about
+(E1 + E2)/sqrt(2)) and P = P^T = P^-1, so
+
+    x_ned = P x_enu,    R_ned_frd = P R0 P,    omega_frd = P w0.
+
+Euler angles (only at the edges; the stack itself uses rotation matrices) are aerospace ZYX angles
+of FRD in NED: R_ned_frd = Rz(yaw) Ry(pitch) Rx(roll), radians, positive pitch = nose up, positive
+yaw = nose from North towards East. Appendix A.6's h = [yaw, pitch, roll] are these angles in degrees.
+
+Sign found by computation (tests/test_frames.py): Section 5.3's 30 deg pitch "about ^0e1",
+R0_d = [[1, 0, 0], [0, 0.866, 0.5], [0, -0.5, 0.866]] = rot_x(-30 deg), puts the forward axis ^0e2 at
+[0, 0.866, -0.5] in ENU (nose down) and is ZYX pitch = -30 deg, yaw = roll = 0. A.6's pitch of -64 deg
+is likewise nose down (towards the target on the ground).
+
+Quaternions are (w, x, y, z), scalar first, unit norm, returned with w >= 0. A quaternion q represents
+the rotation matrix R(q) that maps vectors from the rotated (body) frame to the reference frame, as
+MAVLink's ATTITUDE_QUATERNION / SET_ATTITUDE_TARGET do for FRD -> NED.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = [
+    "P",
+    "enu_to_ned",
+    "ned_to_enu",
+    "R0_to_ned_frd",
+    "ned_frd_to_R0",
+    "body_rfu_to_frd",
+    "frd_to_body_rfu",
+    "quat_from_R",
+    "R_from_quat",
+    "quat_ned_frd_from_R0",
+    "R0_from_quat_ned_frd",
+    "R_from_euler_zyx",
+    "euler_zyx_from_R",
+    "R0_from_h_deg",
+    "h_deg_from_R0",
+    "euler_zyx_rate_matrix",
+    "euler_zyx_rate_matrix_dot",
+    "body_rate_frd_from_euler_rates",
+    "euler_rates_from_body_rate_frd",
+    "body_accel_frd_from_euler",
+]
+
+#: ENU <-> NED and RFU <-> FRD permutation (proper rotation, symmetric, involutory).
+P: np.ndarray = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
+P.setflags(write=False)
+
+# P x == x[_PERM] * _SIGN  (x_ned = [x_n, x_e, -x_u] from x_enu = [x_e, x_n, x_u])
+_PERM = np.array([1, 0, 2])
+_SIGN = np.array([1.0, 1.0, -1.0])
+# (P R P)[i, j] = _SIGN2[i, j] * R[_PERM[i], _PERM[j]]
+_SIGN2 = np.outer(_SIGN, _SIGN)
+
+
+def _as_vec3(v: np.ndarray, name: str) -> np.ndarray:
+    a = np.asarray(v, dtype=float)
+    if a.ndim == 0 or a.shape[-1] != 3:
+        raise ValueError(f"{name} must have shape (..., 3), got {a.shape}")
+    return a
+
+
+def _as_mat3(R: np.ndarray, name: str) -> np.ndarray:
+    a = np.asarray(R, dtype=float)
+    if a.ndim < 2 or a.shape[-2:] != (3, 3):
+        raise ValueError(f"{name} must have shape (..., 3, 3), got {a.shape}")
+    return a
+
+
+# --------------------------------------------------------------------------------------- vectors
+def enu_to_ned(v: np.ndarray) -> np.ndarray:
+    """Inertial ENU (..., 3) -> local NED (..., 3): x_ned = P x_enu. Any unit (m, m/s, ...)."""
+    a = _as_vec3(v, "v")
+    return a[..., _PERM] * _SIGN
+
+
+def ned_to_enu(v: np.ndarray) -> np.ndarray:
+    """Local NED (..., 3) -> inertial ENU (..., 3): x_enu = P x_ned (P is its own inverse)."""
+    a = _as_vec3(v, "v")
+    return a[..., _PERM] * _SIGN
+
+
+def body_rfu_to_frd(w: np.ndarray) -> np.ndarray:
+    """Body-0 RFU (..., 3) -> body FRD (..., 3), e.g. omega_frd = P w0 [rad/s]."""
+    a = _as_vec3(w, "w")
+    return a[..., _PERM] * _SIGN
+
+
+def frd_to_body_rfu(w: np.ndarray) -> np.ndarray:
+    """Body FRD (..., 3) -> body-0 RFU (..., 3), e.g. w0 = P omega_frd [rad/s]."""
+    a = _as_vec3(w, "w")
+    return a[..., _PERM] * _SIGN
+
+
+# ------------------------------------------------------------------------------------- rotations
+def R0_to_ned_frd(R0: np.ndarray) -> np.ndarray:
+    """The paper's ^I R_0 (RFU -> ENU), (..., 3, 3) -> R_ned_frd (FRD -> NED) = P R0 P, (..., 3, 3)."""
+    a = _as_mat3(R0, "R0")
+    return a[..., _PERM[:, None], _PERM[None, :]] * _SIGN2
+
+
+def ned_frd_to_R0(R: np.ndarray) -> np.ndarray:
+    """R_ned_frd (FRD -> NED), (..., 3, 3) -> the paper's ^I R_0 (RFU -> ENU) = P R P, (..., 3, 3)."""
+    a = _as_mat3(R, "R")
+    return a[..., _PERM[:, None], _PERM[None, :]] * _SIGN2
+
+
+# ----------------------------------------------------------------------------------- quaternions
+def quat_from_R(R: np.ndarray) -> np.ndarray:
+    """Unit quaternion (..., 4) = (w, x, y, z) with w >= 0 of a rotation matrix R (..., 3, 3).
+
+    Shepperd's method (branch on the largest of w^2, x^2, y^2, z^2), robust at all angles.
+    The input should be a rotation; the result is normalised.
+    """
+    R = _as_mat3(R, "R")
+    batch = R.shape[:-2]
+    Rf = R.reshape(-1, 3, 3)
+    m00, m11, m22 = Rf[:, 0, 0], Rf[:, 1, 1], Rf[:, 2, 2]
+    tr = m00 + m11 + m22
+    # 4 q_k^2 - 1 style discriminants for each candidate pivot
+    cand = np.stack([tr, m00 - m11 - m22, m11 - m00 - m22, m22 - m00 - m11], axis=-1)
+    k = np.argmax(cand, axis=-1)
+    q = np.empty((Rf.shape[0], 4))
+    d21 = Rf[:, 2, 1] - Rf[:, 1, 2]
+    d02 = Rf[:, 0, 2] - Rf[:, 2, 0]
+    d10 = Rf[:, 1, 0] - Rf[:, 0, 1]
+    s01 = Rf[:, 0, 1] + Rf[:, 1, 0]
+    s02 = Rf[:, 0, 2] + Rf[:, 2, 0]
+    s12 = Rf[:, 1, 2] + Rf[:, 2, 1]
+    r = np.sqrt(np.maximum(1.0 + cand[np.arange(Rf.shape[0]), k], 1e-300))  # = 2 |q_k|
+    # pivot w
+    i = k == 0
+    q[i] = np.stack([0.5 * r[i], d21[i] / (2 * r[i]), d02[i] / (2 * r[i]), d10[i] / (2 * r[i])], -1)
+    i = k == 1
+    q[i] = np.stack([d21[i] / (2 * r[i]), 0.5 * r[i], s01[i] / (2 * r[i]), s02[i] / (2 * r[i])], -1)
+    i = k == 2
+    q[i] = np.stack([d02[i] / (2 * r[i]), s01[i] / (2 * r[i]), 0.5 * r[i], s12[i] / (2 * r[i])], -1)
+    i = k == 3
+    q[i] = np.stack([d10[i] / (2 * r[i]), s02[i] / (2 * r[i]), s12[i] / (2 * r[i]), 0.5 * r[i]], -1)
+    q /= np.linalg.norm(q, axis=-1, keepdims=True)
+    q[q[:, 0] < 0.0] *= -1.0
+    return q.reshape(*batch, 4)
+
+
+def R_from_quat(q: np.ndarray) -> np.ndarray:
+    """Rotation matrix (..., 3, 3) of a quaternion (..., 4) = (w, x, y, z); q is normalised first.
+
+    Raises ValueError for a zero or non-finite quaternion.
+    """
+    q = np.asarray(q, dtype=float)
+    if q.ndim == 0 or q.shape[-1] != 4:
+        raise ValueError(f"q must have shape (..., 4), got {q.shape}")
+    n = np.linalg.norm(q, axis=-1, keepdims=True)
+    if not np.all(np.isfinite(n)) or np.any(n < 1e-12):
+        raise ValueError("quaternion must be finite and non-zero")
+    w, x, y, z = np.moveaxis(q / n, -1, 0)
+    R = np.empty(q.shape[:-1] + (3, 3))
+    R[..., 0, 0] = 1 - 2 * (y * y + z * z)
+    R[..., 0, 1] = 2 * (x * y - w * z)
+    R[..., 0, 2] = 2 * (x * z + w * y)
+    R[..., 1, 0] = 2 * (x * y + w * z)
+    R[..., 1, 1] = 1 - 2 * (x * x + z * z)
+    R[..., 1, 2] = 2 * (y * z - w * x)
+    R[..., 2, 0] = 2 * (x * z - w * y)
+    R[..., 2, 1] = 2 * (y * z + w * x)
+    R[..., 2, 2] = 1 - 2 * (x * x + y * y)
+    return R
+
+
+def quat_ned_frd_from_R0(R0: np.ndarray) -> np.ndarray:
+    """MAVLink attitude quaternion (..., 4) (w, x, y, z; FRD -> NED; w >= 0) of the paper's R0 (..., 3, 3)."""
+    return quat_from_R(R0_to_ned_frd(R0))
+
+
+def R0_from_quat_ned_frd(q: np.ndarray) -> np.ndarray:
+    """The paper's R0 = ^I R_0 (..., 3, 3) from a MAVLink attitude quaternion (..., 4) (FRD -> NED)."""
+    return ned_frd_to_R0(R_from_quat(q))
+
+
+# ---------------------------------------------------------------------------------- Euler angles
+def R_from_euler_zyx(yaw: float, pitch: float, roll: float) -> np.ndarray:
+    """R_ned_frd (3, 3) = Rz(yaw) Ry(pitch) Rx(roll), aerospace ZYX angles [rad] of FRD in NED."""
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cr, sr = math.cos(roll), math.sin(roll)
+    return np.array(
+        [
+            [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+            [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+            [-sp, cp * sr, cp * cr],
+        ]
+    )
+
+
+def euler_zyx_from_R(R_ned_frd: np.ndarray) -> tuple[float, float, float]:
+    """Aerospace ZYX angles (yaw, pitch, roll) [rad] of R_ned_frd (3, 3) (FRD -> NED).
+
+    yaw, roll in (-pi, pi], pitch in [-pi/2, pi/2]. At the gimbal lock (|pitch| = pi/2) roll is set
+    to 0 and the whole rotation about the vertical goes to yaw.
+    """
+    R = _as_mat3(R_ned_frd, "R_ned_frd")
+    if R.shape != (3, 3):
+        raise ValueError(f"R_ned_frd must have shape (3, 3), got {R.shape}")
+    s = -R[2, 0]
+    pitch = math.asin(min(1.0, max(-1.0, s)))
+    if math.hypot(R[2, 1], R[2, 2]) < 1e-9:
+        roll = 0.0
+        # R = Rz(yaw) Ry(+-pi/2): first column of the horizontal part is in row 0/1, column 1
+        yaw = math.atan2(-R[0, 1], R[1, 1])
+    else:
+        roll = math.atan2(R[2, 1], R[2, 2])
+        yaw = math.atan2(R[1, 0], R[0, 0])
+    return yaw, pitch, roll
+
+
+def R0_from_h_deg(h: np.ndarray) -> np.ndarray:
+    """The paper's R0 = ^I R_0 (3, 3) from Appendix A.6's h = [yaw, pitch, roll] [deg] (ZYX, FRD in NED).
+
+    R0 = P Rz(yaw) Ry(pitch) Rx(roll) P. Unwrapped angles (yaw = -540) are fine: only their sines
+    and cosines enter.
+    """
+    h = np.asarray(h, dtype=float)
+    if h.shape != (3,):
+        raise ValueError(f"h must have shape (3,), got {h.shape}")
+    R = R_from_euler_zyx(math.radians(h[0]), math.radians(h[1]), math.radians(h[2]))
+    return R[_PERM[:, None], _PERM[None, :]] * _SIGN2
+
+
+def h_deg_from_R0(R0: np.ndarray) -> np.ndarray:
+    """A.6-style h = [yaw, pitch, roll] [deg] (3,) of the paper's R0 (3, 3); principal values (wrapped)."""
+    return np.degrees(np.array(euler_zyx_from_R(R0_to_ned_frd(R0))))
+
+
+# ------------------------------------------------------------------------------- Euler rate maps
+# Angle vectors are ordered as h: ypr = [yaw, pitch, roll] and ypr_dot = [yaw_dot, pitch_dot, roll_dot].
+# Body rate of FRD in FRD components, for R = Rz(yaw) Ry(pitch) Rx(roll):
+#   omega_frd = roll_dot e1 + Rx(roll)^T (pitch_dot e2 + Ry(pitch)^T yaw_dot e3) = E(pitch, roll) @ ypr_dot,
+#   E = [[-sin p,          0,       1],
+#        [ cos p sin r,  cos r,     0],
+#        [ cos p cos r, -sin r,     0]]
+# (S(omega_frd) = R^T dR/dt.) E is singular at cos p = 0 (gimbal lock).
+
+
+def euler_zyx_rate_matrix(pitch: float, roll: float) -> np.ndarray:
+    """E (3, 3) with omega_frd = E @ [yaw_dot, pitch_dot, roll_dot] (ZYX angles [rad], rates [rad/s]).
+
+    omega_frd is the body rate of FRD relative to NED, in FRD components.
+    """
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cr, sr = math.cos(roll), math.sin(roll)
+    return np.array([[-sp, 0.0, 1.0], [cp * sr, cr, 0.0], [cp * cr, -sr, 0.0]])
+
+
+def euler_zyx_rate_matrix_dot(pitch: float, roll: float, pitch_dot: float, roll_dot: float) -> np.ndarray:
+    """dE/dt (3, 3) of :func:`euler_zyx_rate_matrix` for angle rates pitch_dot, roll_dot [rad/s]."""
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cr, sr = math.cos(roll), math.sin(roll)
+    return np.array(
+        [
+            [-cp * pitch_dot, 0.0, 0.0],
+            [-sp * sr * pitch_dot + cp * cr * roll_dot, -sr * roll_dot, 0.0],
+            [-sp * cr * pitch_dot - cp * sr * roll_dot, -cr * roll_dot, 0.0],
+        ]
+    )
+
+
+def body_rate_frd_from_euler_rates(ypr: np.ndarray, ypr_dot: np.ndarray) -> np.ndarray:
+    """omega_frd (3,) [rad/s] = E(pitch, roll) @ ypr_dot; ypr = [yaw, pitch, roll] [rad], ypr_dot [rad/s]."""
+    return euler_zyx_rate_matrix(ypr[1], ypr[2]) @ np.asarray(ypr_dot, dtype=float)
+
+
+def euler_rates_from_body_rate_frd(ypr: np.ndarray, omega_frd: np.ndarray) -> np.ndarray:
+    """[yaw_dot, pitch_dot, roll_dot] (3,) [rad/s] from omega_frd (3,) [rad/s]; singular at cos(pitch) = 0.
+
+    Raises ValueError within 1e-9 of the gimbal lock.
+    """
+    pitch, roll = float(ypr[1]), float(ypr[2])
+    cp = math.cos(pitch)
+    if abs(cp) < 1e-9:
+        raise ValueError("Euler rates undefined at the ZYX gimbal lock (|pitch| = 90 deg)")
+    sp, cr, sr = math.sin(pitch), math.cos(roll), math.sin(roll)
+    p, q, r = (float(c) for c in omega_frd)
+    yaw_dot = (sr * q + cr * r) / cp
+    pitch_dot = cr * q - sr * r
+    roll_dot = p + sp * yaw_dot
+    return np.array([yaw_dot, pitch_dot, roll_dot])
+
+
+def body_accel_frd_from_euler(ypr: np.ndarray, ypr_dot: np.ndarray, ypr_ddot: np.ndarray) -> np.ndarray:
+    """d/dt omega_frd (3,) [rad/s^2] = E @ ypr_ddot + dE/dt @ ypr_dot (angles [rad], rates, accelerations)."""
+    E = euler_zyx_rate_matrix(ypr[1], ypr[2])
+    Ed = euler_zyx_rate_matrix_dot(ypr[1], ypr[2], ypr_dot[1], ypr_dot[2])
+    return E @ np.asarray(ypr_ddot, dtype=float) + Ed @ np.asarray(ypr_dot, dtype=float)
