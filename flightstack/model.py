@@ -325,7 +325,9 @@ def gimbal_frame(r_leg: np.ndarray) -> np.ndarray:
     G = np.empty((3, 3))
     G[:, 0] = a_o
     G[:, 1] = a_i
-    G[:, 2] = np.cross(a_o, a_i)
+    G[0, 2] = a_o[1] * a_i[2] - a_o[2] * a_i[1]  # a_o x a_i
+    G[1, 2] = a_o[2] * a_i[0] - a_o[0] * a_i[2]
+    G[2, 2] = a_o[0] * a_i[1] - a_o[1] * a_i[0]
     return G
 
 
@@ -338,7 +340,7 @@ def gimbal_angles(r_leg: np.ndarray, R0i: np.ndarray) -> np.ndarray:
     |theta_inner| = pi/2, where theta_outer = 0 is returned and psi_spin absorbs the rest).
     """
     G = gimbal_frame(r_leg)
-    M = G.T @ R0i @ G
+    M = _conj_T(G, R0i)
     # M = Rx(a) Ry(b) Rz(c): M[0] = [cb cc, -cb sc, sb], M[1, 2] = -sa cb, M[2, 2] = ca cb
     cb = np.sqrt(M[0, 0] * M[0, 0] + M[0, 1] * M[0, 1])
     out = np.empty(3)
@@ -369,8 +371,35 @@ def gimbal_rotation(r_leg: np.ndarray, angles: np.ndarray) -> np.ndarray:
     M[2, 0] = sa * sc - ca * sb * cc
     M[2, 1] = sa * cc + ca * sb * sc
     M[2, 2] = ca * cb
-    G = gimbal_frame(r_leg)
-    return G @ M @ G.T
+    return _conj(gimbal_frame(r_leg), M)
+
+
+@njit(cache=True)
+def _conj_T(G: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """G^T A G for (3, 3) arrays, in scalar loops (numba's small matmuls cost ~0.2 us each)."""
+    T = np.zeros((3, 3))
+    for j in range(3):
+        for b in range(3):
+            T[j, b] = A[j, 0] * G[0, b] + A[j, 1] * G[1, b] + A[j, 2] * G[2, b]
+    out = np.empty((3, 3))
+    for a in range(3):
+        for b in range(3):
+            out[a, b] = G[0, a] * T[0, b] + G[1, a] * T[1, b] + G[2, a] * T[2, b]
+    return out
+
+
+@njit(cache=True)
+def _conj(G: np.ndarray, A: np.ndarray) -> np.ndarray:
+    """G A G^T for (3, 3) arrays, in scalar loops."""
+    T = np.empty((3, 3))
+    for j in range(3):
+        for b in range(3):
+            T[j, b] = A[j, 0] * G[b, 0] + A[j, 1] * G[b, 1] + A[j, 2] * G[b, 2]
+    out = np.empty((3, 3))
+    for a in range(3):
+        for b in range(3):
+            out[a, b] = G[a, 0] * T[0, b] + G[a, 1] * T[1, b] + G[a, 2] * T[2, b]
+    return out
 
 
 __all__ += ["gimbal_frame", "gimbal_angles", "gimbal_rotation"]
