@@ -32,6 +32,8 @@ MAVLink's ATTITUDE_QUATERNION / SET_ATTITUDE_TARGET do for FRD -> NED.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
+from typing import TypeAlias
 
 import numpy as np
 
@@ -56,7 +58,11 @@ __all__ = [
     "body_rate_frd_from_euler_rates",
     "euler_rates_from_body_rate_frd",
     "body_accel_frd_from_euler",
+    "R0_w0_dw0_from_h_deg",
 ]
+
+#: a scalar angle / rate, or an array of them (broadcast together)
+Scalar: TypeAlias = float | np.ndarray
 
 #: ENU <-> NED and RFU <-> FRD permutation (proper rotation, symmetric, involutory).
 P: np.ndarray = np.array([[0.0, 1.0, 0.0], [1.0, 0.0, 0.0], [0.0, 0.0, -1.0]])
@@ -67,6 +73,7 @@ _PERM = np.array([1, 0, 2])
 _SIGN = np.array([1.0, 1.0, -1.0])
 # (P R P)[i, j] = _SIGN2[i, j] * R[_PERM[i], _PERM[j]]
 _SIGN2 = np.outer(_SIGN, _SIGN)
+_DEG = math.pi / 180.0
 
 
 def _as_vec3(v: np.ndarray, name: str) -> np.ndarray:
@@ -194,17 +201,48 @@ def R0_from_quat_ned_frd(q: np.ndarray) -> np.ndarray:
 
 
 # ---------------------------------------------------------------------------------- Euler angles
-def R_from_euler_zyx(yaw: float, pitch: float, roll: float) -> np.ndarray:
-    """R_ned_frd (3, 3) = Rz(yaw) Ry(pitch) Rx(roll), aerospace ZYX angles [rad] of FRD in NED."""
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cr, sr = math.cos(roll), math.sin(roll)
-    return np.array(
+def _is_scalar(a: object) -> bool:
+    return isinstance(a, float | int) or np.ndim(a) == 0
+
+
+def _cos_sin(a: Scalar) -> tuple:
+    """cos, sin of a scalar (math, fast) or of an array (numpy)."""
+    if isinstance(a, float | int):  # includes numpy float64
+        return math.cos(a), math.sin(a)
+    if np.ndim(a) == 0:
+        a = float(a)
+        return math.cos(a), math.sin(a)
+    a = np.asarray(a, dtype=float)
+    return np.cos(a), np.sin(a)
+
+
+def _matrix(rows: list[list], scalar: bool) -> np.ndarray:
+    """(3, 3) from scalar entries, or (..., 3, 3) from broadcastable array entries."""
+    if scalar:
+        return np.array(rows, dtype=float)
+    flat = np.broadcast_arrays(*[np.asarray(e, dtype=float) for r in rows for e in r])
+    return np.stack(flat, axis=-1).reshape(flat[0].shape + (3, 3))
+
+
+def _all_scalar(*xs: object) -> bool:
+    return all(_is_scalar(x) for x in xs)
+
+
+def R_from_euler_zyx(yaw: Scalar, pitch: Scalar, roll: Scalar) -> np.ndarray:
+    """R_ned_frd = Rz(yaw) Ry(pitch) Rx(roll), aerospace ZYX angles [rad] of FRD in NED.
+
+    Scalars give (3, 3); arrays (broadcast together to shape B) give (*B, 3, 3).
+    """
+    cy, sy = _cos_sin(yaw)
+    cp, sp = _cos_sin(pitch)
+    cr, sr = _cos_sin(roll)
+    return _matrix(
         [
             [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
             [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
             [-sp, cp * sr, cp * cr],
-        ]
+        ],
+        _all_scalar(yaw, pitch, roll),
     )
 
 
@@ -221,7 +259,7 @@ def euler_zyx_from_R(R_ned_frd: np.ndarray) -> tuple[float, float, float]:
     pitch = math.asin(min(1.0, max(-1.0, s)))
     if math.hypot(R[2, 1], R[2, 2]) < 1e-9:
         roll = 0.0
-        # R = Rz(yaw) Ry(+-pi/2): first column of the horizontal part is in row 0/1, column 1
+        # R = Rz(yaw) Ry(+-pi/2): its second column is Rz(yaw) e2 = [-sin yaw, cos yaw, 0]
         yaw = math.atan2(-R[0, 1], R[1, 1])
     else:
         roll = math.atan2(R[2, 1], R[2, 2])
@@ -230,16 +268,21 @@ def euler_zyx_from_R(R_ned_frd: np.ndarray) -> tuple[float, float, float]:
 
 
 def R0_from_h_deg(h: np.ndarray) -> np.ndarray:
-    """The paper's R0 = ^I R_0 (3, 3) from Appendix A.6's h = [yaw, pitch, roll] [deg] (ZYX, FRD in NED).
+    """The paper's R0 = ^I R_0 from Appendix A.6's h = [yaw, pitch, roll] [deg] (ZYX, FRD in NED).
 
-    R0 = P Rz(yaw) Ry(pitch) Rx(roll) P. Unwrapped angles (yaw = -540) are fine: only their sines
-    and cosines enter.
+    h (3,) gives (3, 3); h (..., 3) gives (..., 3, 3). R0 = P Rz(yaw) Ry(pitch) Rx(roll) P.
+    Unwrapped angles (yaw = -540) are fine: only their sines and cosines enter.
     """
-    h = np.asarray(h, dtype=float)
-    if h.shape != (3,):
-        raise ValueError(f"h must have shape (3,), got {h.shape}")
-    R = R_from_euler_zyx(math.radians(h[0]), math.radians(h[1]), math.radians(h[2]))
-    return R[_PERM[:, None], _PERM[None, :]] * _SIGN2
+    h = _as_vec3(h, "h")
+    if h.ndim == 1:
+        # scalar fast path: P R P written out, (P R P)[i, j] = sign_i sign_j R[perm_i, perm_j]
+        (r00, r01, r02), (r10, r11, r12), (r20, r21, r22) = R_from_euler_zyx(
+            math.radians(h[0]), math.radians(h[1]), math.radians(h[2])
+        ).tolist()
+        return np.array([[r11, r10, -r12], [r01, r00, -r02], [-r21, -r20, r22]])
+    hr = np.radians(h)
+    R = R_from_euler_zyx(hr[..., 0], hr[..., 1], hr[..., 2])
+    return R[..., _PERM[:, None], _PERM[None, :]] * _SIGN2
 
 
 def h_deg_from_R0(R0: np.ndarray) -> np.ndarray:
@@ -257,32 +300,37 @@ def h_deg_from_R0(R0: np.ndarray) -> np.ndarray:
 # (S(omega_frd) = R^T dR/dt.) E is singular at cos p = 0 (gimbal lock).
 
 
-def euler_zyx_rate_matrix(pitch: float, roll: float) -> np.ndarray:
-    """E (3, 3) with omega_frd = E @ [yaw_dot, pitch_dot, roll_dot] (ZYX angles [rad], rates [rad/s]).
+def euler_zyx_rate_matrix(pitch: Scalar, roll: Scalar) -> np.ndarray:
+    """E with omega_frd = E @ [yaw_dot, pitch_dot, roll_dot] (ZYX angles [rad], rates [rad/s]).
 
-    omega_frd is the body rate of FRD relative to NED, in FRD components.
+    omega_frd is the body rate of FRD relative to NED, in FRD components. Scalars give (3, 3),
+    arrays of broadcast shape B give (*B, 3, 3).
     """
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cr, sr = math.cos(roll), math.sin(roll)
-    return np.array([[-sp, 0.0, 1.0], [cp * sr, cr, 0.0], [cp * cr, -sr, 0.0]])
+    cp, sp = _cos_sin(pitch)
+    cr, sr = _cos_sin(roll)
+    return _matrix([[-sp, 0.0, 1.0], [cp * sr, cr, 0.0], [cp * cr, -sr, 0.0]], _all_scalar(pitch, roll))
 
 
-def euler_zyx_rate_matrix_dot(pitch: float, roll: float, pitch_dot: float, roll_dot: float) -> np.ndarray:
-    """dE/dt (3, 3) of :func:`euler_zyx_rate_matrix` for angle rates pitch_dot, roll_dot [rad/s]."""
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cr, sr = math.cos(roll), math.sin(roll)
-    return np.array(
+def euler_zyx_rate_matrix_dot(pitch: Scalar, roll: Scalar, pitch_dot: Scalar, roll_dot: Scalar) -> np.ndarray:
+    """dE/dt of :func:`euler_zyx_rate_matrix` for rates pitch_dot, roll_dot [rad/s]; (3, 3) or (*B, 3, 3)."""
+    cp, sp = _cos_sin(pitch)
+    cr, sr = _cos_sin(roll)
+    return _matrix(
         [
             [-cp * pitch_dot, 0.0, 0.0],
             [-sp * sr * pitch_dot + cp * cr * roll_dot, -sr * roll_dot, 0.0],
             [-sp * cr * pitch_dot - cp * sr * roll_dot, -cr * roll_dot, 0.0],
-        ]
+        ],
+        _all_scalar(pitch, roll, pitch_dot, roll_dot),
     )
 
 
 def body_rate_frd_from_euler_rates(ypr: np.ndarray, ypr_dot: np.ndarray) -> np.ndarray:
-    """omega_frd (3,) [rad/s] = E(pitch, roll) @ ypr_dot; ypr = [yaw, pitch, roll] [rad], ypr_dot [rad/s]."""
-    return euler_zyx_rate_matrix(ypr[1], ypr[2]) @ np.asarray(ypr_dot, dtype=float)
+    """omega_frd (..., 3) [rad/s] = E(pitch, roll) @ ypr_dot; ypr = [yaw, pitch, roll] (..., 3) [rad]."""
+    ypr = _as_vec3(ypr, "ypr")
+    ypr_dot = _as_vec3(ypr_dot, "ypr_dot")
+    E = euler_zyx_rate_matrix(ypr[..., 1], ypr[..., 2])
+    return np.einsum("...ij,...j->...i", E, ypr_dot)
 
 
 def euler_rates_from_body_rate_frd(ypr: np.ndarray, omega_frd: np.ndarray) -> np.ndarray:
@@ -303,7 +351,47 @@ def euler_rates_from_body_rate_frd(ypr: np.ndarray, omega_frd: np.ndarray) -> np
 
 
 def body_accel_frd_from_euler(ypr: np.ndarray, ypr_dot: np.ndarray, ypr_ddot: np.ndarray) -> np.ndarray:
-    """d/dt omega_frd (3,) [rad/s^2] = E @ ypr_ddot + dE/dt @ ypr_dot (angles [rad], rates, accelerations)."""
-    E = euler_zyx_rate_matrix(ypr[1], ypr[2])
-    Ed = euler_zyx_rate_matrix_dot(ypr[1], ypr[2], ypr_dot[1], ypr_dot[2])
-    return E @ np.asarray(ypr_ddot, dtype=float) + Ed @ np.asarray(ypr_dot, dtype=float)
+    """d/dt omega_frd (..., 3) [rad/s^2] = E @ ypr_ddot + dE/dt @ ypr_dot (angles [rad], rates [rad/s^n])."""
+    ypr = _as_vec3(ypr, "ypr")
+    ypr_dot = _as_vec3(ypr_dot, "ypr_dot")
+    ypr_ddot = _as_vec3(ypr_ddot, "ypr_ddot")
+    E = euler_zyx_rate_matrix(ypr[..., 1], ypr[..., 2])
+    Ed = euler_zyx_rate_matrix_dot(ypr[..., 1], ypr[..., 2], ypr_dot[..., 1], ypr_dot[..., 2])
+    return np.einsum("...ij,...j->...i", E, ypr_ddot) + np.einsum("...ij,...j->...i", Ed, ypr_dot)
+
+
+def R0_w0_dw0_from_h_deg(
+    h: Sequence[float], h_dot: Sequence[float], h_ddot: Sequence[float]
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Attitude, body rate and body acceleration of body 0 from A.6 angles and their rates (scalar path).
+
+    h = [yaw, pitch, roll] [deg] (ZYX, FRD in NED, may be unwrapped), h_dot [deg/s], h_ddot [deg/s^2],
+    each a length-3 sequence. Returns (R0 (3, 3), w0 (3,) [rad/s], dw0 (3,) [rad/s^2]):
+
+        R0  = P Rz(yaw) Ry(pitch) Rx(roll) P                      (^I R_0, RFU -> ENU)
+        w0  = P E(pitch, roll) h_dot                              (^0 omega_0, RFU)
+        dw0 = P (E(pitch, roll) h_ddot + dE/dt h_dot)             (d/dt ^0 omega_0, RFU)
+
+    with S(w0) = R0^T dR0/dt. Written out in scalar math for the 500 Hz setpoint path.
+    """
+    yaw, pitch, roll = (float(a) * _DEG for a in h)
+    yd, pd, rd = (float(a) * _DEG for a in h_dot)
+    ydd, pdd, rdd = (float(a) * _DEG for a in h_ddot)
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cr, sr = math.cos(roll), math.sin(roll)
+    # R_ned_frd = Rz Ry Rx entries
+    r00, r01, r02 = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+    r10, r11, r12 = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+    r20, r21, r22 = -sp, cp * sr, cp * cr
+    R0 = np.array([[r11, r10, -r12], [r01, r00, -r02], [-r21, -r20, r22]])
+    # omega_frd = E @ [yd, pd, rd]
+    p = -sp * yd + rd
+    q = cp * sr * yd + cr * pd
+    r = cp * cr * yd - sr * pd
+    # d/dt omega_frd = E @ h_ddot + dE/dt @ h_dot
+    dp = -sp * ydd + rdd - cp * pd * yd
+    dq = cp * sr * ydd + cr * pdd + (-sp * sr * pd + cp * cr * rd) * yd - sr * rd * pd
+    dr = cp * cr * ydd - sr * pdd + (-sp * cr * pd - cp * sr * rd) * yd - cr * rd * pd
+    # RFU = P FRD: [q, p, -r]
+    return R0, np.array([q, p, -r]), np.array([dq, dp, -dr])
