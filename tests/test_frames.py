@@ -196,3 +196,46 @@ def test_pure_yaw_rate_is_about_body_down_axis():
     w_frd = fr.body_rate_frd_from_euler_rates(np.zeros(3), np.array([1.0, 0.0, 0.0]))
     np.testing.assert_allclose(w_frd, [0.0, 0.0, 1.0])
     np.testing.assert_allclose(fr.frd_to_body_rfu(w_frd), [0.0, 0.0, -1.0])
+
+
+def test_batch_euler_functions_match_the_scalar_ones():
+    ypr = RNG.uniform(-1.4, 1.4, size=(7, 3))
+    ypr_dot = RNG.normal(size=(7, 3))
+    ypr_ddot = RNG.normal(size=(7, 3))
+    Rb = fr.R_from_euler_zyx(ypr[:, 0], ypr[:, 1], ypr[:, 2])
+    R0b = fr.R0_from_h_deg(np.degrees(ypr))
+    Eb = fr.euler_zyx_rate_matrix(ypr[:, 1], ypr[:, 2])
+    Edb = fr.euler_zyx_rate_matrix_dot(ypr[:, 1], ypr[:, 2], ypr_dot[:, 1], ypr_dot[:, 2])
+    wb = fr.body_rate_frd_from_euler_rates(ypr, ypr_dot)
+    dwb = fr.body_accel_frd_from_euler(ypr, ypr_dot, ypr_ddot)
+    assert Rb.shape == R0b.shape == Eb.shape == Edb.shape == (7, 3, 3) and wb.shape == dwb.shape == (7, 3)
+    for i in range(7):
+        y, p, r = (float(a) for a in ypr[i])
+        np.testing.assert_allclose(Rb[i], fr.R_from_euler_zyx(y, p, r), atol=1e-15)
+        np.testing.assert_allclose(R0b[i], fr.P @ fr.R_from_euler_zyx(y, p, r) @ fr.P, atol=1e-15)
+        np.testing.assert_allclose(R0b[i], fr.R0_from_h_deg(np.degrees(ypr[i])), atol=1e-15)
+        np.testing.assert_allclose(Eb[i], fr.euler_zyx_rate_matrix(p, r), atol=1e-15)
+        np.testing.assert_allclose(wb[i], fr.euler_zyx_rate_matrix(p, r) @ ypr_dot[i], atol=1e-14)
+        Ed = fr.euler_zyx_rate_matrix_dot(p, r, float(ypr_dot[i, 1]), float(ypr_dot[i, 2]))
+        np.testing.assert_allclose(Edb[i], Ed, atol=1e-15)
+        dw = fr.euler_zyx_rate_matrix(p, r) @ ypr_ddot[i] + Ed @ ypr_dot[i]
+        np.testing.assert_allclose(dwb[i], dw, atol=1e-14)
+
+
+def test_scalar_setpoint_path_matches_the_general_maps():
+    for _ in range(50):
+        h = RNG.uniform(-600, 200, size=3)
+        h[1] = RNG.uniform(-85, 85)
+        hd, hdd = RNG.normal(scale=30, size=3), RNG.normal(scale=30, size=3)
+        R0, w0, dw0 = fr.R0_w0_dw0_from_h_deg(h, hd, hdd)
+        np.testing.assert_allclose(R0, fr.R0_from_h_deg(h), atol=1e-14)
+        ypr, ypr_d, ypr_dd = np.radians(h), np.radians(hd), np.radians(hdd)
+        w_ref = fr.frd_to_body_rfu(fr.body_rate_frd_from_euler_rates(ypr, ypr_d))
+        np.testing.assert_allclose(w0, w_ref, atol=1e-13)
+        dw_ref = fr.frd_to_body_rfu(fr.body_accel_frd_from_euler(ypr, ypr_d, ypr_dd))
+        np.testing.assert_allclose(dw0, dw_ref, atol=1e-13)
+        # S(w0) = R0^T dR0/dt in the paper's frames, by finite differences along the angle path
+        dt = 1e-6
+        Rp = fr.R0_from_h_deg(h + hd * dt + 0.5 * hdd * dt * dt)
+        Rm = fr.R0_from_h_deg(h - hd * dt + 0.5 * hdd * dt * dt)
+        np.testing.assert_allclose(R0.T @ (Rp - Rm) / (2 * dt), S(w0), atol=1e-7)
