@@ -339,7 +339,12 @@ def gimbal_angles(r_leg: np.ndarray, R0i: np.ndarray) -> np.ndarray:
     theta_inner in [-pi/2, pi/2]. ``gimbal_rotation`` inverts it (away from the gimbal lock
     |theta_inner| = pi/2, where theta_outer = 0 is returned and psi_spin absorbs the rest).
     """
-    G = gimbal_frame(r_leg)
+    return gimbal_angles_in_frame(gimbal_frame(r_leg), R0i)
+
+
+@njit(cache=True)
+def gimbal_angles_in_frame(G: np.ndarray, R0i: np.ndarray) -> np.ndarray:
+    """``gimbal_angles`` with the gimbal frame G (3, 3) (``gimbal_frame``) precomputed."""
     M = _conj_T(G, R0i)
     # M = Rx(a) Ry(b) Rz(c): M[0] = [cb cc, -cb sc, sb], M[1, 2] = -sa cb, M[2, 2] = ca cb
     cb = np.sqrt(M[0, 0] * M[0, 0] + M[0, 1] * M[0, 1])
@@ -358,6 +363,12 @@ def gimbal_angles(r_leg: np.ndarray, R0i: np.ndarray) -> np.ndarray:
 @njit(cache=True)
 def gimbal_rotation(r_leg: np.ndarray, angles: np.ndarray) -> np.ndarray:
     """^0 R_i (3, 3) = G Rx(theta_outer) Ry(theta_inner) Rz(psi_spin) G^T for ``angles`` (3,) [rad]."""
+    return gimbal_rotation_in_frame(gimbal_frame(r_leg), angles)
+
+
+@njit(cache=True)
+def gimbal_rotation_in_frame(G: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """``gimbal_rotation`` with the gimbal frame G (3, 3) (``gimbal_frame``) precomputed."""
     ca, sa = np.cos(angles[0]), np.sin(angles[0])
     cb, sb = np.cos(angles[1]), np.sin(angles[1])
     cc, sc = np.cos(angles[2]), np.sin(angles[2])
@@ -371,7 +382,7 @@ def gimbal_rotation(r_leg: np.ndarray, angles: np.ndarray) -> np.ndarray:
     M[2, 0] = sa * sc - ca * sb * cc
     M[2, 1] = sa * cc + ca * sb * sc
     M[2, 2] = ca * cb
-    return _conj(gimbal_frame(r_leg), M)
+    return _conj(G, M)
 
 
 @njit(cache=True)
@@ -402,4 +413,10 @@ def _conj(G: np.ndarray, A: np.ndarray) -> np.ndarray:
     return out
 
 
-__all__ += ["gimbal_frame", "gimbal_angles", "gimbal_rotation"]
+__all__ += [
+    "gimbal_frame",
+    "gimbal_angles",
+    "gimbal_rotation",
+    "gimbal_angles_in_frame",
+    "gimbal_rotation_in_frame",
+]
