@@ -34,7 +34,7 @@ class GroundParams:
     rest_height: float = 0.0965
     foot_radius: float = 0.19
     k: float = 2.0e4
-    c: float = 215.0
+    c: float = 600.0
     k_t: float = 2.0e4
     c_t: float = 100.0
     mu: float = 0.6

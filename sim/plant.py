@@ -150,7 +150,9 @@ class Plant:
         hold = act.hold
         if not command_hold(self._mp, self.y, u, act.mode, act.lim, act.act, hold, self.stats):
             raise ValueError(f"actuator command is not finite: {u.tolist()}")
-        while steps > 0:
+        first = True
+        while steps > 0 or first:
+            first = False
             chunk = steps
             if self._sample_every:
                 chunk = min(chunk, self._next_sample_n - self.n)

@@ -1,0 +1,157 @@
+"""The plant as a whole: ground contact, spin-up, drag, actuator physics, bad input."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flightstack.geometry import exp_so3
+from flightstack.model import XL430, VehicleParams
+from sim.aero import drag_kernel
+from sim.dynamics import pack_params
+from sim.plant import Plant, initial_state
+from sim.wind import AeroParams, ConstantWind, drag_wrench
+
+
+def test_default_initial_condition_is_eq_48() -> None:
+    s = Plant().state
+    np.testing.assert_allclose(s.x0, [0.0, 0.0, 0.0965])
+    np.testing.assert_allclose(s.v0, 0.0)
+    np.testing.assert_allclose(s.R0, np.eye(3))
+    np.testing.assert_allclose(s.w[:, 2], 744.6001)
+
+
+def test_motors_stopped_vehicle_rests_without_creeping() -> None:
+    plant = Plant(VehicleParams(), initial_state(spin=0.0), ground=True)
+    plant.step(np.zeros((3, 3)), steps=30_000)  # 3 s
+    s = plant.state
+    assert s.x0[2] == pytest.approx(0.0965, abs=2e-5)  # CM at Eq. (48)'s height, at rest
+    assert np.linalg.norm(s.x0[:2]) < 1e-6
+    assert np.linalg.norm(s.v0) < 1e-6 and np.linalg.norm(s.w0) < 1e-6
+    plant.step(np.zeros((3, 3)), steps=50_000)  # and it stays there: no creep over 5 s more
+    assert np.linalg.norm(plant.state.x0[:2] - s.x0[:2]) < 1e-10
+    assert np.linalg.norm(plant.state.x0[2] - s.x0[2]) < 1e-10
+
+
+def test_drop_from_30_cm_settles_without_bouncing_away() -> None:
+    s = initial_state(spin=0.0, z0=0.3965)
+    s.R0[:] = exp_so3(np.array([0.05, -0.03, 0.4]))  # a little tilted, to load the feet unevenly
+    for i in range(3):
+        s.R[i] = s.R0.copy()
+    plant = Plant(VehicleParams(), s, ground=True)
+    z_after_contact = []
+    touched = False
+    for _ in range(300):  # 3 s in 10 ms chunks
+        plant.step(np.zeros((3, 3)), steps=100)
+        z = plant.state.x0[2]
+        touched |= z < 0.1
+        if touched:
+            z_after_contact.append(z)
+    assert touched
+    assert max(z_after_contact) < 0.0965 + 0.03  # any hop stays below a tenth of the drop
+    s = plant.state
+    assert s.x0[2] == pytest.approx(0.0965, abs=1e-3)
+    assert np.linalg.norm(s.v0) < 1e-4 and np.linalg.norm(s.w0) < 1e-3
+
+
+def test_constant_motor_torque_spins_up_as_inertia_and_drag_allow() -> None:
+    p = VehicleParams()
+    plant = Plant(p, initial_state(spin=0.0), ground=True)
+    u3 = 0.05  # N m, too little to lift off
+    u = np.array([[0.0, 0.0, u3]] * 3)
+    k = p.b_m * p.b_T  # J33 dw/dt = u3 - b_m b_T w^2 (Eq. (2))
+    w_ss = np.sqrt(u3 / k)
+    tau = p.J[2, 2] / np.sqrt(u3 * k)
+    for t_check in (0.2, 0.6, 1.5):
+        plant.step(u, steps=round((t_check - plant.t) / plant.dt))
+        expected = w_ss * np.tanh(t_check / tau)
+        np.testing.assert_allclose(plant.state.w[:, 2], expected, rtol=5e-3)
+    assert plant.state.x0[2] == pytest.approx(0.0965, abs=1e-3)  # still on the ground
+
+
+def test_drag_kernel_matches_reference_wrench() -> None:
+    rng = np.random.default_rng(0)
+    aero = AeroParams()
+    cda, arm, rho = aero.as_arrays()
+    for b in (0.0, 0.02):
+        p = VehicleParams(b=b)
+        s = initial_state()
+        s.v0[:] = rng.normal(size=3)
+        s.R0[:] = exp_so3(rng.normal(size=3))
+        s.w0[:] = rng.normal(size=3)
+        for i in range(3):
+            s.R[i] = exp_so3(rng.normal(size=3))
+        wind = rng.normal(size=3)
+        f, n = np.zeros((4, 3)), np.zeros((4, 3))
+        drag_kernel(pack_params(p), s.to_vector(), wind, cda, arm, rho, f, n)
+        f_ref, n_ref = drag_wrench(aero, s.R0, s.w0, s.v0, s.R, s.w, wind, p.r, b)
+        np.testing.assert_allclose(f, f_ref, rtol=1e-12, atol=1e-14)
+        np.testing.assert_allclose(n, n_ref, rtol=1e-12, atol=1e-14)
+
+
+def test_wind_pushes_the_vehicle_downwind_and_no_air_does_not() -> None:
+    p = VehicleParams()
+    hover = np.zeros((3, 3))
+    runs = {}
+    for name, wind in (("none", None), ("still", ConstantWind((0.0, 0.0, 0.0))),
+                       ("east", ConstantWind((2.0, 0.0, 0.0)))):
+        plant = Plant(p, initial_state(p.hover_spin(), z0=1.0), ground=False, wind=wind)
+        plant.step(hover, steps=2000)
+        runs[name] = plant.state
+    assert runs["east"].v0[0] > 0.01
+    assert abs(runs["none"].v0[0]) < 1e-12 and abs(runs["still"].v0[0]) < 1e-12
+
+
+def test_paper_actuators_clip_to_eq_46_and_count() -> None:
+    plant = Plant(ground=False)
+    plant.step(np.array([[2.0, -2.0, 1.0], [0.1, 0.0, -0.5], [0.0, 0.0, 0.1]]), steps=1)
+    np.testing.assert_allclose(plant.actuators.hold, [[0.8, -0.8, 0.3], [0.1, 0.0, 0.0], [0.0, 0.0, 0.1]])
+    assert plant.saturated == 4
+
+
+def test_paper_actuators_report_xl430_envelope_excess() -> None:
+    s = initial_state()
+    s.w[0, 0] = 6.0  # faster than the XL430's no-load speed about TA 1's e1
+    plant = Plant(state=s, ground=False)
+    plant.step(np.array([[0.5, 0.0, 0.08], [0.0, 0.0, 0.08], [0.0, 0.0, 0.08]]), steps=1)
+    assert plant.envelope_exceeded == 1
+    assert XL430().max_torque(6.0) == 0.0
+
+
+def test_gimbal_actuators_reproduce_the_command_within_the_envelope() -> None:
+    s = initial_state()
+    for i in range(3):
+        s.R[i] = exp_so3(np.array([0.1, -0.05, 0.3 * i]))
+    plant = Plant(state=s, ground=False, actuators="gimbal")
+    u = np.array([[0.1, -0.05, 0.08], [0.02, 0.03, 0.07], [-0.04, 0.0, 0.09]])
+    plant.step(u, steps=0)
+    np.testing.assert_allclose(plant.u_applied, u, atol=1e-12)
+
+
+def test_gimbal_axis_torque_falls_with_axis_speed() -> None:
+    s = initial_state()
+    s.w0[:] = [3.0, 0.0, 0.0]  # body 0 rolls about e1; TA 3's outer axis is along e2 (leg 3)
+    s.w[:, 2] = 744.0
+    plant = Plant(state=s, ground=False, actuators="gimbal")
+    plant.step(np.array([[0.0, 0.0, 0.0], [0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]), steps=0)
+    # TA 3 turns relative to body 0 at -w0, i.e. about its inner axis (e3 x e2 = -e1) at 3 rad/s
+    servo = XL430()
+    assert np.linalg.norm(plant.u_applied[2, :2]) == pytest.approx(servo.max_torque(3.0), rel=1e-6)
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf])
+def test_non_finite_command_is_refused(bad: float) -> None:
+    plant = Plant(ground=False)
+    y = plant.y.copy()
+    u = np.zeros((3, 3))
+    u[1, 2] = bad
+    with pytest.raises(ValueError, match="not finite"):
+        plant.step(u, steps=5)
+    np.testing.assert_array_equal(plant.y, y)
+
+
+def test_bad_configuration_is_refused() -> None:
+    with pytest.raises(ValueError, match="dt"):
+        Plant(dt=0.0)
+    with pytest.raises(ValueError, match="actuators"):
+        Plant(actuators="magic")
