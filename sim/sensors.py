@@ -515,6 +515,11 @@ class SensorSuite:
     attitude_model : produce ``R0_est`` with the paper's model at ``attitude_sigma_deg``.
     attitude_sigma_deg : sigma_R0 [deg] (0.1582, Section 5.1.2).
     ideal : no noise, bias, offset or quantisation anywhere (the paper's ``--ideal`` runs).
+
+    Attributes
+    ----------
+    rate : sensor instants per second [Hz], the IMU rate (2000); ``sample`` is called at each.
+    sample_period : 1 / rate [s].
     """
 
     def __init__(
@@ -545,6 +550,7 @@ class SensorSuite:
         self.attitude_sigma = 0.0 if ideal else attitude_sigma_deg * DEG
         self._att_normals = _NormalBlock(gens[2], 4)
         self.sample_period = self.imu.dt if self.imu is not None else 1.0 / ImuConfig().rate
+        self.rate = 1.0 / self.sample_period  # sensor instants per second [Hz] (the IMU rate)
         # the fused kernel's arrays; the IMU's bias array is shared, so it advances the model's state
         self._z12 = np.zeros(12)
         self._z4 = np.zeros(4)
