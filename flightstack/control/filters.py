@@ -1,0 +1,256 @@
+"""Signal conditioning for the control laws (Section 5.1.2; DESIGN.md "Facts").
+
+``Butterworth2``: the paper's 2nd-order low-pass Butterworth (25 Hz) for the estimated signals
+w0, w0_dot, v0_dot (and anything else), streaming over an array of channels.
+
+``QdShaper``: a critically damped 2nd-order reference model on S^2 per TA between the allocation
+(500 Hz) and the vectoring law (2 kHz). The allocation's q_d is shaped, not lagged through a
+filter: the shaper's own rate and acceleration are fed forward as W_d and dW_d, so the vectoring
+law is asked for a smooth trajectory it can follow (each degree of pointing lag costs ~0.56 N m
+of gimbal torque), and the body-attitude noise that jitters the allocation's q_d is attenuated.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+__all__ = ["butter2_coefficients", "Butterworth2", "QdShaper"]
+
+
+def butter2_coefficients(fc: float, fs: float) -> tuple[np.ndarray, np.ndarray]:
+    """(b (3,), a (3,)) of the digital 2nd-order Butterworth low-pass, cutoff fc [Hz] at rate fs [Hz].
+
+    Bilinear transform with the cutoff prewarped (K = tan(pi fc / fs)); a[0] = 1. Equal to
+    ``scipy.signal.butter(2, fc / (fs / 2))``.
+    """
+    if not (0.0 < fc < 0.5 * fs):
+        raise ValueError(f"fc: cutoff {fc} Hz must lie in (0, fs/2 = {0.5 * fs} Hz)")
+    K = math.tan(math.pi * fc / fs)
+    norm = 1.0 / (1.0 + math.sqrt(2.0) * K + K * K)
+    b0 = K * K * norm
+    b = np.array([b0, 2.0 * b0, b0])
+    a = np.array([1.0, 2.0 * (K * K - 1.0) * norm, (1.0 - math.sqrt(2.0) * K + K * K) * norm])
+    return b, a
+
+
+@njit(cache=True)
+def _bw_step(x: np.ndarray, z1: np.ndarray, z2: np.ndarray, c: np.ndarray, y: np.ndarray) -> None:
+    """Direct form II transposed, in place over flat channel arrays; c = [b0, b1, b2, a1, a2]."""
+    for k in range(x.size):
+        yk = c[0] * x[k] + z1[k]
+        z1[k] = c[1] * x[k] - c[3] * yk + z2[k]
+        z2[k] = c[2] * x[k] - c[4] * yk
+        y[k] = yk
+
+
+class Butterworth2:
+    """Streaming 2nd-order Butterworth low-pass over an array of channels.
+
+    fs [Hz] sample rate of ``step``; fc [Hz] cutoff (default 25 Hz, Section 5.1.2); shape the
+    channel array's shape; initial: value (broadcast to shape) to start from in steady state.
+    """
+
+    def __init__(self, fs: float, fc: float = 25.0, shape: tuple[int, ...] | int = 3, initial=0.0) -> None:
+        self.fs = float(fs)
+        self.fc = float(fc)
+        self.b, self.a = butter2_coefficients(self.fc, self.fs)
+        self._c = np.array([self.b[0], self.b[1], self.b[2], self.a[1], self.a[2]])
+        self.shape = (shape,) if isinstance(shape, int) else tuple(shape)
+        n = int(np.prod(self.shape))
+        self._z1 = np.zeros(n)
+        self._z2 = np.zeros(n)
+        self._y = np.zeros(n)
+        self.reset(initial)
+
+    def reset(self, value=0.0) -> None:
+        """Set the filter to steady state at ``value`` (no start-up transient)."""
+        v = np.broadcast_to(np.asarray(value, dtype=float), self.shape).reshape(-1)
+        b, a = self.b, self.a
+        self._z2[:] = (b[2] - a[2]) * v
+        self._z1[:] = (b[1] - a[1]) * v + self._z2
+        self._y[:] = v
+
+    def step(self, x) -> np.ndarray:
+        """Filter one sample x (shape ``shape``); returns a new array of the same shape."""
+        xf = np.ascontiguousarray(x, dtype=float).reshape(-1)
+        if xf.size != self._z1.size:
+            raise ValueError(f"x: expected shape {self.shape}, got {np.shape(x)}")
+        _bw_step(xf, self._z1, self._z2, self._c, self._y)
+        return self._y.reshape(self.shape).copy()
+
+    @property
+    def value(self) -> np.ndarray:
+        """The last output."""
+        return self._y.reshape(self.shape).copy()
+
+
+@njit(cache=True)
+def _shaper_step(
+    q, w, sig, dsig, q_t, w_t, sig_t, w0, dw0, dt, wn, wn_s, slew, out_q, out_W, out_dW
+):
+    """One 2 kHz step of the three S^2 reference models; outputs at the current time, then advance.
+
+    q (3, 3) unit, w (3, 3) angular rate perpendicular to q [rad/s], sig (3,) absolute spin, dsig
+    (3,) its rate; *_t the targets; w0, dw0 (3,) body-0 rate and acceleration.
+    """
+    for i in range(3):
+        q0, q1, q2 = q[i, 0], q[i, 1], q[i, 2]
+        t0, t1, t2 = q_t[i, 0], q_t[i, 1], q_t[i, 2]
+        # rotation vector e taking q to q_t (perpendicular to q)
+        c0 = q1 * t2 - q2 * t1
+        c1 = q2 * t0 - q0 * t2
+        c2 = q0 * t1 - q1 * t0
+        sn = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        cs = q0 * t0 + q1 * t1 + q2 * t2
+        ang = math.atan2(sn, cs)
+        if sn > 1e-12:
+            f = ang / sn
+            e0, e1, e2 = f * c0, f * c1, f * c2
+        elif cs < 0.0:
+            # antipodal target: turn about a fixed axis perpendicular to q
+            ax0, ax1, ax2 = (1.0, 0.0, 0.0) if abs(q0) < 0.9 else (0.0, 1.0, 0.0)
+            d = ax0 * q0 + ax1 * q1 + ax2 * q2
+            ax0, ax1, ax2 = ax0 - d * q0, ax1 - d * q1, ax2 - d * q2
+            na = math.sqrt(ax0 * ax0 + ax1 * ax1 + ax2 * ax2)
+            e0, e1, e2 = math.pi * ax0 / na, math.pi * ax1 / na, math.pi * ax2 / na
+        else:
+            e0, e1, e2 = 0.0, 0.0, 0.0
+        # target rate projected on the tangent plane at q
+        d = w_t[i, 0] * q0 + w_t[i, 1] * q1 + w_t[i, 2] * q2
+        v0, v1, v2 = w_t[i, 0] - d * q0, w_t[i, 1] - d * q1, w_t[i, 2] - d * q2
+        # critically damped 2nd order: alpha = wn^2 e + 2 wn (w_t - w)
+        a0 = wn * wn * e0 + 2.0 * wn * (v0 - w[i, 0])
+        a1 = wn * wn * e1 + 2.0 * wn * (v1 - w[i, 1])
+        a2 = wn * wn * e2 + 2.0 * wn * (v2 - w[i, 2])
+        # spin: critically damped 2nd order with the rate limited to +-slew
+        ds_dot = wn_s * wn_s * (sig_t[i] - sig[i]) - 2.0 * wn_s * dsig[i]
+        # outputs at the current time: q_d, W_d = w + (sig - q.w0) q, dW_d = its derivative
+        wx, wy, wz = w[i, 0], w[i, 1], w[i, 2]
+        qd0 = wy * q2 - wz * q1  # q_dot = w x q
+        qd1 = wz * q0 - wx * q2
+        qd2 = wx * q1 - wy * q0
+        qw0 = q0 * w0[0] + q1 * w0[1] + q2 * w0[2]
+        rel = sig[i] - qw0  # relative spin along q, Eq. (22c)
+        rel_dot = dsig[i] - (qd0 * w0[0] + qd1 * w0[1] + qd2 * w0[2])
+        rel_dot -= q0 * dw0[0] + q1 * dw0[1] + q2 * dw0[2]
+        out_q[i, 0], out_q[i, 1], out_q[i, 2] = q0, q1, q2
+        out_W[i, 0] = wx + rel * q0
+        out_W[i, 1] = wy + rel * q1
+        out_W[i, 2] = wz + rel * q2
+        out_dW[i, 0] = a0 + rel_dot * q0 + rel * qd0
+        out_dW[i, 1] = a1 + rel_dot * q1 + rel * qd1
+        out_dW[i, 2] = a2 + rel_dot * q2 + rel * qd2
+        # advance: q by the midpoint rate (exact rotation), w by alpha, re-projected on the new plane
+        m0 = wx + 0.5 * dt * a0
+        m1 = wy + 0.5 * dt * a1
+        m2 = wz + 0.5 * dt * a2
+        th = math.sqrt(m0 * m0 + m1 * m1 + m2 * m2) * dt
+        if th > 1e-15:
+            k0, k1, k2 = m0 * dt / th, m1 * dt / th, m2 * dt / th
+            s, c = math.sin(th), math.cos(th)
+            kq = k0 * q0 + k1 * q1 + k2 * q2
+            x0 = q0 * c + (k1 * q2 - k2 * q1) * s + k0 * kq * (1.0 - c)
+            x1 = q1 * c + (k2 * q0 - k0 * q2) * s + k1 * kq * (1.0 - c)
+            x2 = q2 * c + (k0 * q1 - k1 * q0) * s + k2 * kq * (1.0 - c)
+        else:
+            x0, x1, x2 = q0, q1, q2
+        nx = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+        x0, x1, x2 = x0 / nx, x1 / nx, x2 / nx
+        n0, n1, n2 = wx + dt * a0, wy + dt * a1, wz + dt * a2
+        d = n0 * x0 + n1 * x1 + n2 * x2
+        q[i, 0], q[i, 1], q[i, 2] = x0, x1, x2
+        w[i, 0], w[i, 1], w[i, 2] = n0 - d * x0, n1 - d * x1, n2 - d * x2
+        nd = min(slew, max(-slew, dsig[i] + dt * ds_dot))
+        sig[i] += 0.5 * dt * (dsig[i] + nd)
+        dsig[i] = nd
+
+
+class QdShaper:
+    """Per-TA critically damped 2nd-order reference model on S^2 for (q_d, W_d, dW_d).
+
+    dt [s] the vectoring period at which ``step`` is called (1/2000 s); f_n [Hz] natural frequency
+    of the pointing model (default 30 Hz); f_spin [Hz] natural frequency of the spin model
+    (default 30 Hz); spin_slew [rad/s^2] limit on the shaped spin's rate (default 2000, below
+    what the 0.3 N m spin motor gives, (0.3 - 0.086) / J_33 ~ 3700 rad/s^2).
+
+    ``set_target(q_t, spin_t, w_t=None)`` at the allocation rate: q_t (3, 3) body-0 unit pointing,
+    spin_t (3,) desired absolute spin [rad/s], optional w_t (3, 3) target rate in body 0 [rad/s]
+    (fed forward; zero by default). ``step(w0, dw0)`` returns q_d (3, 3), W_d (3, 3) [rad/s],
+    dW_d (3, 3) [rad/s^2] in body 0 at the current time, then advances by dt.
+    """
+
+    def __init__(
+        self,
+        dt: float,
+        f_n: float = 30.0,
+        f_spin: float = 30.0,
+        spin_slew: float = 2000.0,
+        q0: np.ndarray | None = None,
+        spin0: np.ndarray | float = 0.0,
+    ) -> None:
+        for name, v in (("dt", dt), ("f_n", f_n), ("f_spin", f_spin), ("spin_slew", spin_slew)):
+            if not (math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{name}: must be positive and finite, got {v}")
+        if 2.0 * math.pi * max(f_n, f_spin) * dt > 0.5:
+            raise ValueError("f_n, f_spin: too high for dt (need 2 pi f dt <= 0.5)")
+        self.dt = float(dt)
+        self.wn = 2.0 * math.pi * f_n
+        self.wn_s = 2.0 * math.pi * f_spin
+        self.spin_slew = float(spin_slew)
+        self.q = np.tile([0.0, 0.0, 1.0], (3, 1))
+        self.w = np.zeros((3, 3))
+        self.spin = np.zeros(3)
+        self.spin_rate = np.zeros(3)
+        self.q_t = self.q.copy()
+        self.w_t = np.zeros((3, 3))
+        self.spin_t = np.zeros(3)
+        self._out = (np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)))
+        self.reset(self.q if q0 is None else q0, spin0)
+
+    def reset(self, q: np.ndarray, spin: np.ndarray | float, w: np.ndarray | None = None) -> None:
+        """Start at rest on (q (3, 3), spin (3,)) with the same target: no transient."""
+        q = np.array(q, dtype=float).reshape(3, 3)
+        n = np.linalg.norm(q, axis=1)
+        if not np.all(np.isfinite(q)) or np.any(n < 1e-9):
+            raise ValueError("q: rows must be finite non-zero vectors")
+        self.q[:] = q / n[:, None]
+        self.q_t[:] = self.q
+        self.w[:] = 0.0
+        if w is not None:
+            w = np.asarray(w, dtype=float).reshape(3, 3)
+            self.w[:] = w - np.sum(w * self.q, axis=1)[:, None] * self.q
+        self.w_t[:] = self.w
+        self.spin[:] = spin
+        self.spin_t[:] = self.spin
+        self.spin_rate[:] = 0.0
+
+    def set_target(self, q_t: np.ndarray, spin_t: np.ndarray, w_t: np.ndarray | None = None) -> bool:
+        """New allocation output; a non-finite or zero-length row is ignored (returns False)."""
+        q_t = np.asarray(q_t, dtype=float)
+        spin_t = np.asarray(spin_t, dtype=float)
+        ok = True
+        for i in range(3):
+            n = float(np.linalg.norm(q_t[i]))
+            if math.isfinite(n) and n > 1e-9 and math.isfinite(float(spin_t[i])):
+                self.q_t[i] = q_t[i] / n
+                self.spin_t[i] = spin_t[i]
+            else:
+                ok = False
+        if w_t is not None and np.all(np.isfinite(w_t)):
+            self.w_t[:] = w_t
+        else:
+            self.w_t[:] = 0.0
+        return ok
+
+    def step(self, w0: np.ndarray, dw0: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Outputs (q_d, W_d, dW_d) at the current time, then advance by dt (w0, dw0: body 0)."""
+        q_d, W_d, dW_d = (np.empty((3, 3)) for _ in range(3))
+        _shaper_step(
+            self.q, self.w, self.spin, self.spin_rate, self.q_t, self.w_t, self.spin_t,
+            np.asarray(w0, dtype=float), np.asarray(dw0, dtype=float),
+            self.dt, self.wn, self.wn_s, self.spin_slew, q_d, W_d, dW_d,
+        )
+        return q_d, W_d, dW_d

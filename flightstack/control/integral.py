@@ -1,0 +1,128 @@
+"""Integral action for the pose law (beyond the paper), switchable: a disturbance estimate.
+
+The paper's laws have no integral action, so a constant model error (b_m_hat = 0.68 b_m, m0_hat
+= 0.9 m0, ...) or a steady wind leaves a steady pose offset. A plain integral of e_x and e_R
+winds up during every large step (a 0.5 m / 30 deg step overshot by 0.1 m / 6 deg in the
+idealised loop), so the integrators here act on the part of the error the closed-loop model does
+not predict. Under (37) the composite errors of (38),
+
+    z = [K_v e_v + K_x e_x;  K_Omega e_w + (K_R + Psi0) e_R],
+
+obey z_dot = -zeta z + K (delta - a_I) exactly when the model is exact, where K = diag(K_v 1,
+K_Omega 1), delta (6,) is the unknown acceleration disturbance [m/s^2; rad/s^2] (model errors,
+wind) and a_I the correction applied through the wrench as -C a_I. An observer
+
+    z_hat_dot   = -zeta z_hat + K (delta_hat - a_I) + l_1 (z - z_hat)
+    delta_hat_dot = l_2 (z - z_hat),              a_I = delta_hat
+
+has the error dynamics s^2 + (zeta + l_1) s + K l_2, independent of the commanded manoeuvre;
+l_1 = 2 lambda - zeta and l_2 = lambda^2 / K place a double pole at -lambda. The integrator on
+z - z_hat gives zero steady e_x and e_R under a constant disturbance (z -> 0 forces e_x -> 0 and
+e_R -> 0), which is integral action on e_x and e_R that a step command does not wind up.
+
+Anti-windup: each component of delta_hat is clamped (a_max, alpha_max) and, while the caller
+reports a saturated allocation or actuator (``saturated``), a component only moves towards zero
+(conditional integration). ``enabled = False`` gives a_I = 0 exactly: the paper's law. The first
+update after a reset only primes z_hat = z (no start-up transient).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from numba import njit
+
+__all__ = ["IntegralGains", "IntegralState", "integral_update", "integral_accel"]
+
+
+@dataclass(frozen=True)
+class IntegralGains:
+    """Disturbance-estimate (integral) gains and limits.
+
+    enabled     switch; False = the paper's laws exactly
+    lambda_x    [rad/s]   observer double pole of the translational channel (>= zeta / 2)
+    lambda_R    [rad/s]   observer double pole of the rotational channel (>= zeta / 2)
+    a_max       [m/s^2]   clamp of each component of the translational estimate
+    alpha_max   [rad/s^2] clamp of each component of the rotational estimate
+    """
+
+    enabled: bool = True
+    lambda_x: float = 3.0
+    lambda_R: float = 3.0
+    a_max: float = 2.0
+    alpha_max: float = 4.0
+
+
+@dataclass(frozen=True)
+class IntegralState:
+    """z_hat (6,) predicted composite error; d_hat (6,) disturbance estimate [m/s^2; rad/s^2]
+    (translation inertial, rotation body 0); primed: False until the first update after a reset."""
+
+    z_hat: np.ndarray
+    d_hat: np.ndarray
+    primed: bool = False
+
+    @classmethod
+    def zero(cls) -> IntegralState:
+        """The reset state."""
+        return cls(np.zeros(6), np.zeros(6), False)
+
+
+@njit(cache=True)
+def _observer(z_hat, d_hat, z, dt, K, zeta, lam, lim, saturated):
+    zn = np.empty(6)
+    dn = np.empty(6)
+    for j in range(6):
+        l1 = max(0.0, 2.0 * lam[j] - zeta)
+        l2 = lam[j] * lam[j] / K[j]
+        eps = z[j] - z_hat[j]
+        # a_I = d_hat (clamped), so K (d_hat - a_I) = 0
+        zn[j] = z_hat[j] + dt * (-zeta * z_hat[j] + l1 * eps)
+        c = d_hat[j] + dt * l2 * eps
+        if saturated and abs(c) > abs(d_hat[j]):
+            c = d_hat[j]  # conditional integration: only unwind while saturated
+        if not (np.isfinite(c) and np.isfinite(zn[j])):
+            c = d_hat[j]
+            zn[j] = z[j] if np.isfinite(z[j]) else z_hat[j]
+        dn[j] = min(lim[j], max(-lim[j], c))
+    return zn, dn
+
+
+def integral_update(
+    state: IntegralState,
+    e_x: np.ndarray,
+    e_v: np.ndarray,
+    e_R: np.ndarray,
+    e_w: np.ndarray,
+    psi0: float,
+    dt: float,
+    pose,
+    gains: IntegralGains,
+    saturated: bool = False,
+) -> IntegralState:
+    """New state after one pose step of dt [s].
+
+    e_x (3,) [m], e_v (3,) [m/s], e_R (3,), e_w (3,) [rad/s], psi0: this step's errors (from
+    ``pose_law``); pose: ``PoseGains`` (K_x, K_v, K_R, K_Omega, zeta). Disabled gains return the
+    reset state (so re-enabling starts clean).
+    """
+    if not gains.enabled:
+        return IntegralState.zero()
+    z = np.empty(6)
+    z[:3] = pose.K_v * np.asarray(e_v) + pose.K_x * np.asarray(e_x)  # Eq. (38)
+    z[3:] = pose.K_Omega * np.asarray(e_w) + (pose.K_R + psi0) * np.asarray(e_R)
+    if not state.primed:
+        return IntegralState(z if np.all(np.isfinite(z)) else np.zeros(6), state.d_hat.copy(), True)
+    K = np.array([pose.K_v] * 3 + [pose.K_Omega] * 3)
+    lam = np.array([gains.lambda_x] * 3 + [gains.lambda_R] * 3)
+    lim = np.array([gains.a_max] * 3 + [gains.alpha_max] * 3)
+    zn, dn = _observer(state.z_hat, state.d_hat, z, float(dt), K, float(pose.zeta), lam, lim, bool(saturated))
+    return IntegralState(zn, dn, True)
+
+
+def integral_accel(state: IntegralState, gains: IntegralGains) -> np.ndarray:
+    """a_I (6,) [m/s^2; rad/s^2] for ``pose_law`` (the clamped estimate); zeros when disabled."""
+    if not gains.enabled:
+        return np.zeros(6)
+    return state.d_hat.copy()
