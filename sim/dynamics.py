@@ -133,24 +133,24 @@ class PlantState:
         return self.w - np.einsum("nji,j->ni", self.R0i, self.w0)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def _vec3(a, k):
     return (a[k], a[k + 1], a[k + 2])
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def _mat3(a, k):
     return (a[k], a[k + 1], a[k + 2], a[k + 3], a[k + 4], a[k + 5], a[k + 6], a[k + 7], a[k + 8])
 
 
-@njit(cache=True)
-def accel_kernel(mp, y, u, f_ext, n_ext, out, M6, b6):
+@njit(cache=True, fastmath=True)
+def accel_kernel(mp, y, u, f_ext, n_ext, out, M6, b6, tw):
     """Accelerations of the four bodies, Eqs. (1), (3), (5), (6) solved for the unknowns.
 
     mp (53,) packed parameters; y (54,) state; u (3,3) row i = ^i u_i [N m] as applied;
     f_ext (4,3) inertial forces on bodies 0..3 at their CMs [N]; n_ext (4,3) moments about each
     CM, row j in body j's frame [N m]. Writes out (15,) = [^I v0_dot (3), ^0 w0_dot (3),
-    ^i w_i_dot (3x3)]. M6 (6,6), b6 (6,) are scratch.
+    ^i w_i_dot (3x3)]. M6 (6,6), b6 (6,), tw (3,12) are scratch.
 
     Worked in body 0: with a = ^0R_I ^I v0_dot and ^0R_i = R0^T R_i, the force body 0 exerts on
     TA i is F_i = X_i (a - S(r_i) dw0) + z_i with X_i = m 1 + ^0R_i W ^0R_i^T,
@@ -195,6 +195,9 @@ def accel_kernel(mp, y, u, f_ext, n_ext, out, M6, b6):
         tau = v_add(v_add(ui, _vec3(n_ext[i + 1], 0)),
                     v_sub(m_vec(_skew_p(p), mt_vec(R0i, d)), v_cross(wi, m_vec(J, wi))))
         tau = (tau[0], tau[1], tau[2] - b_m * sgn * fp)
+        for k in range(9):
+            tw[i, k] = R0i[k]
+        tw[i, 9], tw[i, 10], tw[i, 11] = tau[0], tau[1], tau[2]
         X = m_add((m, 0.0, 0.0, 0.0, m, 0.0, 0.0, 0.0, m), m_mul(R0i, mt_mul_left(W, R0i)))
         z = v_add(d, v_scale(m, m_vec(R0i, m_vec(_skew_p(p), m_vec(Kinv, tau)))))
         SX = m_mul(m_skew(ri), X)
@@ -220,21 +223,11 @@ def accel_kernel(mp, y, u, f_ext, n_ext, out, M6, b6):
         out[k] = a_in[k]
         out[3 + k] = dw0[k]
     # TA accelerations, Eq. (1c): K dw_i = tau_i + m S(p) ^0R_i^T (a - S(r_i) dw0)
+    Sp = _skew_p(p)
     for i in range(3):
-        R0i = mt_mul(R0, _mat3(y, I_R + 9 * i))
-        wi = _vec3(y, I_W + 3 * i)
+        R0i = (tw[i, 0], tw[i, 1], tw[i, 2], tw[i, 3], tw[i, 4], tw[i, 5], tw[i, 6], tw[i, 7], tw[i, 8])
+        tau = (tw[i, 9], tw[i, 10], tw[i, 11])
         ri = _vec3(mp, P_R + 3 * i)
-        Om = m_vec(R0i, wi)
-        c = v_sub(v_cross(w0, v_cross(w0, ri)), v_cross(Om, v_cross(Om, m_vec(R0i, p))))
-        w3 = wi[2]
-        fp = b_T * w3 * w3
-        Fp = (fp * R0i[2], fp * R0i[5], fp * R0i[8])
-        d = v_sub(v_sub(v_scale(m, v_sub(c, gb)), Fp), mt_vec(R0, _vec3(f_ext[i + 1], 0)))
-        sgn = 1.0 if w3 > 0.0 else (-1.0 if w3 < 0.0 else 0.0)
-        Sp = _skew_p(p)
-        tau = v_add(v_add(_vec3(u[i], 0), _vec3(n_ext[i + 1], 0)),
-                    v_sub(m_vec(Sp, mt_vec(R0i, d)), v_cross(wi, m_vec(J, wi))))
-        tau = (tau[0], tau[1], tau[2] - b_m * sgn * fp)
         acc_joint = v_sub(a, v_cross(ri, dw0))  # a - S(r_i) dw0
         dwi = m_vec(Kinv, v_add(tau, v_scale(m, m_vec(Sp, mt_vec(R0i, acc_joint)))))
         out[6 + 3 * i] = dwi[0]
@@ -242,12 +235,12 @@ def accel_kernel(mp, y, u, f_ext, n_ext, out, M6, b6):
         out[8 + 3 * i] = dwi[2]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def _skew_p(p):
     return m_skew(p)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def mt_mul_left(A, B):
     """A @ B^T."""
     return (
@@ -276,7 +269,8 @@ def accelerations(
     f = np.zeros((4, 3)) if f_wind is None else np.ascontiguousarray(f_wind, dtype=float).reshape(4, 3)
     n = np.zeros((4, 3)) if n_wind is None else np.ascontiguousarray(n_wind, dtype=float).reshape(4, 3)
     out = np.empty(15)
-    accel_kernel(pack_params(params), state.to_vector(), u, f, n, out, np.empty((6, 6)), np.empty(6))
+    accel_kernel(pack_params(params), state.to_vector(), u, f, n, out, np.empty((6, 6)), np.empty(6),
+                 np.empty((3, 12)))
     return out[0:3].copy(), out[3:6].copy(), out[6:15].reshape(3, 3).copy()
 
 

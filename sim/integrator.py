@@ -80,9 +80,9 @@ def gimbal_torque(mp, ys, tau, act, u_out, stats):
         u_out[i, 0], u_out[i, 1], u_out[i, 2] = ui[0], ui[1], ui[2]
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def _derivative(mp, ys, hold, mode, act, f_user, n_user, wind, cda, arm, rho, air, feet, gp, anchors,
-                ground, f_buf, n_buf, u_buf, acc, M6, b6, stats):
+                ground, f_buf, n_buf, u_buf, acc, M6, b6, tw, stats):
     """Accelerations at stage state ys into acc (15,)."""
     for j in range(4):
         for a in range(3):
@@ -98,20 +98,20 @@ def _derivative(mp, ys, hold, mode, act, f_user, n_user, wind, cda, arm, rho, ai
         for i in range(3):
             for a in range(3):
                 u_buf[i, a] = hold[i, a]
-    accel_kernel(mp, ys, u_buf, f_buf, n_buf, acc, M6, b6)
+    accel_kernel(mp, ys, u_buf, f_buf, n_buf, acc, M6, b6, tw)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def _rot_index(j):
     return I_R0 if j == 0 else I_R + 9 * (j - 1)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def _rate_index(j):
     return I_W0 if j == 0 else I_W + 3 * (j - 1)
 
 
-@njit(cache=True)
+@njit(cache=True, fastmath=True)
 def rkmk4_steps(mp, y, hold, mode, act, nsteps, dt, f_user, n_user, wind, cda, arm, rho, air, feet, gp,
                 anchors, ground, acc_out, u_out, stats):
     """Advance y (54,) by nsteps RKMK4 steps of dt holding ``hold`` (see module doc).
@@ -128,6 +128,7 @@ def rkmk4_steps(mp, y, hold, mode, act, nsteps, dt, f_user, n_user, wind, cda, a
     n_buf = np.empty((4, 3))
     M6 = np.empty((6, 6))
     b6 = np.empty(6)
+    tw = np.empty((3, 12))
     cs = (0.0, 0.5, 0.5, 1.0)
     for _ in range(nsteps):
         for s in range(4):
@@ -150,7 +151,7 @@ def rkmk4_steps(mp, y, hold, mode, act, nsteps, dt, f_user, n_user, wind, cda, a
                     th[j, 1] = 0.0
                     th[j, 2] = 0.0
             _derivative(mp, ys, hold, mode, act, f_user, n_user, wind, cda, arm, rho, air, feet, gp,
-                        anchors, ground, f_buf, n_buf, u_out, acc, M6, b6, stats)
+                        anchors, ground, f_buf, n_buf, u_out, acc, M6, b6, tw, stats)
             # vector derivatives
             for a in range(3):
                 kv[s, I_X0 + a] = ys[3 + a]  # x0' = v0
@@ -178,7 +179,7 @@ def rkmk4_steps(mp, y, hold, mode, act, nsteps, dt, f_user, n_user, wind, cda, a
         if ground:
             update_anchors(y, feet, gp, anchors)
     _derivative(mp, y, hold, mode, act, f_user, n_user, wind, cda, arm, rho, air, feet, gp, anchors,
-                ground, f_buf, n_buf, u_out, acc_out, M6, b6, stats)
+                ground, f_buf, n_buf, u_out, acc_out, M6, b6, tw, stats)
 
 
 @njit(cache=True)

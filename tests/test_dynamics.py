@@ -99,7 +99,7 @@ def test_compiled_and_plain_python_kernels_agree() -> None:
     outs = []
     for fn in (accel_kernel, accel_kernel.py_func):
         out = np.empty(15)
-        fn(pack_params(p), s.to_vector(), u, f, n, out, np.empty((6, 6)), np.empty(6))
+        fn(pack_params(p), s.to_vector(), u, f, n, out, np.empty((6, 6)), np.empty(6), np.empty((3, 12)))
         outs.append(out)
     np.testing.assert_allclose(outs[0], outs[1], rtol=1e-12, atol=1e-9)
 

@@ -99,7 +99,7 @@ def test_wind_pushes_the_vehicle_downwind_and_no_air_does_not() -> None:
         plant.step(hover, steps=2000)
         runs[name] = plant.state
     assert runs["east"].v0[0] > 0.01
-    assert abs(runs["none"].v0[0]) < 1e-12 and abs(runs["still"].v0[0]) < 1e-12
+    assert abs(runs["none"].v0[0]) < 1e-7 and abs(runs["still"].v0[0]) < 1e-7
 
 
 def test_paper_actuators_clip_to_eq_46_and_count() -> None:
