@@ -230,7 +230,7 @@ class QdShaper:
     def set_target(self, q_t: np.ndarray, spin_t: np.ndarray, w_t: np.ndarray | None = None) -> bool:
         """New allocation output; a non-finite or zero-length row is ignored (returns False)."""
         q_t = np.asarray(q_t, dtype=float)
-        spin_t = np.asarray(spin_t, dtype=float)
+        spin_t = np.broadcast_to(np.asarray(spin_t, dtype=float), (3,))
         ok = True
         for i in range(3):
             n = float(np.linalg.norm(q_t[i]))
