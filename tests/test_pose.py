@@ -327,3 +327,18 @@ def test_gains_validation_names_the_offender(tmp_path):
     bad.write_text("[pose]\nK_x = 'x'\n")
     with pytest.raises(GainsError, match=r"pose\.K_x: expected a number"):
         load_gains(bad)
+
+
+def test_py_func_agrees_with_compiled():
+    P = VehicleParams(b=0.03)
+    rng = np.random.default_rng(11)
+    R0, R_d = rand_rot(rng, 0.5), rand_rot(rng, 0.5)
+    R0i = np.stack([rand_rot(rng, 0.3) for _ in range(3)])
+    w_rel = rng.normal(size=(3, 3))
+    w_rel[:, 2] += 744.0
+    q_d = R0i[:, :, 2].copy()
+    args = (rng.normal(size=3), rng.normal(size=3), R0, rng.normal(size=3), rng.normal(size=3), Z3, Z3, R_d,
+            rng.normal(size=3), Z3, R0i, w_rel, q_d, w_rel.copy(), pack_params(P),
+            PG.K_x, PG.K_v, PG.K_R, PG.K_Omega, PG.zeta, rng.normal(size=6))
+    for a, b in zip(pose_law(*args), pose_law.py_func(*args), strict=True):
+        np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)

@@ -168,6 +168,20 @@ def _shaper_step(
         dsig[i] = nd
 
 
+@njit(cache=True)
+def _set_target(q_t, spin_t, q_store, spin_store) -> bool:
+    ok = True
+    for i in range(3):
+        n = math.sqrt(q_t[i, 0] ** 2 + q_t[i, 1] ** 2 + q_t[i, 2] ** 2)
+        if np.isfinite(n) and n > 1e-9 and np.isfinite(spin_t[i]):
+            for k in range(3):
+                q_store[i, k] = q_t[i, k] / n
+            spin_store[i] = spin_t[i]
+        else:
+            ok = False
+    return ok
+
+
 class QdShaper:
     """Per-TA critically damped 2nd-order reference model on S^2 for (q_d, W_d, dW_d).
 
@@ -229,16 +243,10 @@ class QdShaper:
 
     def set_target(self, q_t: np.ndarray, spin_t: np.ndarray, w_t: np.ndarray | None = None) -> bool:
         """New allocation output; a non-finite or zero-length row is ignored (returns False)."""
-        q_t = np.asarray(q_t, dtype=float)
-        spin_t = np.broadcast_to(np.asarray(spin_t, dtype=float), (3,))
-        ok = True
-        for i in range(3):
-            n = float(np.linalg.norm(q_t[i]))
-            if math.isfinite(n) and n > 1e-9 and math.isfinite(float(spin_t[i])):
-                self.q_t[i] = q_t[i] / n
-                self.spin_t[i] = spin_t[i]
-            else:
-                ok = False
+        ok = _set_target(
+            np.asarray(q_t, dtype=float), np.broadcast_to(np.asarray(spin_t, dtype=float), (3,)),
+            self.q_t, self.spin_t,
+        )
         if w_t is not None and np.all(np.isfinite(w_t)):
             self.w_t[:] = w_t
         else:

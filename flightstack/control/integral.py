@@ -70,22 +70,29 @@ class IntegralState:
 
 
 @njit(cache=True)
-def _observer(z_hat, d_hat, z, dt, K, zeta, lam, lim, saturated):
+def _observer(z_hat, d_hat, e_x, e_v, e_R, e_w, psi0, dt, K_x, K_v, K_R, K_Omega, zeta, lam_x, lam_R,
+              a_max, alpha_max, saturated):
     zn = np.empty(6)
     dn = np.empty(6)
     for j in range(6):
-        l1 = max(0.0, 2.0 * lam[j] - zeta)
-        l2 = lam[j] * lam[j] / K[j]
-        eps = z[j] - z_hat[j]
-        # a_I = d_hat (clamped), so K (d_hat - a_I) = 0
+        if j < 3:
+            z = K_v * e_v[j] + K_x * e_x[j]  # Eq. (38)
+            K, lam, lim = K_v, lam_x, a_max
+        else:
+            z = K_Omega * e_w[j - 3] + (K_R + psi0) * e_R[j - 3]
+            K, lam, lim = K_Omega, lam_R, alpha_max
+        l1 = max(0.0, 2.0 * lam - zeta)
+        l2 = lam * lam / K
+        eps = z - z_hat[j]
+        # observer; a_I = d_hat (clamped), so K (d_hat - a_I) = 0
         zn[j] = z_hat[j] + dt * (-zeta * z_hat[j] + l1 * eps)
         c = d_hat[j] + dt * l2 * eps
         if saturated and abs(c) > abs(d_hat[j]):
             c = d_hat[j]  # conditional integration: only unwind while saturated
         if not (np.isfinite(c) and np.isfinite(zn[j])):
             c = d_hat[j]
-            zn[j] = z[j] if np.isfinite(z[j]) else z_hat[j]
-        dn[j] = min(lim[j], max(-lim[j], c))
+            zn[j] = z if np.isfinite(z) else z_hat[j]
+        dn[j] = min(lim, max(-lim, c))
     return zn, dn
 
 
@@ -109,15 +116,15 @@ def integral_update(
     """
     if not gains.enabled:
         return IntegralState.zero()
-    z = np.empty(6)
-    z[:3] = pose.K_v * np.asarray(e_v) + pose.K_x * np.asarray(e_x)  # Eq. (38)
-    z[3:] = pose.K_Omega * np.asarray(e_w) + (pose.K_R + psi0) * np.asarray(e_R)
+    e_x, e_v, e_R, e_w = (np.asarray(a, dtype=float) for a in (e_x, e_v, e_R, e_w))
     if not state.primed:
+        z = np.concatenate([pose.K_v * e_v + pose.K_x * e_x, pose.K_Omega * e_w + (pose.K_R + psi0) * e_R])
         return IntegralState(z if np.all(np.isfinite(z)) else np.zeros(6), state.d_hat.copy(), True)
-    K = np.array([pose.K_v] * 3 + [pose.K_Omega] * 3)
-    lam = np.array([gains.lambda_x] * 3 + [gains.lambda_R] * 3)
-    lim = np.array([gains.a_max] * 3 + [gains.alpha_max] * 3)
-    zn, dn = _observer(state.z_hat, state.d_hat, z, float(dt), K, float(pose.zeta), lam, lim, bool(saturated))
+    zn, dn = _observer(
+        state.z_hat, state.d_hat, e_x, e_v, e_R, e_w, float(psi0), float(dt),
+        pose.K_x, pose.K_v, pose.K_R, pose.K_Omega, pose.zeta,
+        gains.lambda_x, gains.lambda_R, gains.a_max, gains.alpha_max, bool(saturated),
+    )
     return IntegralState(zn, dn, True)
 
 
