@@ -16,6 +16,15 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--seconds", type=float, default=5.0, help="simulated seconds to time")
     bp.add_argument("--b", type=float, default=0.0, help="TA CM offset b [m] (general path either way)")
     bp.add_argument("--seed", type=int, default=0)
+
+    sc = sub.add_parser("scenario", help="fly one of the paper's scenarios in one process (lockstep)")
+    sc.add_argument("name", choices=("step30", "pitch90", "figure-r"))
+    sc.add_argument("--out", required=True, help="output directory (metrics.json, timeseries.npz, PNGs)")
+    sc.add_argument("--seed", type=int, default=0, help="noise seed")
+    sc.add_argument("--ideal", action="store_true", help="no noise, wind or parameter errors")
+    sc.add_argument("--paper-laws", action="store_true", help="the paper's laws alone (no integral action)")
+    sc.add_argument("--gimbal", action="store_true", help="two-axis gimbal actuator option")
+    sc.add_argument("--duration", type=float, default=None, help="override the scenario length [s]")
     return parser
 
 
@@ -25,6 +34,16 @@ def main(argv: list[str] | None = None) -> int:
         from sim.harness.bench import main as bench_main
 
         return bench_main(args)
+    if args.command == "scenario":
+        import json
+
+        from sim.harness.scenario import RunConfig, run_scenario
+
+        cfg = RunConfig(seed=args.seed, ideal=args.ideal, paper_laws=args.paper_laws, gimbal=args.gimbal,
+                        duration=args.duration, progress=True)
+        metrics = run_scenario(args.name, cfg, out_dir=args.out)
+        print(json.dumps(metrics))
+        return 0
     return 2
 
 

@@ -1,0 +1,177 @@
+"""The control chain of Fig. 4 as the vehicle runs it: signal conditioning (Section 5.1.2), pose
+law (Eq. 37) and allocation (Eqs. 39-40) at the pose rate, q_d shaping and the three vectoring
+loops (Eq. 28a) at the vectoring rate, then the stack's own command saturation (Eq. 46).
+
+Inputs are measurements, never truth: body-0 attitude, gyro and accelerometer samples, encoder
+attitudes of the TAs (^0 R_i), TA relative rates, position and velocity. The chain holds the
+stack's estimates of the vehicle parameters (the paper's hat quantities).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field, replace
+
+import numpy as np
+
+from flightstack.control.allocation import allocate, allocation_matrix, allocation_saturated
+from flightstack.control.filters import Butterworth2, QdShaper
+from flightstack.control.gains import Gains
+from flightstack.control.pose import PoseController
+from flightstack.control.vectoring import vectoring_law
+from flightstack.model import ActuatorLimits, VehicleParams, saturate
+
+__all__ = ["Measurement", "Setpoint", "ControlChain", "ChainOutput"]
+
+E3 = np.array([0.0, 0.0, 1.0])
+
+
+@dataclass
+class Measurement:
+    """What the chain flies on, at one vectoring instant.
+
+    x0 (3,) [m], v0 (3,) [m/s]: position and velocity, inertial (ENU)
+    R0 (3,3): estimated ^I R_0
+    gyro (3,) [rad/s], accel (3,) [m/s^2]: IMU samples, body 0 (specific force)
+    R0i (3,3,3): measured ^0 R_i (encoders)
+    w_rel (3,3) [rad/s]: ^i omega_{i/0}, TA rates relative to body 0, frame i
+    """
+
+    x0: np.ndarray
+    v0: np.ndarray
+    R0: np.ndarray
+    gyro: np.ndarray
+    accel: np.ndarray
+    R0i: np.ndarray
+    w_rel: np.ndarray
+
+
+@dataclass
+class Setpoint:
+    """A full-pose setpoint: x, v, a inertial; R_d = ^I R_0^{0_d}; w_d, dw_d body-0-desired frame."""
+
+    x: np.ndarray
+    v: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    a: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    R_d: np.ndarray = field(default_factory=lambda: np.eye(3))
+    w_d: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    dw_d: np.ndarray = field(default_factory=lambda: np.zeros(3))
+
+
+@dataclass
+class ChainOutput:
+    """u (3,3) saturated command (row i = ^i u_i [N m]); u_raw before saturation; q_d (3,3) the
+    shaped ^0 q_{i_d} the vectoring loop received; psi (3,) Psi_i against it; saturated (3,3)
+    bool; psi0 of the last pose update; faults (vectoring per TA, pose)."""
+
+    u: np.ndarray
+    u_raw: np.ndarray
+    q_d: np.ndarray
+    psi: np.ndarray
+    saturated: np.ndarray
+    psi0: float
+    vectoring_fault: np.ndarray
+    pose_fault: int
+
+
+class ControlChain:
+    """Pose law + allocation + shaper + vectoring x3 + saturation.
+
+    params_hat: the stack's VehicleParams estimates; gains: flightstack.control.gains.Gains;
+    paper_laws: True flies the paper's laws alone (integral action off).
+    """
+
+    def __init__(self, params_hat: VehicleParams, gains: Gains, limits: ActuatorLimits | None = None,
+                 paper_laws: bool = False) -> None:
+        if paper_laws:
+            gains = replace(gains, integral=replace(gains.integral, enabled=False))
+        self.P = params_hat
+        self.gains = gains
+        self.limits = limits or ActuatorLimits()
+        self._lim = self.limits.as_array()
+        self.dt = 1.0 / gains.rates.vectoring_hz
+        self.pose_every = round(gains.rates.vectoring_hz / gains.rates.pose_hz)
+        self.pose = PoseController(params_hat, gains)
+        sg = gains.shaper
+        self.shaper = QdShaper(self.dt, sg.f_n, sg.f_spin, sg.spin_slew)
+        fc = gains.filter.fc
+        fs = gains.rates.vectoring_hz
+        self._w0_f = Butterworth2(fs, fc, 3)
+        self._dw0_f = Butterworth2(fs, fc, 3)
+        self._dv0_f = Butterworth2(fs, fc, 3)
+        self._gyro_prev: np.ndarray | None = None
+        self.k = 0
+        self.psi0 = 0.0
+        self.pose_fault = 0
+        self.alloc_saturated = False
+        self.saturation_count = 0
+        self.samples = 0
+        self.q_prev = np.tile(E3, (3, 1))
+        self.gE3 = params_hat.g * E3
+        J = params_hat.J
+        self._vec_args = (np.ascontiguousarray(J), params_hat.m, params_hat.p, params_hat.r,
+                          params_hat.b_T, params_hat.b_m, params_hat.g)
+        vg = gains.vectoring
+        self._vec_gains = (vg.k_q, vg.k_omega, vg.gamma)
+
+    # --- start ---------------------------------------------------------------------------------
+    def hover_allocation(self, R0: np.ndarray, R0i: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """(q_d (3,3) body 0, spin_d (3,)) that hold the vehicle still at attitude R0 (gravity
+        and the co-rotating propeller torques cancelled), for the aligned start of Eq. (48)."""
+        P = self.P
+        R0i = np.stack([np.eye(3)] * 3) if R0i is None else R0i
+        A = allocation_matrix(R0, R0i, np.ones(3), P.r, P.p, P.b_m)
+        f0 = P.mass_total * self.gE3
+        _, q_d, spin_d = allocate(f0, np.zeros(3), A, R0, self.q_prev, P.b_T)
+        return q_d, spin_d
+
+    def reset(self, R0: np.ndarray, q_d: np.ndarray, spin_d: np.ndarray, gyro: np.ndarray | None = None,
+              accel_inertial: np.ndarray | None = None) -> None:
+        """Start the filters and the shaper in steady state (no start-up transient)."""
+        self.shaper.reset(q_d, spin_d)
+        self.q_prev[:] = q_d
+        self._w0_f.reset(np.zeros(3) if gyro is None else gyro)
+        self._dw0_f.reset(0.0)
+        self._dv0_f.reset(np.zeros(3) if accel_inertial is None else accel_inertial)
+        self._gyro_prev = None if gyro is None else np.array(gyro, dtype=float)
+        self.pose.reset()
+        self.k = 0
+
+    # --- one vectoring period ------------------------------------------------------------------
+    def step(self, m: Measurement, sp: Setpoint) -> ChainOutput:
+        """One vectoring period: conditioning, (every pose_every-th call) pose + allocation,
+        shaping, vectoring, saturation."""
+        P = self.P
+        # Section 5.1.2: 25 Hz Butterworth on w0, w0_dot and v0_dot
+        gyro = m.gyro
+        w0 = self._w0_f.step(gyro)
+        dgyro = np.zeros(3) if self._gyro_prev is None else (gyro - self._gyro_prev) / self.dt
+        self._gyro_prev = gyro.copy()
+        dw0 = self._dw0_f.step(dgyro)
+        dv0 = self._dv0_f.step(m.R0 @ m.accel - self.gE3)
+        if self.k % self.pose_every == 0:
+            cmd = self.pose.update(m.x0, m.v0, m.R0, w0, sp.x, sp.v, sp.a, sp.R_d, sp.w_d, sp.dw_d,
+                                   m.R0i, m.w_rel, self.shaper.q, self._W_now(w0),
+                                   self.pose_every * self.dt, self.alloc_saturated)
+            self.psi0 = cmd.psi0
+            self.pose_fault = cmd.fault
+            spin_abs = m.w_rel[:, 2] + np.einsum("nji,j->ni", m.R0i, w0)[:, 2]
+            A = allocation_matrix(m.R0, m.R0i, np.sign(spin_abs), P.r, P.p, P.b_m)
+            F_d, q_d, spin_d = allocate(cmd.f0_d, cmd.n0_d, A, m.R0, self.q_prev, P.b_T)
+            self.alloc_saturated = bool(allocation_saturated(F_d, self.gains.allocation.f_max))
+            if self.shaper.set_target(q_d, spin_d):
+                self.q_prev[:] = q_d
+        self.k += 1
+        q_d, W_d, dW_d = self.shaper.step(w0, dw0)
+        u_raw, psi, _, _, fault = vectoring_law(m.R0, w0, dw0, dv0, m.R0i, m.w_rel, q_d, W_d, dW_d,
+                                                *self._vec_args, *self._vec_gains)
+        u, sat = saturate(u_raw, self._lim)  # Eq. (46): the stack's own saturation
+        self.samples += 1
+        if sat.any():
+            self.saturation_count += 1
+            self.alloc_saturated = True
+        return ChainOutput(u, u_raw, q_d, psi, sat, self.psi0, fault, self.pose_fault)
+
+    def _W_now(self, w0: np.ndarray) -> np.ndarray:
+        """Shaper's present W_d (perpendicular rate plus relative spin) for h_p of (A15)."""
+        q = self.shaper.q
+        return self.shaper.w + (self.shaper.spin - q @ w0)[:, None] * q  # Eq. (22c)

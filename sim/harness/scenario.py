@@ -1,0 +1,303 @@
+"""In-process lockstep scenarios of the paper (Sections 3.1, 5.2, 5.3): the plant at 10 kHz, the
+control chain at its rates, exchanging once per vectoring period.
+
+The controllers fly on the measurement model of Section 5.1.2: the body attitude from the
+paper's estimate model (Eq. (45), sigma_R0 = 0.1582 deg), gyro and accelerometer samples
+(Butterworth-filtered in the chain), the TA attitudes from the encoders (homing offset,
+quantisation), position and velocity from truth plus white noise of 1 mm and 5 mm/s. The TA
+relative rates ^i omega_{i/0} are taken from truth (the paper does not model their sensor).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from flightstack.control.chain import ControlChain, Measurement, Setpoint
+from flightstack.control.gains import load_gains
+from flightstack.frames import R0_from_h_deg
+from flightstack.geometry import psi0 as psi0_fn
+from flightstack.model import PAPER_ERRORS, VehicleParams
+from flightstack.navigator import PoseTrajectory, PoseWaypoint, figure_r_waypoints
+from sim.dynamics import PlantState
+from sim.plant import INITIAL_SPIN, Plant
+from sim.sensors import SensorSuite
+from sim.wind import ConstantWind, DefaultGust
+
+SCENARIOS = ("step30", "pitch90", "figure-r")
+Z0 = 0.0965  # Eq. (48)
+
+
+def _rot_e3_to(q: np.ndarray) -> np.ndarray:
+    """The smallest rotation taking e3 to the unit vector q (3,)."""
+    e3 = np.array([0.0, 0.0, 1.0])
+    c = float(e3 @ q)
+    v = np.cross(e3, q)
+    s = np.linalg.norm(v)
+    if s < 1e-12:
+        return np.eye(3)
+    K = np.array([[0, -v[2], v[1]], [v[2], 0, -v[0]], [-v[1], v[0], 0]]) / s
+    ang = np.arctan2(s, c)
+    return np.eye(3) + np.sin(ang) * K + (1 - np.cos(ang)) * K @ K
+
+
+@dataclass
+class Scenario:
+    """A named flight: duration [s] and the desired pose at any t."""
+
+    name: str
+    duration: float
+    setpoint: Callable[[float], Setpoint]
+
+
+def make_scenario(name: str) -> Scenario:
+    """step30 (Section 5.3), pitch90 (Section 3.1, Fig. 3), figure-r (Section 5.2, Appendix A.6)."""
+    if name == "step30":
+        R_d = np.array([[1.0, 0.0, 0.0], [0.0, 0.8660, 0.5000], [0.0, -0.5000, 0.8660]])
+        U, _, Vt = np.linalg.svd(R_d)  # the paper's 4-digit matrix, made exactly orthonormal
+        sp = Setpoint(np.array([0.0, 0.0, 1.0]), R_d=U @ Vt)
+        return Scenario(name, 10.0, lambda t: sp)
+    if name == "pitch90":
+        # climb to 1 m in 5 s, a smooth 90 deg pitch about ^0e1 over 10 s holding position, hold 5 s
+        wps = [
+            PoseWaypoint(0.0, np.array([0.0, 0.0, Z0]), np.zeros(3)),
+            PoseWaypoint(5.0, np.array([0.0, 0.0, 1.0]), np.zeros(3)),
+            PoseWaypoint(15.0, np.array([0.0, 0.0, 1.0]), np.array([0.0, 90.0, 0.0])),
+            PoseWaypoint(20.0, np.array([0.0, 0.0, 1.0]), np.array([0.0, 90.0, 0.0])),
+        ]
+        return Scenario(name, 20.0, _trajectory_setpoints(PoseTrajectory.from_waypoints(wps)))
+    if name == "figure-r":
+        traj = PoseTrajectory.from_waypoints(figure_r_waypoints())
+        return Scenario(name, 60.0, _trajectory_setpoints(traj))
+    raise ValueError(f"scenario: expected one of {SCENARIOS}, got {name!r}")
+
+
+def _trajectory_setpoints(traj: PoseTrajectory) -> Callable[[float], Setpoint]:
+    def sp(t: float) -> Setpoint:
+        e = traj.evaluate(t)
+        return Setpoint(e.x, e.v, e.a, e.R_d, e.w_d, e.dw_d)
+
+    return sp
+
+
+@dataclass
+class RunConfig:
+    """How a scenario flies: seed, ideal (no noise, wind or parameter errors), paper_laws,
+    gimbal (actuator option), plant step dt [s], an optional duration override [s]."""
+
+    seed: int = 0
+    ideal: bool = False
+    paper_laws: bool = False
+    gimbal: bool = False
+    dt: float = 1e-4
+    duration: float | None = None
+    progress: bool = False
+
+
+def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | None = None) -> dict:
+    """Fly ``name`` in one process; return the metrics (and write them, the timeseries and the
+    plots under ``out`` when given)."""
+    cfg = cfg or RunConfig()
+    scen = make_scenario(name)
+    duration = scen.duration if cfg.duration is None else float(cfg.duration)
+    truth = VehicleParams()
+    hat = truth if cfg.ideal else truth.with_errors(PAPER_ERRORS)
+    gains = load_gains()
+    chain = ControlChain(hat, gains, paper_laws=cfg.paper_laws)
+    f_vec = gains.rates.vectoring_hz
+    steps = round(1.0 / (f_vec * cfg.dt))
+    if abs(steps * cfg.dt * f_vec - 1.0) > 1e-9:
+        raise ValueError(f"dt: {cfg.dt} s does not divide the vectoring period 1/{f_vec} s")
+
+    # Eq. (48), with the TAs aligned to the hover allocation (R_i(0) ~ 1)
+    s0 = PlantState()
+    s0.x0[:] = [0.0, 0.0, Z0]
+    q_h, spin_h = chain.hover_allocation(s0.R0)
+    for i in range(3):
+        s0.R[i] = s0.R0 @ _rot_e3_to(q_h[i])
+    s0.w[:, 2] = INITIAL_SPIN
+    sensors = SensorSuite(seed=cfg.seed, params=truth, ideal=cfg.ideal)
+    wind = ConstantWind((0.0, 0.0, 0.0)) if cfg.ideal else DefaultGust()
+    plant = Plant(truth, s0, dt=cfg.dt, ground=False, wind=wind,
+                  actuators="gimbal" if cfg.gimbal else "paper", sensors=sensors)
+    rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 7]))
+    pos_sigma, vel_sigma = (0.0, 0.0) if cfg.ideal else (1e-3, 5e-3)
+    smp = plant.sample
+    chain.reset(smp.R0_est, q_h, np.full(3, INITIAL_SPIN), gyro=smp.gyro,
+                accel_inertial=smp.R0_est @ smp.accel - truth.g * np.array([0.0, 0.0, 1.0]))
+
+    n = int(round(duration * f_vec))
+    rec = _Recorder(n)
+    iterator = range(n)
+    if cfg.progress:
+        from tqdm import tqdm
+
+        iterator = tqdm(iterator, desc=name, unit="step", unit_scale=1.0 / f_vec, mininterval=0.5)
+    wall0 = time.perf_counter()
+    y = plant.y
+    for k in iterator:
+        t = k / f_vec
+        smp = plant.sample
+        R0 = y[6:15].reshape(3, 3)
+        R = y[18:45].reshape(3, 3, 3)
+        w_rel = y[45:54].reshape(3, 3) - np.einsum("nji,nj->ni", R, np.broadcast_to(R0 @ y[15:18], (3, 3)))
+        meas = Measurement(
+            y[0:3] + rng.normal(0.0, pos_sigma, 3) if pos_sigma else y[0:3].copy(),
+            y[3:6] + rng.normal(0.0, vel_sigma, 3) if vel_sigma else y[3:6].copy(),
+            smp.R0_est, smp.gyro, smp.accel, smp.encoders, w_rel,
+        )
+        sp = scen.setpoint(t)
+        out = chain.step(meas, sp)
+        rec.record(k, t, y, plant.u_applied, sp, out)
+        plant.step(out.u, steps=steps)
+        y = plant.y
+    wall = time.perf_counter() - wall0
+    metrics = compute_metrics(name, rec, chain, plant, duration, wall)
+    metrics.update({"scenario": name, "seed": cfg.seed, "ideal": cfg.ideal, "paper_laws": cfg.paper_laws,
+                    "actuators": "gimbal" if cfg.gimbal else "paper"})
+    if out_dir is not None:
+        out_dir = Path(out_dir)
+        out_dir.mkdir(parents=True, exist_ok=True)
+        (out_dir / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
+        rec.save(out_dir / "timeseries.npz")
+        from sim.harness.plots import plot_scenario
+
+        plot_scenario(name, rec.arrays(), metrics, out_dir)
+    return metrics
+
+
+class _Recorder:
+    """Timeseries at the vectoring rate, the plant's names and shapes (TA 2 is index 1)."""
+
+    def __init__(self, n: int) -> None:
+        self.n = n
+        self.t = np.empty(n)
+        self.x0 = np.empty((n, 3))
+        self.v0 = np.empty((n, 3))
+        self.R0 = np.empty((n, 3, 3))
+        self.w0 = np.empty((n, 3))
+        self.R = np.empty((n, 3, 3, 3))
+        self.w = np.empty((n, 3, 3))
+        self.u = np.empty((n, 3, 3))
+        self.x0_d = np.empty((n, 3))
+        self.R0_d = np.empty((n, 3, 3))
+        self.q_d = np.empty((n, 3, 3))
+        self.psi = np.empty((n, 3))
+        self.sat = np.empty(n, dtype=bool)
+
+    def record(self, k, t, y, u_applied, sp, out) -> None:
+        self.t[k] = t
+        self.x0[k] = y[0:3]
+        self.v0[k] = y[3:6]
+        self.R0[k] = y[6:15].reshape(3, 3)
+        self.w0[k] = y[15:18]
+        self.R[k] = y[18:45].reshape(3, 3, 3)
+        self.w[k] = y[45:54].reshape(3, 3)
+        self.u[k] = u_applied
+        self.x0_d[k] = sp.x
+        self.R0_d[k] = sp.R_d
+        self.q_d[k] = out.q_d
+        self.sat[k] = out.saturated.any()
+
+    def arrays(self) -> dict[str, np.ndarray]:
+        return {k: getattr(self, k) for k in ("t", "x0", "v0", "R0", "w0", "R", "w", "u", "x0_d", "R0_d",
+                                               "q_d", "sat")}
+
+    def save(self, path: Path) -> None:
+        a = self.arrays()
+        a.pop("sat")
+        np.savez_compressed(path, **a)
+
+
+def psi_true(R0: np.ndarray, R: np.ndarray, q_d: np.ndarray) -> np.ndarray:
+    """Psi_i (N,3) = 1 - q_i . q_d,i with the true ^0 q_i = R0^T R_i e3, Eq. (23)."""
+    q = np.einsum("nji,nkj->nki", R0, R[..., :, 2])
+    return 1.0 - np.einsum("nki,nki->nk", q, q_d)
+
+
+def nutation_rate(R: np.ndarray, w: np.ndarray) -> np.ndarray:
+    """theta_dot (N,) of Eq. (14) for one TA: R (N,3,3) ^I R_i, w (N,3) ^i omega_i.
+
+    313 Euler angles against E3: theta = angle(^ie3, E3), psi = atan2(R[2,0], R[2,1]);
+    theta_dot = cos(psi) w_1 - sin(psi) w_2.
+    """
+    psi = np.arctan2(R[:, 2, 0], R[:, 2, 1])
+    return np.cos(psi) * w[:, 0] - np.sin(psi) * w[:, 1]
+
+
+def nutation_spectrum(t: np.ndarray, rate: np.ndarray, t_from: float) -> tuple[np.ndarray, np.ndarray]:
+    """(f [Hz], PSD) of the nutation rate from t_from on (Welch, Hann, 1 s segments)."""
+    from scipy.signal import welch
+
+    sel = t >= t_from
+    fs = 1.0 / (t[1] - t[0])
+    return welch(rate[sel] - rate[sel].mean(), fs=fs, nperseg=min(int(fs), int(sel.sum())))
+
+
+def compute_metrics(name: str, rec: _Recorder, chain: ControlChain, plant: Plant, duration: float,
+                    wall: float) -> dict:
+    """The metrics of the scenario issue (percentages: Psi% = 50 Psi, 100 % at Psi = 2)."""
+    a = rec
+    t = a.t
+    final = t >= duration - 1.0
+    after = t >= 0.5
+    e_x = a.x0 - a.x0_d
+    e_norm = np.linalg.norm(e_x, axis=1)
+    psi0 = np.array([psi0_fn(a.R0[k], a.R0_d[k]) for k in range(a.n)])
+    psi = psi_true(a.R0, a.R, a.q_d)
+    ug = np.abs(a.u[:, :, :2])
+    # attitude error: total rotation angle between R0 and R0_d
+    Rerr = np.einsum("nji,njk->nik", a.R0_d, a.R0)
+    ang = np.degrees(np.arccos(np.clip(0.5 * (np.trace(Rerr, axis1=1, axis2=2) - 1.0), -1.0, 1.0)))
+    m = {
+        "psi0_max_pct": float(50.0 * psi0.max()),
+        "psi0_max_after_transient_pct": float(50.0 * psi0[after].max()),
+        "psi0_final_pct": float(50.0 * psi0[final].max()),
+        "attitude_error_final_deg": float(ang[final].max()),
+        "position_error_max_m": float(e_norm.max()),
+        "position_error_final_m": float(e_norm[final].max()),
+        "altitude_error_max_m": float(np.abs(e_x[:, 2]).max()),
+        "altitude_error_max_after_transient_m": float(np.abs(e_x[after, 2]).max()),
+        "psi_ta_max_pct": float(50.0 * psi[after].max()),
+        "psi_ta2_max_pct": float(50.0 * psi[after, 1].max()),
+        "u_gimbal_max_nm": float(ug.max()),
+        "u_gimbal_p99_after_1s_nm": float(np.percentile(ug[t >= 1.0], 99)) if np.any(t >= 1.0) else 0.0,
+        "saturation_fraction": float(a.sat.mean()),
+        "plant_envelope_exceeded": plant.envelope_exceeded,
+        "spin_mean_rad_s": float(a.w[:, :, 2].mean()),
+        "sim_seconds": float(duration),
+        "wall_seconds": float(wall),
+        "real_time_factor": float(duration / wall),
+    }
+    if name == "step30" or name == "pitch90":
+        # yaw and roll of the final attitude (ZYX of FRD in NED), degrees
+        from flightstack.frames import R0_to_ned_frd, euler_zyx_from_R
+
+        ypr = np.degrees(euler_zyx_from_R(R0_to_ned_frd(a.R0[-1])))
+        m["final_yaw_pitch_roll_deg"] = [float(x) for x in ypr]
+    if name == "pitch90":
+        rate = nutation_rate(a.R[:, 1], a.w[:, 1])
+        f, pxx = nutation_spectrum(t, rate, 5.0)
+        band = (f >= 120.0) & (f <= 360.0)
+        peak = float(f[band][np.argmax(pxx[band])])
+        # refine the peak by a parabola through the three bins around it
+        k = int(np.flatnonzero(band)[np.argmax(pxx[band])])
+        if 0 < k < len(f) - 1:
+            y0, y1, y2 = np.log(pxx[k - 1 : k + 2])
+            dk = 0.5 * (y0 - y2) / (y0 - 2 * y1 + y2)
+            peak = float(f[k] + dk * (f[1] - f[0]))
+        spin2 = float(a.w[t >= 5.0, 1, 2].mean())
+        est = spin2 / np.pi  # Eq. (19)
+        m["nutation_peak_hz"] = peak
+        m["nutation_estimate_hz"] = est
+        m["nutation_deviation_pct"] = float(100.0 * (peak - est) / est)
+        m["spin_ta2_mean_rad_s"] = spin2
+    return m
+
+
+__all__ = ["SCENARIOS", "RunConfig", "run_scenario", "make_scenario", "compute_metrics", "R0_from_h_deg"]
