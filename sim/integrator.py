@@ -2,8 +2,8 @@
 
 Munthe-Kaas RK4: each attitude is written R(t_n + c h) = R_n exp(S(theta)) with
 theta' = dexp^-1_theta(omega) (body-frame rates, exact dexp^-1), while positions, velocities and
-angular velocities take the classical RK4 stages. Every stage re-evaluates the external wrench
-(drag, ground) and, in the gimbal option, the gimbal-axis torque map, so ``u`` is held constant
+angular velocities take the classical RK4 stages. Every stage re-evaluates the ground contact and,
+in the gimbal option, the gimbal-axis torque map (drag is held over each step from its start), so ``u`` is held constant
 in the TA frame (paper) or as gimbal-axis torques (gimbal) across the step, as DESIGN.md defines.
 """
 
@@ -130,7 +130,17 @@ def rkmk4_steps(mp, y, hold, mode, act, nsteps, dt, f_user, n_user, wind, cda, a
     b6 = np.empty(6)
     tw = np.empty((3, 12))
     cs = (0.0, 0.5, 0.5, 1.0)
+    # drag is evaluated once per step at its start and held over the step (its time scale is
+    # seconds, the step 1e-4 s); the ground, stiff, is re-evaluated at every stage
+    f_step = np.empty((4, 3))
+    n_step = np.empty((4, 3))
     for _ in range(nsteps):
+        for j in range(4):
+            for a in range(3):
+                f_step[j, a] = f_user[j, a]
+                n_step[j, a] = n_user[j, a]
+        if air:
+            drag_kernel(mp, y, wind, cda, arm, rho, f_step, n_step)
         for s in range(4):
             # stage state: vector part by RK4, rotations by the exponential map
             c = cs[s] * dt
@@ -150,7 +160,7 @@ def rkmk4_steps(mp, y, hold, mode, act, nsteps, dt, f_user, n_user, wind, cda, a
                     th[j, 0] = 0.0
                     th[j, 1] = 0.0
                     th[j, 2] = 0.0
-            _derivative(mp, ys, hold, mode, act, f_user, n_user, wind, cda, arm, rho, air, feet, gp,
+            _derivative(mp, ys, hold, mode, act, f_step, n_step, wind, cda, arm, rho, False, feet, gp,
                         anchors, ground, f_buf, n_buf, u_out, acc, M6, b6, tw, stats)
             # vector derivatives
             for a in range(3):

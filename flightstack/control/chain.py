@@ -9,12 +9,14 @@ stack's estimates of the vehicle parameters (the paper's hat quantities).
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
+from numba import njit
 
 from flightstack.control.allocation import allocate, allocation_matrix, allocation_saturated
-from flightstack.control.filters import Butterworth2, QdShaper
+from flightstack.control.filters import Butterworth2, QdShaper, _bw_step, _shaper_step
 from flightstack.control.gains import Gains
 from flightstack.control.pose import PoseController
 from flightstack.control.vectoring import vectoring_law
@@ -95,10 +97,14 @@ class ControlChain:
         self.shaper = QdShaper(self.dt, sg.f_n, sg.f_spin, sg.spin_slew)
         fc = gains.filter.fc
         fs = gains.rates.vectoring_hz
-        self._w0_f = Butterworth2(fs, fc, 3)
-        self._dw0_f = Butterworth2(fs, fc, 3)
-        self._dv0_f = Butterworth2(fs, fc, 3)
-        self._gyro_prev: np.ndarray | None = None
+        # one 9-channel Butterworth for [w0, w0_dot, v0_dot]
+        self._sig_f = Butterworth2(fs, fc, 9)
+        self._sig_x = np.zeros(9)
+        self._gyro_prev = np.zeros(3)
+        self._have_prev = False
+        self._q_d = np.zeros((3, 3))
+        self._W_d = np.zeros((3, 3))
+        self._dW_d = np.zeros((3, 3))
         self.k = 0
         self.psi0 = 0.0
         self.pose_fault = 0
@@ -129,49 +135,85 @@ class ControlChain:
         """Start the filters and the shaper in steady state (no start-up transient)."""
         self.shaper.reset(q_d, spin_d)
         self.q_prev[:] = q_d
-        self._w0_f.reset(np.zeros(3) if gyro is None else gyro)
-        self._dw0_f.reset(0.0)
-        self._dv0_f.reset(np.zeros(3) if accel_inertial is None else accel_inertial)
-        self._gyro_prev = None if gyro is None else np.array(gyro, dtype=float)
+        init = np.zeros(9)
+        if gyro is not None:
+            init[0:3] = gyro
+            self._gyro_prev[:] = gyro
+        if accel_inertial is not None:
+            init[6:9] = accel_inertial
+        self._sig_f.reset(init)
+        self._have_prev = gyro is not None
         self.pose.reset()
         self.k = 0
 
     # --- one vectoring period ------------------------------------------------------------------
-    def step(self, m: Measurement, sp: Setpoint) -> ChainOutput:
+    @property
+    def pose_due(self) -> bool:
+        """True when the next ``step`` runs the pose law and allocation (and reads the setpoint)."""
+        return self.k % self.pose_every == 0
+
+    def step(self, m: Measurement, sp: Setpoint | Callable[[], Setpoint]) -> ChainOutput:
         """One vectoring period: conditioning, (every pose_every-th call) pose + allocation,
-        shaping, vectoring, saturation."""
+        shaping, vectoring, saturation. ``sp`` may be a callable, evaluated only on pose ticks."""
         P = self.P
-        # Section 5.1.2: 25 Hz Butterworth on w0, w0_dot and v0_dot
-        gyro = m.gyro
-        w0 = self._w0_f.step(gyro)
-        dgyro = np.zeros(3) if self._gyro_prev is None else (gyro - self._gyro_prev) / self.dt
-        self._gyro_prev = gyro.copy()
-        dw0 = self._dw0_f.step(dgyro)
-        dv0 = self._dv0_f.step(m.R0 @ m.accel - self.gE3)
-        if self.k % self.pose_every == 0:
-            cmd = self.pose.update(m.x0, m.v0, m.R0, w0, sp.x, sp.v, sp.a, sp.R_d, sp.w_d, sp.dw_d,
-                                   m.R0i, m.w_rel, self.shaper.q, self._W_now(w0),
+        w0_now = self._sig_f._y[0:3]
+        if self.pose_due:
+            if callable(sp):
+                sp = sp()
+            cmd = self.pose.update(m.x0, m.v0, m.R0, w0_now.copy(), sp.x, sp.v, sp.a, sp.R_d, sp.w_d,
+                                   sp.dw_d, m.R0i, m.w_rel, self.shaper.q, self._W_now(w0_now),
                                    self.pose_every * self.dt, self.alloc_saturated)
             self.psi0 = cmd.psi0
             self.pose_fault = cmd.fault
-            spin_abs = m.w_rel[:, 2] + np.einsum("nji,j->ni", m.R0i, w0)[:, 2]
+            spin_abs = m.w_rel[:, 2] + np.einsum("nji,j->ni", m.R0i, w0_now)[:, 2]
             A = allocation_matrix(m.R0, m.R0i, np.sign(spin_abs), P.r, P.p, P.b_m)
             F_d, q_d, spin_d = allocate(cmd.f0_d, cmd.n0_d, A, m.R0, self.q_prev, P.b_T)
             self.alloc_saturated = bool(allocation_saturated(F_d, self.gains.allocation.f_max))
             if self.shaper.set_target(q_d, spin_d):
                 self.q_prev[:] = q_d
         self.k += 1
-        q_d, W_d, dW_d = self.shaper.step(w0, dw0)
-        u_raw, psi, _, _, fault = vectoring_law(m.R0, w0, dw0, dv0, m.R0i, m.w_rel, q_d, W_d, dW_d,
-                                                *self._vec_args, *self._vec_gains)
-        u, sat = saturate(u_raw, self._lim)  # Eq. (46): the stack's own saturation
+        sh, bw = self.shaper, self._sig_f
+        u, u_raw, psi, sat, fault = _vectoring_group(
+            m.gyro, m.accel, m.R0, m.R0i, m.w_rel, self._gyro_prev, self._have_prev, self.gE3, self.dt,
+            self._sig_x, bw._z1, bw._z2, bw._c, bw._y,
+            sh.q, sh.w, sh.spin, sh.spin_rate, sh.q_t, sh.w_t, sh.spin_t, sh.wn, sh.wn_s, sh.spin_slew,
+            self._q_d, self._W_d, self._dW_d, *self._vec_args, *self._vec_gains, self._lim,
+        )
+        self._have_prev = True
         self.samples += 1
         if sat.any():
             self.saturation_count += 1
             self.alloc_saturated = True
-        return ChainOutput(u, u_raw, q_d, psi, sat, self.psi0, fault, self.pose_fault)
+        return ChainOutput(u, u_raw, self._q_d.copy(), psi, sat, self.psi0, fault, self.pose_fault)
+
+    @property
+    def signals(self) -> np.ndarray:
+        """(9,) the filtered [w0 (body 0), w0_dot, v0_dot (inertial)] of Section 5.1.2."""
+        return self._sig_f._y.copy()
 
     def _W_now(self, w0: np.ndarray) -> np.ndarray:
         """Shaper's present W_d (perpendicular rate plus relative spin) for h_p of (A15)."""
         q = self.shaper.q
         return self.shaper.w + (self.shaper.spin - q @ w0)[:, None] * q  # Eq. (22c)
+
+
+@njit(cache=True)
+def _vectoring_group(gyro, accel, R0, R0i, w_rel, gyro_prev, have_prev, gE3, dt, x, z1, z2, c, y,
+                     sq, sw, ssig, sdsig, sq_t, sw_t, ssig_t, wn, wn_s, slew, q_d, W_d, dW_d,
+                     J, m, p, r, b_T, b_m, g, k_q, k_w, gamma, lim):
+    """The vectoring rate group in one compiled call: Section 5.1.2's Butterworth on
+    [w0, w0_dot, v0_dot], the q_d shaper, Eq. (28a) for the three TAs and Eq. (46)."""
+    for a in range(3):
+        x[a] = gyro[a]
+        x[3 + a] = (gyro[a] - gyro_prev[a]) / dt if have_prev else 0.0
+        x[6 + a] = R0[a, 0] * accel[0] + R0[a, 1] * accel[1] + R0[a, 2] * accel[2] - gE3[a]
+        gyro_prev[a] = gyro[a]
+    _bw_step(x, z1, z2, c, y)
+    w0 = y[0:3].copy()
+    dw0 = y[3:6].copy()
+    dv0 = y[6:9].copy()
+    _shaper_step(sq, sw, ssig, sdsig, sq_t, sw_t, ssig_t, w0, dw0, dt, wn, wn_s, slew, q_d, W_d, dW_d)
+    u_raw, psi, _, _, fault = vectoring_law(R0, w0, dw0, dv0, R0i, w_rel, q_d, W_d, dW_d, J, m, p, r,
+                                            b_T, b_m, g, k_q, k_w, gamma)
+    u, sat = saturate(u_raw, lim)
+    return u, u_raw, psi, sat, fault

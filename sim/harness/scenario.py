@@ -4,7 +4,7 @@ control chain at its rates, exchanging once per vectoring period.
 The controllers fly on the measurement model of Section 5.1.2: the body attitude from the
 paper's estimate model (Eq. (45), sigma_R0 = 0.1582 deg), gyro and accelerometer samples
 (Butterworth-filtered in the chain), the TA attitudes from the encoders (homing offset,
-quantisation), position and velocity from truth plus white noise of 1 mm and 5 mm/s. The TA
+no quantisation: Section 5.1.2's model), position and velocity from truth plus white noise of 1 mm and 5 mm/s. The TA
 relative rates ^i omega_{i/0} are taken from truth (the paper does not model their sensor).
 """
 
@@ -17,6 +17,7 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from numba import njit
 
 from flightstack.control.chain import ControlChain, Measurement, Setpoint
 from flightstack.control.gains import load_gains
@@ -26,7 +27,7 @@ from flightstack.model import PAPER_ERRORS, VehicleParams
 from flightstack.navigator import PoseTrajectory, PoseWaypoint, figure_r_waypoints
 from sim.dynamics import PlantState
 from sim.plant import INITIAL_SPIN, Plant
-from sim.sensors import SensorSuite
+from sim.sensors import EncoderConfig, SensorSuite
 from sim.wind import ConstantWind, DefaultGust
 
 SCENARIOS = ("step30", "pitch90", "figure-r")
@@ -121,7 +122,10 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
     for i in range(3):
         s0.R[i] = s0.R0 @ _rot_e3_to(q_h[i])
     s0.w[:, 2] = INITIAL_SPIN
-    sensors = SensorSuite(seed=cfg.seed, params=truth, ideal=cfg.ideal)
+    # Section 5.1.2's TA attitude model: the encoders' constant homing offset N(0, 0.087 deg) per axis,
+    # not quantised (the runtime's estimator takes DESIGN.md's 4096-count encoders)
+    sensors = SensorSuite(seed=cfg.seed, params=truth, ideal=cfg.ideal,
+                          encoders=EncoderConfig(counts_per_rev=0))
     wind = ConstantWind((0.0, 0.0, 0.0)) if cfg.ideal else DefaultGust()
     plant = Plant(truth, s0, dt=cfg.dt, ground=False, wind=wind,
                   actuators="gimbal" if cfg.gimbal else "paper", sensors=sensors)
@@ -140,22 +144,20 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
         iterator = tqdm(iterator, desc=name, unit="step", unit_scale=1.0 / f_vec, mininterval=0.5)
     wall0 = time.perf_counter()
     y = plant.y
+    w_rel = np.empty((3, 3))
+    noise = rng.normal(size=(n, 6)) * np.array([pos_sigma] * 3 + [vel_sigma] * 3)
+    sp_now = scen.setpoint(0.0)
     for k in iterator:
         t = k / f_vec
         smp = plant.sample
-        R0 = y[6:15].reshape(3, 3)
-        R = y[18:45].reshape(3, 3, 3)
-        w_rel = y[45:54].reshape(3, 3) - np.einsum("nji,nj->ni", R, np.broadcast_to(R0 @ y[15:18], (3, 3)))
-        meas = Measurement(
-            y[0:3] + rng.normal(0.0, pos_sigma, 3) if pos_sigma else y[0:3].copy(),
-            y[3:6] + rng.normal(0.0, vel_sigma, 3) if vel_sigma else y[3:6].copy(),
-            smp.R0_est, smp.gyro, smp.accel, smp.encoders, w_rel,
-        )
-        sp = scen.setpoint(t)
-        out = chain.step(meas, sp)
-        rec.record(k, t, y, plant.u_applied, sp, out)
+        w_rel_from_state(y, w_rel)
+        meas = Measurement(y[0:3] + noise[k, 0:3], y[3:6] + noise[k, 3:6], smp.R0_est, smp.gyro,
+                           smp.accel, smp.encoders, w_rel)
+        if chain.pose_due:
+            sp_now = scen.setpoint(t)
+        out = chain.step(meas, sp_now)
+        rec.record(k, t, y, plant.u_applied, sp_now, out)
         plant.step(out.u, steps=steps)
-        y = plant.y
     wall = time.perf_counter() - wall0
     metrics = compute_metrics(name, rec, chain, plant, duration, wall)
     metrics.update({"scenario": name, "seed": cfg.seed, "ideal": cfg.ideal, "paper_laws": cfg.paper_laws,
@@ -171,38 +173,64 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
     return metrics
 
 
+@njit(cache=True)
+def w_rel_from_state(y: np.ndarray, out: np.ndarray) -> None:
+    """out (3,3) <- ^i omega_{i/0} = omega_i - ^iR_I ^IR_0 omega_0 (Eq. (20c)) from the plant state y."""
+    W = np.empty(3)
+    for a in range(3):
+        W[a] = y[6 + 3 * a] * y[15] + y[7 + 3 * a] * y[16] + y[8 + 3 * a] * y[17]  # R0 w0, inertial
+    for i in range(3):
+        base = 18 + 9 * i
+        for a in range(3):
+            wi = y[base + a] * W[0] + y[base + 3 + a] * W[1] + y[base + 6 + a] * W[2]  # R_i^T (R0 w0)
+            out[i, a] = y[45 + 3 * i + a] - wi
+
+
 class _Recorder:
     """Timeseries at the vectoring rate, the plant's names and shapes (TA 2 is index 1)."""
 
     def __init__(self, n: int) -> None:
         self.n = n
         self.t = np.empty(n)
-        self.x0 = np.empty((n, 3))
-        self.v0 = np.empty((n, 3))
-        self.R0 = np.empty((n, 3, 3))
-        self.w0 = np.empty((n, 3))
-        self.R = np.empty((n, 3, 3, 3))
-        self.w = np.empty((n, 3, 3))
+        self.y = np.empty((n, 54))
         self.u = np.empty((n, 3, 3))
         self.x0_d = np.empty((n, 3))
         self.R0_d = np.empty((n, 3, 3))
         self.q_d = np.empty((n, 3, 3))
-        self.psi = np.empty((n, 3))
         self.sat = np.empty(n, dtype=bool)
 
     def record(self, k, t, y, u_applied, sp, out) -> None:
         self.t[k] = t
-        self.x0[k] = y[0:3]
-        self.v0[k] = y[3:6]
-        self.R0[k] = y[6:15].reshape(3, 3)
-        self.w0[k] = y[15:18]
-        self.R[k] = y[18:45].reshape(3, 3, 3)
-        self.w[k] = y[45:54].reshape(3, 3)
+        self.y[k] = y
         self.u[k] = u_applied
         self.x0_d[k] = sp.x
         self.R0_d[k] = sp.R_d
         self.q_d[k] = out.q_d
         self.sat[k] = out.saturated.any()
+
+    @property
+    def x0(self) -> np.ndarray:
+        return self.y[:, 0:3]
+
+    @property
+    def v0(self) -> np.ndarray:
+        return self.y[:, 3:6]
+
+    @property
+    def R0(self) -> np.ndarray:
+        return self.y[:, 6:15].reshape(-1, 3, 3)
+
+    @property
+    def w0(self) -> np.ndarray:
+        return self.y[:, 15:18]
+
+    @property
+    def R(self) -> np.ndarray:
+        return self.y[:, 18:45].reshape(-1, 3, 3, 3)
+
+    @property
+    def w(self) -> np.ndarray:
+        return self.y[:, 45:54].reshape(-1, 3, 3)
 
     def arrays(self) -> dict[str, np.ndarray]:
         return {k: getattr(self, k) for k in ("t", "x0", "v0", "R0", "w0", "R", "w", "u", "x0_d", "R0_d",
