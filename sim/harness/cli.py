@@ -18,7 +18,7 @@ def build_parser() -> argparse.ArgumentParser:
     bp.add_argument("--seed", type=int, default=0)
 
     sc = sub.add_parser("scenario", help="fly one of the paper's scenarios in one process (lockstep)")
-    sc.add_argument("name", choices=("step30", "pitch90", "figure-r"))
+    sc.add_argument("name", choices=("step30", "pitch90", "figure-r", "hover"))
     sc.add_argument("--out", required=True, help="output directory (metrics.json, timeseries.npz, PNGs)")
     sc.add_argument("--seed", type=int, default=0, help="noise seed")
     sc.add_argument("--ideal", action="store_true", help="no noise, wind or parameter errors")

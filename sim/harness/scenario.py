@@ -30,7 +30,7 @@ from sim.plant import INITIAL_SPIN, Plant
 from sim.sensors import EncoderConfig, SensorSuite
 from sim.wind import ConstantWind, DefaultGust
 
-SCENARIOS = ("step30", "pitch90", "figure-r")
+SCENARIOS = ("step30", "pitch90", "figure-r", "hover")
 Z0 = 0.0965  # Eq. (48)
 
 
@@ -57,7 +57,12 @@ class Scenario:
 
 
 def make_scenario(name: str) -> Scenario:
-    """step30 (Section 5.3), pitch90 (Section 3.1, Fig. 3), figure-r (Section 5.2, Appendix A.6)."""
+    """step30 (Section 5.3), pitch90 (Section 3.1, Fig. 3), figure-r (Section 5.2, Appendix A.6);
+    hover holds Eq. (48)'s start pose."""
+    if name == "hover":
+        # hold the start pose of Eq. (48) (free space), 10 s: the short closed-loop check
+        sp0 = Setpoint(np.array([0.0, 0.0, Z0]))
+        return Scenario(name, 10.0, lambda t: sp0)
     if name == "step30":
         R_d = np.array([[1.0, 0.0, 0.0], [0.0, 0.8660, 0.5000], [0.0, -0.5000, 0.8660]])
         U, _, Vt = np.linalg.svd(R_d)  # the paper's 4-digit matrix, made exactly orthonormal
@@ -272,8 +277,8 @@ def compute_metrics(name: str, rec: _Recorder, chain: ControlChain, plant: Plant
     """The metrics of the scenario issue (percentages: Psi% = 50 Psi, 100 % at Psi = 2)."""
     a = rec
     t = a.t
-    final = t >= duration - 1.0
-    after = t >= 0.5
+    final = t >= min(duration - 1.0, t[-1])
+    after = t >= min(0.5, t[-1])
     e_x = a.x0 - a.x0_d
     e_norm = np.linalg.norm(e_x, axis=1)
     psi0 = np.array([psi0_fn(a.R0[k], a.R0_d[k]) for k in range(a.n)])
