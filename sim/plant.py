@@ -96,6 +96,8 @@ class Plant:
         self.u_applied = np.zeros((3, 3))  # torque acting on each TA now, frame i
         self.stats = np.zeros(N_STATS)  # event counters, see sim.integrator ST_*
         self._zero43 = np.zeros((4, 3))
+        self._view_of: np.ndarray | None = None
+        self._view_cache: tuple[np.ndarray, ...] = ()
         self._wind_now = np.zeros(3)
         self.step(np.zeros((3, 3)), steps=0)  # accelerations and applied torque at t = 0
         if sensors is not None:
@@ -143,7 +145,9 @@ class Plant:
         steps = int(steps)
         if steps < 0:
             raise ValueError("steps must be non-negative")
-        u = np.ascontiguousarray(u, dtype=float).reshape(3, 3)
+        if not (isinstance(u, np.ndarray) and u.dtype == np.float64 and u.shape == (3, 3)
+                and u.flags.c_contiguous):
+            u = np.ascontiguousarray(u, dtype=float).reshape(3, 3)
         f_user = self._zero43 if f_wind is None else np.ascontiguousarray(f_wind, dtype=float).reshape(4, 3)
         n_user = self._zero43 if n_wind is None else np.ascontiguousarray(n_wind, dtype=float).reshape(4, 3)
         act = self.actuators
@@ -167,11 +171,16 @@ class Plant:
             if self._sample_every and self.n >= self._next_sample_n:
                 self._take_sample()
 
-    def _take_sample(self) -> None:
+    def _views(self) -> tuple[np.ndarray, ...]:
+        """(x0, v0, R0, w0, R, w, dv0) views into the state vector (valid while y is updated in place)."""
         y = self.y
-        self.sample = self.sensors.sample(
-            self.t, y[0:3], y[3:6], y[6:15].reshape(3, 3), y[15:18], y[18:45].reshape(3, 3, 3),
-            y[45:54].reshape(3, 3), self.acc[0:3],
-        )
+        if self._view_of is not y:
+            self._view_cache = (y[0:3], y[3:6], y[6:15].reshape(3, 3), y[15:18], y[18:45].reshape(3, 3, 3),
+                                y[45:54].reshape(3, 3), self.acc[0:3])
+            self._view_of = y
+        return self._view_cache
+
+    def _take_sample(self) -> None:
+        self.sample = self.sensors.sample(self.t, *self._views())
         self._next_sample_n = self.n + self._sample_every
 

@@ -61,7 +61,7 @@ class Setpoint:
 
 @dataclass
 class ChainOutput:
-    """u (3,3) saturated command (row i = ^i u_i [N m]); u_raw before saturation; q_d (3,3) the
+    """(Reused by every ``step``: copy what you keep.) u (3,3) saturated command (row i = ^i u_i [N m]); u_raw before saturation; q_d (3,3) the
     shaped ^0 q_{i_d} the vectoring loop received; psi (3,) Psi_i against it; saturated (3,3)
     bool; psi0 of the last pose update; faults (vectoring per TA, pose)."""
 
@@ -105,6 +105,9 @@ class ControlChain:
         self._q_d = np.zeros((3, 3))
         self._W_d = np.zeros((3, 3))
         self._dW_d = np.zeros((3, 3))
+        # the output of ``step``, reused: its arrays are overwritten by the next call
+        self._out = ChainOutput(np.zeros((3, 3)), np.zeros((3, 3)), self._q_d, np.zeros(3),
+                                np.zeros((3, 3), dtype=np.bool_), 0.0, np.zeros(3, dtype=np.int64), 0)
         self.k = 0
         self.psi0 = 0.0
         self.pose_fault = 0
@@ -161,48 +164,51 @@ class ControlChain:
             if callable(sp):
                 sp = sp()
             cmd = self.pose.update(m.x0, m.v0, m.R0, w0_now.copy(), sp.x, sp.v, sp.a, sp.R_d, sp.w_d,
-                                   sp.dw_d, m.R0i, m.w_rel, self.shaper.q, self._W_now(w0_now),
+                                   sp.dw_d, m.R0i, m.w_rel, self._q_d, self._W_d,
                                    self.pose_every * self.dt, self.alloc_saturated)
             self.psi0 = cmd.psi0
             self.pose_fault = cmd.fault
-            spin_abs = m.w_rel[:, 2] + np.einsum("nji,j->ni", m.R0i, w0_now)[:, 2]
-            A = allocation_matrix(m.R0, m.R0i, np.sign(spin_abs), P.r, P.p, P.b_m)
+            A = allocation_matrix(m.R0, m.R0i, _spin_signs(m.R0i, m.w_rel, w0_now), P.r, P.p, P.b_m)
             F_d, q_d, spin_d = allocate(cmd.f0_d, cmd.n0_d, A, m.R0, self.q_prev, P.b_T)
             self.alloc_saturated = bool(allocation_saturated(F_d, self.gains.allocation.f_max))
             if self.shaper.set_target(q_d, spin_d):
                 self.q_prev[:] = q_d
         self.k += 1
         sh, bw = self.shaper, self._sig_f
-        u, u_raw, psi, sat, fault = _vectoring_group(
+        o = self._out
+        n_sat = _vectoring_group(
             m.gyro, m.accel, m.R0, m.R0i, m.w_rel, self._gyro_prev, self._have_prev, self.gE3, self.dt,
             self._sig_x, bw._z1, bw._z2, bw._c, bw._y,
             sh.q, sh.w, sh.spin, sh.spin_rate, sh.q_t, sh.w_t, sh.spin_t, sh.wn, sh.wn_s, sh.spin_slew,
             self._q_d, self._W_d, self._dW_d, *self._vec_args, *self._vec_gains, self._lim,
+            o.u, o.u_raw, o.psi, o.saturated, o.vectoring_fault,
         )
         self._have_prev = True
         self.samples += 1
-        if sat.any():
+        if n_sat:
             self.saturation_count += 1
             self.alloc_saturated = True
-        return ChainOutput(u, u_raw, self._q_d.copy(), psi, sat, self.psi0, fault, self.pose_fault)
+        o.q_d = self._q_d
+        o.psi0 = self.psi0
+        o.pose_fault = self.pose_fault
+        return o
 
     @property
     def signals(self) -> np.ndarray:
         """(9,) the filtered [w0 (body 0), w0_dot, v0_dot (inertial)] of Section 5.1.2."""
         return self._sig_f._y.copy()
 
-    def _W_now(self, w0: np.ndarray) -> np.ndarray:
-        """Shaper's present W_d (perpendicular rate plus relative spin) for h_p of (A15)."""
-        q = self.shaper.q
-        return self.shaper.w + (self.shaper.spin - q @ w0)[:, None] * q  # Eq. (22c)
 
 
 @njit(cache=True)
 def _vectoring_group(gyro, accel, R0, R0i, w_rel, gyro_prev, have_prev, gE3, dt, x, z1, z2, c, y,
                      sq, sw, ssig, sdsig, sq_t, sw_t, ssig_t, wn, wn_s, slew, q_d, W_d, dW_d,
-                     J, m, p, r, b_T, b_m, g, k_q, k_w, gamma, lim):
+                     J, m, p, r, b_T, b_m, g, k_q, k_w, gamma, lim, u, u_raw, psi, sat, fault):
     """The vectoring rate group in one compiled call: Section 5.1.2's Butterworth on
-    [w0, w0_dot, v0_dot], the q_d shaper, Eq. (28a) for the three TAs and Eq. (46)."""
+    [w0, w0_dot, v0_dot], the q_d shaper, Eq. (28a) for the three TAs and Eq. (46).
+
+    Writes u, u_raw (3,3), psi (3,), sat (3,3) bool, fault (3,) in place; returns the number of
+    saturated command components."""
     for a in range(3):
         x[a] = gyro[a]
         x[3 + a] = (gyro[a] - gyro_prev[a]) / dt if have_prev else 0.0
@@ -213,7 +219,27 @@ def _vectoring_group(gyro, accel, R0, R0i, w_rel, gyro_prev, have_prev, gE3, dt,
     dw0 = y[3:6].copy()
     dv0 = y[6:9].copy()
     _shaper_step(sq, sw, ssig, sdsig, sq_t, sw_t, ssig_t, w0, dw0, dt, wn, wn_s, slew, q_d, W_d, dW_d)
-    u_raw, psi, _, _, fault = vectoring_law(R0, w0, dw0, dv0, R0i, w_rel, q_d, W_d, dW_d, J, m, p, r,
-                                            b_T, b_m, g, k_q, k_w, gamma)
-    u, sat = saturate(u_raw, lim)
-    return u, u_raw, psi, sat, fault
+    ur, ps, _, _, fl = vectoring_law(R0, w0, dw0, dv0, R0i, w_rel, q_d, W_d, dW_d, J, m, p, r,
+                                     b_T, b_m, g, k_q, k_w, gamma)
+    us, st = saturate(ur, lim)
+    n = 0
+    for i in range(3):
+        psi[i] = ps[i]
+        fault[i] = fl[i]
+        for j in range(3):
+            u_raw[i, j] = ur[i, j]
+            u[i, j] = us[i, j]
+            sat[i, j] = st[i, j]
+            if st[i, j]:
+                n += 1
+    return n
+
+
+@njit(cache=True)
+def _spin_signs(R0i, w_rel, w0):
+    """(3,) sgn(^i omega_i3), the absolute spin of each TA: w_rel[i, 2] + (^iR_0 w0)_3."""
+    out = np.empty(3)
+    for i in range(3):
+        s = w_rel[i, 2] + R0i[i, 0, 2] * w0[0] + R0i[i, 1, 2] * w0[1] + R0i[i, 2, 2] * w0[2]
+        out[i] = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
+    return out

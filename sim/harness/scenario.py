@@ -149,15 +149,17 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
         iterator = tqdm(iterator, desc=name, unit="step", unit_scale=1.0 / f_vec, mininterval=0.5)
     wall0 = time.perf_counter()
     y = plant.y
-    w_rel = np.empty((3, 3))
     noise = rng.normal(size=(n, 6)) * np.array([pos_sigma] * 3 + [vel_sigma] * 3)
     sp_now = scen.setpoint(0.0)
+    meas = Measurement(np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3), np.zeros((3, 3, 3)),
+                       np.zeros((3, 3)))
     for k in iterator:
         t = k / f_vec
         smp = plant.sample
-        w_rel_from_state(y, w_rel)
-        meas = Measurement(y[0:3] + noise[k, 0:3], y[3:6] + noise[k, 3:6], smp.R0_est, smp.gyro,
-                           smp.accel, smp.encoders, w_rel)
+        w_rel_from_state(y, meas.w_rel)
+        np.add(y[0:3], noise[k, 0:3], out=meas.x0)
+        np.add(y[3:6], noise[k, 3:6], out=meas.v0)
+        meas.R0, meas.gyro, meas.accel, meas.R0i = smp.R0_est, smp.gyro, smp.accel, smp.encoders
         if chain.pose_due:
             sp_now = scen.setpoint(t)
         out = chain.step(meas, sp_now)
