@@ -61,7 +61,8 @@ class Setpoint:
 
 @dataclass
 class ChainOutput:
-    """(Reused by every ``step``: copy what you keep.) u (3,3) saturated command (row i = ^i u_i [N m]); u_raw before saturation; q_d (3,3) the
+    """(Reused by every ``step``: copy what you keep.) u (3,3) saturated command (row i =
+    ^i u_i [N m]); u_raw before saturation; q_d (3,3) the
     shaped ^0 q_{i_d} the vectoring loop received; psi (3,) Psi_i against it; saturated (3,3)
     bool; psi0 of the last pose update; faults (vectoring per TA, pose)."""
 
@@ -123,7 +124,8 @@ class ControlChain:
         self._vec_gains = (vg.k_q, vg.k_omega, vg.gamma)
 
     # --- start ---------------------------------------------------------------------------------
-    def hover_allocation(self, R0: np.ndarray, R0i: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+    def hover_allocation(self, R0: np.ndarray,
+                         R0i: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
         """(q_d (3,3) body 0, spin_d (3,)) that hold the vehicle still at attitude R0 (gravity
         and the co-rotating propeller torques cancelled), for the aligned start of Eq. (48)."""
         P = self.P

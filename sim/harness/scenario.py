@@ -3,9 +3,9 @@ control chain at its rates, exchanging once per vectoring period.
 
 The controllers fly on the measurement model of Section 5.1.2: the body attitude from the
 paper's estimate model (Eq. (45), sigma_R0 = 0.1582 deg), gyro and accelerometer samples
-(Butterworth-filtered in the chain), the TA attitudes from the encoders (homing offset,
-no quantisation: Section 5.1.2's model), position and velocity from truth plus white noise of 1 mm and 5 mm/s. The TA
-relative rates ^i omega_{i/0} are taken from truth (the paper does not model their sensor).
+(Butterworth-filtered in the chain), the TA attitudes from the encoders (homing offset, no
+quantisation: Section 5.1.2's model), position and velocity from truth plus white noise of 1 mm
+and 5 mm/s. The TA relative rates ^i omega_{i/0} are taken from truth (the paper does not model their sensor).
 """
 
 from __future__ import annotations
