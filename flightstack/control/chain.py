@@ -10,7 +10,7 @@ stack's estimates of the vehicle parameters (the paper's hat quantities).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, replace
 
 import numpy as np
 from numba import njit
@@ -21,8 +21,9 @@ from flightstack.control.gains import Gains
 from flightstack.control.pose import PoseController
 from flightstack.control.vectoring import vectoring_law
 from flightstack.model import ActuatorLimits, VehicleParams, saturate
+from flightstack.navigator.trajectory import PoseSetpoint
 
-__all__ = ["Measurement", "Setpoint", "ControlChain", "ChainOutput"]
+__all__ = ["Measurement", "ControlChain", "ChainOutput"]
 
 E3 = np.array([0.0, 0.0, 1.0])
 
@@ -45,18 +46,6 @@ class Measurement:
     accel: np.ndarray
     R0i: np.ndarray
     w_rel: np.ndarray
-
-
-@dataclass
-class Setpoint:
-    """A full-pose setpoint: x, v, a inertial; R_d = ^I R_0^{0_d}; w_d, dw_d body-0-desired frame."""
-
-    x: np.ndarray
-    v: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    a: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    R_d: np.ndarray = field(default_factory=lambda: np.eye(3))
-    w_d: np.ndarray = field(default_factory=lambda: np.zeros(3))
-    dw_d: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
 
 @dataclass
@@ -157,7 +146,7 @@ class ControlChain:
         """True when the next ``step`` runs the pose law and allocation (and reads the setpoint)."""
         return self.k % self.pose_every == 0
 
-    def step(self, m: Measurement, sp: Setpoint | Callable[[], Setpoint]) -> ChainOutput:
+    def step(self, m: Measurement, sp: PoseSetpoint | Callable[[], PoseSetpoint]) -> ChainOutput:
         """One vectoring period: conditioning, (every pose_every-th call) pose + allocation,
         shaping, vectoring, saturation. ``sp`` may be a callable, evaluated only on pose ticks."""
         P = self.P

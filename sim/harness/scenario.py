@@ -19,12 +19,13 @@ from pathlib import Path
 import numpy as np
 from numba import njit
 
-from flightstack.control.chain import ControlChain, Measurement, Setpoint
+from flightstack.control.chain import ControlChain, Measurement
 from flightstack.control.gains import load_gains
 from flightstack.frames import R0_from_h_deg
 from flightstack.geometry import psi0 as psi0_fn
 from flightstack.model import PAPER_ERRORS, VehicleParams
-from flightstack.navigator import PoseTrajectory, PoseWaypoint, figure_r_waypoints
+from flightstack.navigator import PoseSetpoint, PoseTrajectory, PoseWaypoint, figure_r_waypoints
+from flightstack.navigator.modes import hold_setpoint
 from sim.dynamics import PlantState
 from sim.plant import INITIAL_SPIN, Plant
 from sim.sensors import EncoderConfig, SensorSuite
@@ -53,7 +54,7 @@ class Scenario:
 
     name: str
     duration: float
-    setpoint: Callable[[float], Setpoint]
+    setpoint: Callable[[float], PoseSetpoint]
 
 
 def make_scenario(name: str) -> Scenario:
@@ -61,12 +62,12 @@ def make_scenario(name: str) -> Scenario:
     hover holds Eq. (48)'s start pose."""
     if name == "hover":
         # hold the start pose of Eq. (48) (free space), 10 s: the short closed-loop check
-        sp0 = Setpoint(np.array([0.0, 0.0, Z0]))
+        sp0 = hold_setpoint(0.0, np.array([0.0, 0.0, Z0]), np.eye(3))
         return Scenario(name, 10.0, lambda t: sp0)
     if name == "step30":
         R_d = np.array([[1.0, 0.0, 0.0], [0.0, 0.8660, 0.5000], [0.0, -0.5000, 0.8660]])
         U, _, Vt = np.linalg.svd(R_d)  # the paper's 4-digit matrix, made exactly orthonormal
-        sp = Setpoint(np.array([0.0, 0.0, 1.0]), R_d=U @ Vt)
+        sp = hold_setpoint(0.0, np.array([0.0, 0.0, 1.0]), U @ Vt)
         return Scenario(name, 10.0, lambda t: sp)
     if name == "pitch90":
         # climb to 1 m in 5 s, a smooth 90 deg pitch about ^0e1 over 10 s holding position, hold 5 s
@@ -83,12 +84,8 @@ def make_scenario(name: str) -> Scenario:
     raise ValueError(f"scenario: expected one of {SCENARIOS}, got {name!r}")
 
 
-def _trajectory_setpoints(traj: PoseTrajectory) -> Callable[[float], Setpoint]:
-    def sp(t: float) -> Setpoint:
-        e = traj.evaluate(t)
-        return Setpoint(e.x, e.v, e.a, e.R_d, e.w_d, e.dw_d)
-
-    return sp
+def _trajectory_setpoints(traj: PoseTrajectory) -> Callable[[float], PoseSetpoint]:
+    return traj.evaluate
 
 
 @dataclass
