@@ -4,8 +4,9 @@ A pure state machine on the stack's clock: it is told the time, the estimate and
 (arm/disarm requests, mode requests, link and estimator health) and it answers with the state
 and the actions the navigator and the actuator layer must take. No clocks, no I/O.
 
-States follow PX4: arming DISARMED / ARMED; navigation modes POSCTL (position hold), OFFBOARD,
-AUTO_TAKEOFF, AUTO_LOITER, AUTO_MISSION, AUTO_LAND, AUTO_RTL; land state ON_GROUND / IN_AIR.
+States (declared with the messages, flightstack.msg.messages): arming DISARMED / ARMED; navigation
+IDLE, TAKEOFF, HOLD (PX4's position hold / loiter), OFFBOARD, MISSION, LAND, RTL, EMERGENCY; and the
+land detector's ON_GROUND / IN_AIR.
 """
 
 from __future__ import annotations
@@ -15,43 +16,14 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["ArmingState", "NavState", "LandState", "Commander", "CommanderParams", "Failsafe",
-           "ArmingDeniedError"]
+from flightstack.msg.messages import ArmingState, Failsafe, NavState
 
-
-class ArmingState(enum.IntEnum):
-    DISARMED = 1
-    ARMED = 2
-
-
-class NavState(enum.IntEnum):
-    """PX4 vehicle_status.nav_state values where they exist."""
-
-    POSCTL = 2
-    AUTO_MISSION = 3
-    AUTO_LOITER = 4
-    AUTO_RTL = 5
-    AUTO_LAND = 18
-    AUTO_TAKEOFF = 17
-    OFFBOARD = 14
+__all__ = ["LandState", "Commander", "CommanderParams", "ArmingDeniedError"]
 
 
 class LandState(enum.IntEnum):
     ON_GROUND = 1
     IN_AIR = 2
-
-
-class Failsafe(enum.IntFlag):
-    """Named failsafe / fault bits (commander status)."""
-
-    NONE = 0
-    GCS_LINK_LOST = 1
-    OFFBOARD_LOST = 2
-    ESTIMATOR_FAULT = 4
-    SATURATION = 8
-    GEOFENCE = 16
-    PLANT_LOST = 32
-    ACTUATOR_FAULT = 64
 
 
 class ArmingDeniedError(Exception):
@@ -88,9 +60,9 @@ class Commander:
 
     params: CommanderParams = field(default_factory=CommanderParams)
     arming: ArmingState = ArmingState.DISARMED
-    nav: NavState = NavState.POSCTL
+    nav: NavState = NavState.IDLE
     land: LandState = LandState.ON_GROUND
-    failsafe: Failsafe = Failsafe.NONE
+    failsafe: Failsafe = Failsafe(0)
     text: list[str] = field(default_factory=list)  # STATUSTEXT-like announcements, drained by the caller
     _landed_since: float | None = None
     _sat_since: float | None = None
@@ -116,7 +88,7 @@ class Commander:
         if self.land == LandState.IN_AIR and not force:
             raise ArmingDeniedError("Disarming denied: not landed")
         self.arming = ArmingState.DISARMED
-        self.nav = NavState.POSCTL
+        self.nav = NavState.IDLE
         self.say("Disarmed")
 
     def set_mode(self, t: float, nav: NavState) -> None:
@@ -126,7 +98,7 @@ class Commander:
             self.say(f"Mode {nav.name}")
 
     def takeoff(self, t: float) -> None:
-        self.set_mode(t, NavState.AUTO_TAKEOFF)
+        self.set_mode(t, NavState.TAKEOFF)
 
     def say(self, msg: str) -> None:
         self.text.append(msg)
@@ -153,27 +125,27 @@ class Commander:
         if self.arming == ArmingState.ARMED and self.land == LandState.ON_GROUND:
             # auto-disarm after a landing (not right after arming: give the takeoff time)
             grace = t - self._changed_at > P.COM_DISARM_LAND
-            if self.nav in (NavState.AUTO_LAND, NavState.AUTO_RTL) and grace:
+            if self.nav in (NavState.LAND, NavState.RTL) and grace:
                 self.disarm(t)
         # failsafes
-        if not estimator_ok and not (self.failsafe & Failsafe.ESTIMATOR_FAULT):
-            self.failsafe |= Failsafe.ESTIMATOR_FAULT
+        if not estimator_ok and not (self.failsafe & Failsafe.ESTIMATOR):
+            self.failsafe |= Failsafe.ESTIMATOR
             if self.arming == ArmingState.ARMED:
-                self.set_mode(t, NavState.AUTO_LAND)
+                self.set_mode(t, NavState.LAND)
                 self.say("Failsafe: estimator fault, landing")
         if not plant_ok and not (self.failsafe & Failsafe.PLANT_LOST):
             self.failsafe |= Failsafe.PLANT_LOST
             self.say("Failsafe: actuator link lost")
         if saturated:
             self._sat_since = t if self._sat_since is None else self._sat_since
-            if t - self._sat_since > P.SAT_HOLD_T and not (self.failsafe & Failsafe.SATURATION):
-                self.failsafe |= Failsafe.SATURATION
+            if t - self._sat_since > P.SAT_HOLD_T and not (self.failsafe & Failsafe.ACTUATOR):
+                self.failsafe |= Failsafe.ACTUATOR
                 if self.arming == ArmingState.ARMED and self.land == LandState.IN_AIR:
-                    self.set_mode(t, NavState.AUTO_LAND)
+                    self.set_mode(t, NavState.LAND)
                     self.say("Failsafe: actuators saturated, landing")
         else:
             self._sat_since = None
-            self.failsafe &= ~Failsafe.SATURATION
+            self.failsafe &= ~Failsafe.ACTUATOR
 
     @property
     def armed(self) -> bool:

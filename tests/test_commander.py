@@ -1,0 +1,57 @@
+"""Commander state machine: arming checks, land detection, auto-disarm, failsafes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from flightstack.commander import ArmingDeniedError, Commander, LandState
+from flightstack.msg.messages import ArmingState, Failsafe, NavState
+
+Z_GROUND = 0.0965
+
+
+def test_arming_denial_names_the_failing_check_and_force_overrides() -> None:
+    c = Commander()
+    with pytest.raises(ArmingDeniedError, match="estimator healthy"):
+        c.arm(0.0, {"plant connected": True, "estimator healthy": False})
+    assert c.arming == ArmingState.DISARMED
+    c.arm(0.0, {"estimator healthy": False}, force=True)
+    assert c.armed and "Armed" in c.text
+
+
+def test_takeoff_detected_then_landing_and_auto_disarm() -> None:
+    c = Commander()
+    c.arm(0.0, {"ok": True})
+    c.takeoff(0.0)
+    still = np.zeros(3)
+    c.update(0.5, np.array([0.0, 0.0, Z_GROUND]), still)
+    assert c.land == LandState.ON_GROUND and c.armed  # not disarmed right after arming
+    c.update(1.0, np.array([0.0, 0.0, 0.5]), np.array([0.0, 0.0, 0.4]))
+    assert c.land == LandState.IN_AIR
+    with pytest.raises(ArmingDeniedError, match="not landed"):
+        c.disarm(1.0)
+    c.set_mode(2.0, NavState.LAND)
+    t = 5.0
+    for _ in range(100):  # settled on the gear: landed after 0.3 s, disarmed COM_DISARM_LAND later
+        c.update(t, np.array([0.0, 0.0, Z_GROUND + 0.005]), still)
+        t += 0.02
+    assert c.land == LandState.ON_GROUND
+    assert not c.armed and "Landing detected" in c.text and "Disarmed" in c.text
+
+
+def test_estimator_fault_lands_and_saturation_held_too_long_lands() -> None:
+    c = Commander()
+    c.arm(0.0, {"ok": True})
+    c.update(1.0, np.array([0.0, 0.0, 1.0]), np.zeros(3))
+    c.set_mode(1.0, NavState.HOLD)
+    c.update(1.1, np.array([0.0, 0.0, 1.0]), np.zeros(3), estimator_ok=False)
+    assert c.nav == NavState.LAND and c.failsafe & Failsafe.ESTIMATOR
+    c2 = Commander()
+    c2.arm(0.0, {"ok": True})
+    c2.update(0.1, np.array([0.0, 0.0, 1.0]), np.zeros(3))
+    c2.set_mode(0.1, NavState.HOLD)
+    for k in range(200):  # 4 s of saturation at 50 Hz, SAT_HOLD_T = 2 s
+        c2.update(0.2 + 0.02 * k, np.array([0.0, 0.0, 1.0]), np.zeros(3), saturated=True)
+    assert c2.nav == NavState.LAND and c2.failsafe & Failsafe.ACTUATOR
+    assert any("saturated" in s for s in c2.text)
