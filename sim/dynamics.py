@@ -46,6 +46,7 @@ __all__ = [
     "angular_momentum",
     "linear_momentum",
     "ta_positions",
+    "w_rel_from_state",
     "N_STATE",
 ]
 
@@ -251,6 +252,19 @@ def mt_mul_left(A, B):
         A[6] * B[0] + A[7] * B[1] + A[8] * B[2], A[6] * B[3] + A[7] * B[4] + A[8] * B[5],
         A[6] * B[6] + A[7] * B[7] + A[8] * B[8],
     )
+
+
+@njit(cache=True)
+def w_rel_from_state(y: np.ndarray, out: np.ndarray) -> None:
+    """out (3,3) <- ^i omega_{i/0} = omega_i - ^iR_I ^IR_0 omega_0 (Eq. (20c)) from the plant state y."""
+    W = np.empty(3)
+    for a in range(3):
+        W[a] = y[6 + 3 * a] * y[15] + y[7 + 3 * a] * y[16] + y[8 + 3 * a] * y[17]  # R0 w0, inertial
+    for i in range(3):
+        base = 18 + 9 * i
+        for a in range(3):
+            wi = y[base + a] * W[0] + y[base + 3 + a] * W[1] + y[base + 6 + a] * W[2]  # R_i^T (R0 w0)
+            out[i, a] = y[45 + 3 * i + a] - wi
 
 
 def accelerations(

@@ -2,9 +2,10 @@
 
 Munthe-Kaas RK4: each attitude is written R(t_n + c h) = R_n exp(S(theta)) with
 theta' = dexp^-1_theta(omega) (body-frame rates, exact dexp^-1), while positions, velocities and
-angular velocities take the classical RK4 stages. Every stage re-evaluates the ground contact and,
-in the gimbal option, the gimbal-axis torque map (drag is held over each step from its start), so ``u`` is held constant
-in the TA frame (paper) or as gimbal-axis torques (gimbal) across the step, as DESIGN.md defines.
+angular velocities take the classical RK4 stages. Every stage re-evaluates the ground contact
+and, in the gimbal option, the gimbal-axis torque map (drag is held over each step from its
+start), so ``u`` is held constant in the TA frame (paper) or as gimbal-axis torques (gimbal)
+across the step, as DESIGN.md defines.
 """
 
 from __future__ import annotations

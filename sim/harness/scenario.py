@@ -17,7 +17,6 @@ from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-from numba import njit
 
 from flightstack.control.chain import ControlChain, Measurement
 from flightstack.control.gains import load_gains
@@ -26,7 +25,7 @@ from flightstack.geometry import psi0 as psi0_fn
 from flightstack.model import PAPER_ERRORS, VehicleParams
 from flightstack.navigator import PoseSetpoint, PoseTrajectory, PoseWaypoint, figure_r_waypoints
 from flightstack.navigator.modes import hold_setpoint
-from sim.dynamics import PlantState
+from sim.dynamics import PlantState, w_rel_from_state
 from sim.plant import INITIAL_SPIN, Plant
 from sim.sensors import EncoderConfig, SensorSuite
 from sim.wind import ConstantWind, DefaultGust
@@ -175,19 +174,6 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
 
         plot_scenario(name, rec.arrays(), metrics, out_dir)
     return metrics
-
-
-@njit(cache=True)
-def w_rel_from_state(y: np.ndarray, out: np.ndarray) -> None:
-    """out (3,3) <- ^i omega_{i/0} = omega_i - ^iR_I ^IR_0 omega_0 (Eq. (20c)) from the plant state y."""
-    W = np.empty(3)
-    for a in range(3):
-        W[a] = y[6 + 3 * a] * y[15] + y[7 + 3 * a] * y[16] + y[8 + 3 * a] * y[17]  # R0 w0, inertial
-    for i in range(3):
-        base = 18 + 9 * i
-        for a in range(3):
-            wi = y[base + a] * W[0] + y[base + 3 + a] * W[1] + y[base + 6 + a] * W[2]  # R_i^T (R0 w0)
-            out[i, a] = y[45 + 3 * i + a] - wi
 
 
 class _Recorder:

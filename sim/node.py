@@ -1,0 +1,219 @@
+"""The plant process: the simulated world on the bus (PX4 SITL's simulator side).
+
+Lockstep (default): the plant owns the clock. Each vectoring period it publishes one
+SensorBundle stamped with simulated time and exchange index k on ``sensors`` and waits for the
+ActuatorCommand answering k on ``actuator_command``, applies it at once and integrates the next
+period (PX4's lockstep). ``speed`` paces simulated time against the wall clock (None: as fast as
+possible). Real time: the plant integrates on the wall clock, publishes every period without
+waiting and applies each command as soon as it arrives (at the next 0.1 ms plant step).
+
+A stack that stops answering for ``peer_timeout`` wall seconds is reported as lost and the
+plant stops (lockstep) or keeps flying its last command with the motors braked (real time).
+"""
+
+from __future__ import annotations
+
+import logging
+import resource
+import signal
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from flightstack.model import VehicleParams
+from flightstack.msg import messages as msg
+from flightstack.msg.topics import ACTUATOR_COMMAND, SENSORS
+from sim.dynamics import w_rel_from_state
+from sim.plant import Plant, initial_state
+from sim.sensors import SensorSuite
+from sim.wind import wind_from_spec
+
+log = logging.getLogger("sim.node")
+
+__all__ = ["PlantNodeConfig", "PlantNode"]
+
+
+@dataclass
+class PlantNodeConfig:
+    """How the plant process runs (see module doc).
+
+    vectoring_hz: exchange rate; dt: plant step [s]; speed: simulated seconds per wall second in
+    lockstep (None = unpaced); realtime: wall-clock mode; duration: simulated seconds (None: until
+    stopped); peer_timeout: wall seconds without an answer before the stack counts as lost;
+    startup_timeout: wall seconds to wait for the stack to subscribe; spin0: initial TA spin
+    (0: on the ground, motors stopped).
+    """
+
+    seed: int = 0
+    ideal: bool = False
+    wind: str | None = "default"
+    ground: bool = True
+    actuators: str = "paper"
+    vectoring_hz: float = 2000.0
+    dt: float = 1e-4
+    speed: float | None = 1.0
+    realtime: bool = False
+    duration: float | None = None
+    publish_truth: bool = True
+    peer_timeout: float = 2.0
+    startup_timeout: float = 30.0
+    spin0: float = 0.0
+
+
+class PlantNode:
+    """The plant on a bus: publishes sensors, applies actuator commands."""
+
+    def __init__(self, bus, cfg: PlantNodeConfig, params: VehicleParams | None = None) -> None:
+        self.bus = bus
+        self.cfg = cfg
+        self.params = params or VehicleParams()
+        self.steps = round(1.0 / (cfg.vectoring_hz * cfg.dt))
+        if abs(self.steps * cfg.dt * cfg.vectoring_hz - 1.0) > 1e-9:
+            raise ValueError(f"dt {cfg.dt} s does not divide the vectoring period")
+        wind = None if cfg.ideal and cfg.wind == "default" else wind_from_spec(cfg.wind)
+        self.sensors = SensorSuite(seed=cfg.seed, params=self.params, ideal=cfg.ideal)
+        self.plant = Plant(self.params, initial_state(spin=cfg.spin0), dt=cfg.dt, ground=cfg.ground,
+                           wind=wind, actuators=cfg.actuators, sensors=self.sensors)
+        self.k = 0
+        self.latency_ns: list[int] = []
+        self.stack_lost = False
+        self.stop_event = threading.Event()
+        self._u = np.zeros((3, 3))
+        self.commands = 0
+
+    # --- messages ----------------------------------------------------------------------------
+    def bundle(self) -> msg.SensorBundle:
+        """The SensorBundle of the plant's current sensor sample (exchange index self.k)."""
+        s = self.plant.sample
+        y = self.plant.y
+        t = self.plant.t
+        w_rel = np.empty((3, 3))
+        w_rel_from_state(y, w_rel)
+        mocap = None
+        if s.mocap is not None:
+            mocap = msg.PoseMeasurement(t=t, x=s.mocap[0], R=s.mocap[1])
+        truth = None
+        if self.cfg.publish_truth:
+            truth = msg.TruthState(t=t, x0=y[0:3], v0=y[3:6], R0=y[6:15].reshape(3, 3), w0=y[15:18],
+                                   R=y[18:45].reshape(3, 3, 3), w=y[45:54].reshape(3, 3),
+                                   u_applied=self.plant.u_applied)
+        return msg.SensorBundle(
+            t=t, step=self.k,
+            imu=msg.ImuSample(t=t, gyro=s.gyro, accel=s.accel),
+            encoders=msg.EncoderSample(t=t, R0i=s.encoders, angles=s.encoder_angles),
+            w_rel=w_rel, mocap=mocap, R0_est=s.R0_est, truth=truth,
+        )
+
+    def _apply(self, cmd: msg.ActuatorCommand) -> None:
+        u = np.asarray(cmd.u, dtype=float)
+        if cmd.armed and np.all(np.isfinite(u)):
+            self._u[:] = u
+        else:
+            self._u[:] = 0.0  # disarmed (or a broken command): no torque, motors brake by drag
+        self.commands += 1
+
+    # --- loops -----------------------------------------------------------------------------------
+    def run(self) -> dict:
+        """Run until the duration, a stop request or a lost stack; return the report."""
+        cfg = self.cfg
+        mb = self.bus.mailbox(ACTUATOR_COMMAND, depth=256)
+        if hasattr(self.bus, "wait_subscribed"):
+            if not self.bus.wait_subscribed(SENSORS, timeout=cfg.startup_timeout):
+                log.error("no flight stack subscribed to %r within %.0f s", SENSORS, cfg.startup_timeout)
+                self.stack_lost = True
+                return self.report(0.0)
+        wall0 = time.perf_counter()
+        try:
+            if cfg.realtime:
+                self._run_realtime(mb, wall0)
+            else:
+                self._run_lockstep(mb, wall0)
+        finally:
+            mb.close()
+        return self.report(time.perf_counter() - wall0)
+
+    def _done(self) -> bool:
+        d = self.cfg.duration
+        return self.stop_event.is_set() or (d is not None and self.plant.t >= d - 1e-12)
+
+    def _run_lockstep(self, mb, wall0: float) -> None:
+        cfg = self.cfg
+        period = 1.0 / cfg.vectoring_hz
+        while not self._done():
+            k = self.k
+            t0 = time.perf_counter_ns()
+            self.bus.publish(SENSORS, self.bundle())
+            cmd = mb.wait_for(lambda c, k=k: c.step == k, timeout=cfg.peer_timeout)
+            if cmd is None:
+                log.error("flight stack lost: no command for exchange %d within %.1f s", k, cfg.peer_timeout)
+                self.stack_lost = True
+                return
+            self.latency_ns.append(time.perf_counter_ns() - t0)
+            self._apply(cmd)
+            self.plant.step(self._u, steps=self.steps)
+            self.k += 1
+            if cfg.speed is not None:
+                ahead = (self.k * period) / cfg.speed - (time.perf_counter() - wall0)
+                if ahead > 0.002:
+                    time.sleep(ahead - 0.001)
+
+    def _run_realtime(self, mb, wall0: float) -> None:
+        cfg = self.cfg
+        period = 1.0 / cfg.vectoring_hz
+        last_cmd_wall = time.perf_counter()
+        sent_ns: dict[int, int] = {}
+        while not self._done():
+            k = self.k
+            sent_ns[k] = time.perf_counter_ns()
+            self.bus.publish(SENSORS, self.bundle())
+            for _ in range(self.steps):
+                while (cmd := mb.poll()) is not None:
+                    t_sent = sent_ns.pop(cmd.step, None)
+                    if t_sent is not None:
+                        self.latency_ns.append(time.perf_counter_ns() - t_sent)
+                    self._apply(cmd)
+                    last_cmd_wall = time.perf_counter()
+                self.plant.step(self._u, steps=1)
+            if len(sent_ns) > 64:
+                for old in sorted(sent_ns)[:-64]:
+                    del sent_ns[old]
+            if time.perf_counter() - last_cmd_wall > cfg.peer_timeout and not self.stack_lost:
+                log.error("flight stack lost: no command for %.1f s; motors braked", cfg.peer_timeout)
+                self.stack_lost = True
+                self._u[:] = 0.0
+            self.k += 1
+            target = wall0 + self.k * period
+            while (now := time.perf_counter()) < target:
+                if target - now > 0.0003:
+                    time.sleep(target - now - 0.0002)
+
+    def report(self, wall: float) -> dict:
+        lat = np.array(self.latency_ns, dtype=float) * 1e-9
+        return {
+            "process": "plant",
+            "sim_seconds": self.plant.t,
+            "wall_seconds": wall,
+            "real_time_factor": self.plant.t / wall if wall > 0 else 0.0,
+            "exchanges": self.k,
+            "commands": self.commands,
+            "exchange_latency_p50_s": float(np.percentile(lat, 50)) if lat.size else None,
+            "exchange_latency_p99_s": float(np.percentile(lat, 99)) if lat.size else None,
+            "exchange_latency_max_s": float(lat.max()) if lat.size else None,
+            "stack_lost": self.stack_lost,
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            "final_position_m": self.plant.y[0:3].tolist(),
+            "saturated": self.plant.saturated,
+            "envelope_exceeded": self.plant.envelope_exceeded,
+        }
+
+
+def install_signal_handlers(stop: threading.Event) -> None:
+    """SIGINT / SIGTERM set ``stop`` (a clean stop at the next exchange)."""
+
+    def handler(signum, frame) -> None:  # noqa: ARG001
+        stop.set()
+
+    signal.signal(signal.SIGINT, handler)
+    signal.signal(signal.SIGTERM, handler)
