@@ -102,6 +102,9 @@ class ControlChain:
         self.psi0 = 0.0
         self.pose_fault = 0
         self.alloc_saturated = False
+        self.hold_integral = False
+        self.wrench = (np.zeros(3), np.zeros(3))
+        self._pose_k = 0
         self.saturation_count = 0
         self.samples = 0
         self.q_prev = np.tile(E3, (3, 1))
@@ -147,23 +150,34 @@ class ControlChain:
         return self.k % self.pose_every == 0
 
     def step(self, m: Measurement, sp: PoseSetpoint | Callable[[], PoseSetpoint]) -> ChainOutput:
-        """One vectoring period: conditioning, (every pose_every-th call) pose + allocation,
-        shaping, vectoring, saturation. ``sp`` may be a callable, evaluated only on pose ticks."""
+        """One vectoring period: (every pose_every-th call) ``pose_group``, then ``vectoring_group``.
+        ``sp`` may be a callable, evaluated only on pose ticks."""
+        if self.pose_due:
+            self.pose_group(m, sp() if callable(sp) else sp)
+        return self.vectoring_group(m)
+
+    def pose_group(self, m: Measurement, sp: PoseSetpoint) -> None:
+        """The pose rate group: Eq. (37) and the allocation, Eqs. (39)-(40); sets the shaper's target.
+
+        Uses the filtered body rate of the last vectoring period. ``hold_integral`` (e.g. on the
+        ground) lets the integral action only unwind."""
         P = self.P
         w0_now = self._sig_f._y[0:3]
-        if self.pose_due:
-            if callable(sp):
-                sp = sp()
-            cmd = self.pose.update(m.x0, m.v0, m.R0, w0_now.copy(), sp.x, sp.v, sp.a, sp.R_d, sp.w_d,
-                                   sp.dw_d, m.R0i, m.w_rel, self._q_d, self._W_d,
-                                   self.pose_every * self.dt, self.alloc_saturated)
-            self.psi0 = cmd.psi0
-            self.pose_fault = cmd.fault
-            A = allocation_matrix(m.R0, m.R0i, _spin_signs(m.R0i, m.w_rel, w0_now), P.r, P.p, P.b_m)
-            F_d, q_d, spin_d = allocate(cmd.f0_d, cmd.n0_d, A, m.R0, self.q_prev, P.b_T)
-            self.alloc_saturated = bool(allocation_saturated(F_d, self.gains.allocation.f_max))
-            if self.shaper.set_target(q_d, spin_d):
-                self.q_prev[:] = q_d
+        cmd = self.pose.update(m.x0, m.v0, m.R0, w0_now.copy(), sp.x, sp.v, sp.a, sp.R_d, sp.w_d,
+                               sp.dw_d, m.R0i, m.w_rel, self._q_d, self._W_d,
+                               self.pose_every * self.dt, self.alloc_saturated or self.hold_integral)
+        self.psi0 = cmd.psi0
+        self.pose_fault = cmd.fault
+        self.wrench = (cmd.f0_d, cmd.n0_d)
+        A = allocation_matrix(m.R0, m.R0i, _spin_signs(m.R0i, m.w_rel, w0_now), P.r, P.p, P.b_m)
+        F_d, q_d, spin_d = allocate(cmd.f0_d, cmd.n0_d, A, m.R0, self.q_prev, P.b_T)
+        self.alloc_saturated = bool(allocation_saturated(F_d, self.gains.allocation.f_max))
+        if self.shaper.set_target(q_d, spin_d):
+            self.q_prev[:] = q_d
+        self._pose_k = self.k
+
+    def vectoring_group(self, m: Measurement) -> ChainOutput:
+        """The vectoring rate group: Section 5.1.2's filters, the shaper, Eq. (28a) x3, Eq. (46)."""
         self.k += 1
         sh, bw = self.shaper, self._sig_f
         o = self._out
