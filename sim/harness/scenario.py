@@ -10,6 +10,7 @@ and 5 mm/s. The TA relative rates ^i omega_{i/0} are taken from truth (the paper
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import time
 from collections.abc import Callable
@@ -19,7 +20,7 @@ from pathlib import Path
 import numpy as np
 
 from flightstack.control.chain import ControlChain, Measurement
-from flightstack.control.gains import load_gains
+from flightstack.control.gains import Gains, GainsError, gains_from_dict, load_gains
 from flightstack.frames import R0_from_h_deg
 from flightstack.geometry import psi0 as psi0_fn
 from flightstack.model import PAPER_ERRORS, VehicleParams
@@ -28,7 +29,7 @@ from flightstack.navigator.modes import hold_setpoint
 from sim.dynamics import PlantState, w_rel_from_state
 from sim.plant import INITIAL_SPIN, Plant
 from sim.sensors import EncoderConfig, SensorSuite
-from sim.wind import ConstantWind, DefaultGust
+from sim.wind import ConstantWind, DefaultGust, wind_from_spec
 
 SCENARIOS = ("step30", "pitch90", "figure-r", "hover")
 Z0 = 0.0965  # Eq. (48)
@@ -90,7 +91,13 @@ def _trajectory_setpoints(traj: PoseTrajectory) -> Callable[[float], PoseSetpoin
 @dataclass
 class RunConfig:
     """How a scenario flies: seed, ideal (no noise, wind or parameter errors), paper_laws,
-    gimbal (actuator option), plant step dt [s], an optional duration override [s]."""
+    gimbal (actuator option), plant step dt [s], an optional duration override [s].
+
+    Campaigns (sim.harness.campaign) also set: ``errors`` (relative errors of the stack's estimates,
+    VehicleParams.with_errors; None: PAPER_ERRORS), ``wind_scale`` (of DefaultGust), ``wind`` (a
+    sim.wind.wind_from_spec spec replacing DefaultGust; then wind_scale must stay 1) and
+    ``gains_overrides`` ({"section.key": value} over gains.toml). ``ideal`` overrides all of them
+    but the gains."""
 
     seed: int = 0
     ideal: bool = False
@@ -99,6 +106,25 @@ class RunConfig:
     dt: float = 1e-4
     duration: float | None = None
     progress: bool = False
+    errors: dict[str, float] | None = None
+    wind_scale: float = 1.0
+    wind: str | None = None
+    gains_overrides: dict[str, float | bool] | None = None
+
+
+def gains_with_overrides(overrides: dict[str, float | bool] | None = None) -> Gains:
+    """load_gains() with {"section.key": value} overrides, validated as gains.toml is (GainsError names
+    the key)."""
+    gains = load_gains()
+    if not overrides:
+        return gains
+    data = dataclasses.asdict(gains)
+    for name, value in overrides.items():
+        section, _, key = name.partition(".")
+        if section not in data or key not in data[section]:
+            raise GainsError(f"{name}: unknown gain (expected section.key of gains.toml)")
+        data[section][key] = value
+    return gains_from_dict(data, source="gains overrides")
 
 
 def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | None = None) -> dict:
@@ -108,8 +134,8 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
     scen = make_scenario(name)
     duration = scen.duration if cfg.duration is None else float(cfg.duration)
     truth = VehicleParams()
-    hat = truth if cfg.ideal else truth.with_errors(PAPER_ERRORS)
-    gains = load_gains()
+    hat = truth if cfg.ideal else truth.with_errors(PAPER_ERRORS if cfg.errors is None else cfg.errors)
+    gains = gains_with_overrides(cfg.gains_overrides)
     chain = ControlChain(hat, gains, paper_laws=cfg.paper_laws)
     f_vec = gains.rates.vectoring_hz
     steps = round(1.0 / (f_vec * cfg.dt))
@@ -127,7 +153,12 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
     # not quantised (the runtime's estimator takes DESIGN.md's 4096-count encoders)
     sensors = SensorSuite(seed=cfg.seed, params=truth, ideal=cfg.ideal,
                           encoders=EncoderConfig(counts_per_rev=0))
-    wind = ConstantWind((0.0, 0.0, 0.0)) if cfg.ideal else DefaultGust()
+    if cfg.wind is not None and cfg.wind_scale != 1.0:
+        raise ValueError("wind_scale: scales the default profile only (give the scale in the wind spec)")
+    if cfg.ideal:
+        wind = ConstantWind((0.0, 0.0, 0.0))
+    else:
+        wind = DefaultGust(scale=cfg.wind_scale) if cfg.wind is None else wind_from_spec(cfg.wind)
     plant = Plant(truth, s0, dt=cfg.dt, ground=False, wind=wind,
                   actuators="gimbal" if cfg.gimbal else "paper", sensors=sensors)
     rng = np.random.default_rng(np.random.SeedSequence([cfg.seed, 7]))
