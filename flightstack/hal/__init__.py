@@ -1,0 +1,23 @@
+"""Hardware drivers behind the HAL: the XL430-W250-T gimbal servos (``dynamixel``, with the
+control table in ``xl430_table``) and the VESC spin-motor ESCs (``vesc``)."""
+
+from flightstack.hal.dynamixel import (
+    DEFAULT_IDS,
+    BusBudget,
+    DynamixelConfigError,
+    DynamixelError,
+    DynamixelIdentifyError,
+    ServoFault,
+    ServoInfo,
+    ServoReadings,
+    TorqueMap,
+    XL430Driver,
+    bus_budget,
+)
+from flightstack.hal.vesc import EscFault, EscReadings, SpinMotor, VescError, VescEscDriver, uart_budget
+
+__all__ = [
+    "DEFAULT_IDS", "BusBudget", "DynamixelConfigError", "DynamixelError", "DynamixelIdentifyError",
+    "ServoFault", "ServoInfo", "ServoReadings", "TorqueMap", "XL430Driver", "bus_budget",
+    "EscFault", "EscReadings", "SpinMotor", "VescEscDriver", "VescError", "uart_budget",
+]
