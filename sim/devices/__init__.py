@@ -1,0 +1,126 @@
+"""Simulated actuator devices on pseudo-terminals: the gimbal servos' Dynamixel bus
+(``xl430_bus``) and the spin motors' VESC ESCs (``vesc_esc``), speaking the real protocols byte
+for byte, with their own dynamics and fault injection. ``serve_devices`` starts them in threads;
+``main`` (``python -m sim.devices``, later ``tricopter devices``) prints the pty paths as one JSON
+line and serves until SIGINT/SIGTERM.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+import threading
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+from sim.devices.vesc_esc import SimVesc, SimVescPort
+from sim.devices.xl430_bus import DEFAULT_IDS, SimXL430, SimXL430Bus
+
+__all__ = ["DevicesHandle", "serve_devices", "main", "SimXL430", "SimXL430Bus", "SimVesc",
+           "SimVescPort", "DEFAULT_IDS"]
+
+
+@dataclass
+class DevicesHandle:
+    """Running simulated devices.
+
+    servo_port   pty path of the XL430 bus (None without servos)
+    esc_ports    pty paths of the ESC ports (one per ESC, or one with CAN forwarding)
+    esc_can_ids  per ESC: None for the ESC on its port, else its CAN controller id
+    bus          the ``SimXL430Bus`` (``bus.servo(id)`` for fault injection)
+    esc_links    the ``SimVescPort`` objects; ``escs`` the ``SimVesc`` list in ESC order
+    """
+
+    servo_port: str | None
+    esc_ports: list[str]
+    esc_can_ids: list[int | None]
+    bus: SimXL430Bus | None
+    esc_links: list[SimVescPort]
+    escs: list[SimVesc] = field(default_factory=list)
+
+    def advance(self, dt: float) -> None:
+        """Step every device by ``dt`` [s] (for ``realtime=False`` lockstep use)."""
+        if self.bus is not None:
+            self.bus.advance(dt)
+        for link in self.esc_links:
+            link.advance(dt)
+
+    def errors(self) -> list[BaseException]:
+        """Exceptions that ended a serving thread (empty while healthy)."""
+        errs = [] if self.bus is None or self.bus.error is None else [self.bus.error]
+        return errs + [lk.error for lk in self.esc_links if lk.error is not None]
+
+    def close(self) -> None:
+        if self.bus is not None:
+            self.bus.close()
+        for link in self.esc_links:
+            link.close()
+
+    def __enter__(self) -> DevicesHandle:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
+def serve_devices(n_servos: int = 6, n_escs: int = 3, *, servo_ids: Sequence[int] | None = None,
+                  esc_can: bool = False, realtime: bool = True, esc_timeout_s: float = 1.0,
+                  servo_kw: dict | None = None, esc_kw: dict | None = None) -> DevicesHandle:
+    """Start a simulated XL430 bus of ``n_servos`` servos (IDs ``servo_ids``, default 11, 12, 21,
+    22, 31, 32) and ``n_escs`` VESC ESCs (each on its own pty, or with ``esc_can`` all on one pty,
+    the first on the UART and the others behind COMM_FORWARD_CAN with controller ids 1, 2, ...).
+
+    ``realtime=False``: the devices only move with ``handle.advance(dt)``. ``servo_kw``/``esc_kw``
+    go to every ``SimXL430``/``SimVesc``; ``esc_timeout_s`` is the ESCs' command timeout.
+    """
+    ids = list(servo_ids) if servo_ids is not None else list(DEFAULT_IDS[:n_servos])
+    if servo_ids is None and n_servos > len(DEFAULT_IDS):
+        ids = list(range(1, n_servos + 1))
+    if len(ids) != n_servos:
+        raise ValueError(f"servo_ids: expected {n_servos} IDs, got {ids}")
+    bus = SimXL430Bus(ids, realtime=realtime, **(servo_kw or {})).start() if n_servos else None
+    esc_kw = dict(esc_kw or {})
+    esc_kw.setdefault("timeout_s", esc_timeout_s)
+    escs = [SimVesc(controller_id=k, **esc_kw) for k in range(n_escs)]
+    if esc_can and escs:
+        links = [SimVescPort(escs, realtime=realtime).start()]
+        can_ids: list[int | None] = [None] + [e.controller_id for e in escs[1:]]
+    else:
+        links = [SimVescPort([e], realtime=realtime).start() for e in escs]
+        can_ids = [None] * n_escs
+    return DevicesHandle(bus.path if bus else None, [lk.path for lk in links], can_ids, bus, links, escs)
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """``tricopter devices``: serve simulated devices, print their pty paths as one JSON line
+    ({"servo_port": ..., "esc_ports": [...], "esc_can_ids": [...]}), run until SIGINT/SIGTERM."""
+    ap = argparse.ArgumentParser(prog="tricopter devices", description=main.__doc__)
+    ap.add_argument("--servos", type=int, default=6, help="number of XL430 servos (default 6)")
+    ap.add_argument("--servo-ids", type=lambda s: [int(x) for x in s.split(",")], default=None,
+                    help="comma-separated servo IDs (default 11,12,21,22,31,32)")
+    ap.add_argument("--escs", type=int, default=3, help="number of VESC ESCs (default 3)")
+    ap.add_argument("--esc-can", action="store_true", help="one ESC port, the others by CAN forwarding")
+    ap.add_argument("--esc-timeout", type=float, default=1.0, help="ESC command timeout [s]")
+    args = ap.parse_args(list(argv) if argv is not None else None)
+    n_servos = len(args.servo_ids) if args.servo_ids else args.servos
+    handle = serve_devices(n_servos, args.escs, servo_ids=args.servo_ids, esc_can=args.esc_can,
+                           esc_timeout_s=args.esc_timeout)
+    done = threading.Event()
+
+    def _stop(signum: int, frame: object) -> None:
+        done.set()
+
+    signal.signal(signal.SIGINT, _stop)
+    signal.signal(signal.SIGTERM, _stop)
+    print(json.dumps({"servo_port": handle.servo_port, "esc_ports": handle.esc_ports,
+                      "esc_can_ids": handle.esc_can_ids}), flush=True)
+    try:
+        while not done.wait(0.5):
+            if handle.errors():
+                print(f"device thread failed: {handle.errors()[0]!r}", file=sys.stderr)
+                return 1
+    finally:
+        handle.close()
+    return 0
