@@ -34,6 +34,8 @@ log = logging.getLogger("sim.node")
 
 __all__ = ["PlantNodeConfig", "PlantNode"]
 
+RESEND_S = 0.25  # wall seconds before an unanswered lockstep exchange is sent again
+
 
 @dataclass
 class PlantNodeConfig:
@@ -82,6 +84,7 @@ class PlantNode:
         self.stop_event = threading.Event()
         self._u = np.zeros((3, 3))
         self.commands = 0
+        self.resent = 0
 
     # --- messages ----------------------------------------------------------------------------
     def bundle(self) -> msg.SensorBundle:
@@ -144,8 +147,17 @@ class PlantNode:
         while not self._done():
             k = self.k
             t0 = time.perf_counter_ns()
-            self.bus.publish(SENSORS, self.bundle())
-            cmd = mb.wait_for(lambda c, k=k: c.step == k, timeout=cfg.peer_timeout)
+            bundle = self.bundle()
+            self.bus.publish(SENSORS, bundle)
+            cmd = mb.wait_for(lambda c, k=k: c.step == k, timeout=RESEND_S)
+            waited = RESEND_S
+            while cmd is None and waited < cfg.peer_timeout and not self.stop_event.is_set():
+                # a lost exchange (e.g. the first, before the subscriptions met): send it again; the
+                # stack answers a repeated step with the same command without running anything
+                self.resent += 1
+                self.bus.publish(SENSORS, bundle)
+                cmd = mb.wait_for(lambda c, k=k: c.step == k, timeout=RESEND_S)
+                waited += RESEND_S
             if cmd is None:
                 log.error("flight stack lost: no command for exchange %d within %.1f s", k, cfg.peer_timeout)
                 self.stack_lost = True
@@ -198,6 +210,7 @@ class PlantNode:
             "real_time_factor": self.plant.t / wall if wall > 0 else 0.0,
             "exchanges": self.k,
             "commands": self.commands,
+            "resent": self.resent,
             "exchange_latency_p50_s": float(np.percentile(lat, 50)) if lat.size else None,
             "exchange_latency_p99_s": float(np.percentile(lat, 99)) if lat.size else None,
             "exchange_latency_max_s": float(lat.max()) if lat.size else None,

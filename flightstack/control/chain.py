@@ -104,7 +104,7 @@ class ControlChain:
         self.alloc_saturated = False
         self.hold_integral = False
         self.wrench = (np.zeros(3), np.zeros(3))
-        self._pose_k = 0
+        self._pose_k = -1
         self.saturation_count = 0
         self.samples = 0
         self.q_prev = np.tile(E3, (3, 1))
@@ -142,12 +142,13 @@ class ControlChain:
         self._have_prev = gyro is not None
         self.pose.reset()
         self.k = 0
+        self._pose_k = -1
 
     # --- one vectoring period ------------------------------------------------------------------
     @property
     def pose_due(self) -> bool:
         """True when the next ``step`` runs the pose law and allocation (and reads the setpoint)."""
-        return self.k % self.pose_every == 0
+        return self.k % self.pose_every == 0 and self._pose_k != self.k
 
     def step(self, m: Measurement, sp: PoseSetpoint | Callable[[], PoseSetpoint]) -> ChainOutput:
         """One vectoring period: (every pose_every-th call) ``pose_group``, then ``vectoring_group``.

@@ -25,6 +25,10 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--paper-laws", action="store_true", help="the paper's laws alone (no integral action)")
     sc.add_argument("--gimbal", action="store_true", help="two-axis gimbal actuator option")
     sc.add_argument("--duration", type=float, default=None, help="override the scenario length [s]")
+
+    from sim.harness import processes
+
+    processes.add_parsers(sub)
     return parser
 
 
@@ -44,6 +48,10 @@ def main(argv: list[str] | None = None) -> int:
         metrics = run_scenario(args.name, cfg, out_dir=args.out)
         print(json.dumps(metrics))
         return 0
+    from sim.harness.processes import COMMANDS
+
+    if args.command in COMMANDS:
+        return COMMANDS[args.command](args)
     return 2
 
 

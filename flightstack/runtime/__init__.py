@@ -1,0 +1,5 @@
+"""The flight-stack process: the modules of DESIGN.md on the bus, scheduled in rate groups."""
+
+from flightstack.runtime.stack import FlightStack, StackConfig
+
+__all__ = ["FlightStack", "StackConfig"]

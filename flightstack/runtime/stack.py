@@ -1,0 +1,316 @@
+"""The flight stack as a process: estimator -> pose controller + allocation -> vectoring x3 ->
+actuator command, with the commander and the navigator, on the bus, in rate groups.
+
+Every exchange with the plant is one SensorBundle in and one ActuatorCommand out. The bundle is
+the 'sensors' event of the scheduler: the estimator (2 kHz), the pose group (500 Hz, every 4th),
+the vectoring group (2 kHz), the commander (50 Hz) and telemetry (10 Hz, 1 Hz) run in that order
+at the bundle's time, and the command is published the moment the vectoring group has run
+(DESIGN.md: trigger on the sensor sample, apply on receipt). In lockstep the stack's clock is the
+bundle's simulated time; in real time it is the monotonic wall clock.
+
+The stack flies on its estimator, never on truth: a bundle's ``truth`` block (when the plant sends
+one) only feeds the report's estimation and tracking errors.
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import resource
+import threading
+import time
+from dataclasses import dataclass
+
+import numpy as np
+
+from flightstack.commander import ArmingDeniedError, Commander, CommanderParams, LandState
+from flightstack.control.chain import ControlChain, Measurement
+from flightstack.control.gains import Gains, load_gains
+from flightstack.estimator import Estimator
+from flightstack.geometry import psi0 as psi0_fn
+from flightstack.geometry import rotation_angle
+from flightstack.model import PAPER_ERRORS, VehicleParams
+from flightstack.msg import messages as msg
+from flightstack.msg.topics import (
+    ACTUATOR_COMMAND,
+    COMMANDER_STATUS,
+    ESTIMATE,
+    SCHEDULER_STATUS,
+    SENSORS,
+)
+from flightstack.navigator.modes import HoldSource, SetpointSource, TrajectorySource, transition
+from flightstack.scheduler import LockstepClock, MonotonicClock, Scheduler, Task
+
+log = logging.getLogger("flightstack.runtime")
+
+__all__ = ["StackConfig", "FlightStack"]
+
+
+@dataclass
+class StackConfig:
+    """hover: take off to this height [m] by itself and hold (None: wait disarmed for a ground
+    station); ideal: the stack's parameters equal Table 1 (no Section 5.1.5 errors); paper_laws:
+    no integral action; realtime: wall clock; sensor_timeout: wall seconds without a bundle before
+    the plant counts as lost; arm_delay: simulated seconds of estimator convergence before the
+    automatic arming of ``hover``."""
+
+    vehicle: str = "default"
+    hover: float | None = None
+    ideal: bool = False
+    paper_laws: bool = False
+    realtime: bool = False
+    sensor_timeout: float = 2.0
+    arm_delay: float = 1.0
+    climb_speed: float = 0.5
+    duration: float | None = None
+
+
+class FlightStack:
+    """The flight-stack process' modules and their rate groups (see module doc)."""
+
+    def __init__(self, bus, cfg: StackConfig, params_hat: VehicleParams | None = None,
+                 gains: Gains | None = None) -> None:
+        self.bus = bus
+        self.cfg = cfg
+        truth_table = VehicleParams()
+        self.params = params_hat or (truth_table if cfg.ideal else truth_table.with_errors(PAPER_ERRORS))
+        self.gains = gains or load_gains()
+        self.chain = ControlChain(self.params, self.gains, paper_laws=cfg.paper_laws)
+        self.estimator = Estimator(self.params)
+        self.commander = Commander(CommanderParams())
+        self.source: SetpointSource | None = None
+        self.clock = MonotonicClock() if cfg.realtime else LockstepClock()
+        f = self.gains.rates.vectoring_hz
+        div = self.chain.pose_every
+        self.scheduler = Scheduler(self.clock, [
+            Task("estimator", self._task_estimator, f, trigger=SENSORS, priority=40),
+            Task("pose", self._task_pose, f / div, trigger=SENSORS, divider=div, priority=30),
+            Task("vectoring", self._task_vectoring, f, trigger=SENSORS, priority=20),
+            Task("commander", self._task_commander, 50.0, trigger=SENSORS, divider=round(f / 50),
+                 priority=10),
+            Task("telemetry", self._task_telemetry, 10.0, trigger=SENSORS, divider=round(f / 10),
+                 priority=5),
+            Task("status", self._task_status, 1.0, trigger=SENSORS, divider=round(f), priority=0),
+        ], on_error=self._task_error)
+        self.meas = Measurement(np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3),
+                                np.stack([np.eye(3)] * 3), np.zeros((3, 3)))
+        self.u = np.zeros((3, 3))
+        self.bundle: msg.SensorBundle | None = None
+        self.est = None
+        self.started_at: float | None = None
+        self.plant_lost = False
+        self.stop_event = threading.Event()
+        self.errors: dict[str, int] = {}
+        self._chain_ready = False
+        self.exchanges = 0
+        self.repeats = 0
+        self._last_cmd: msg.ActuatorCommand | None = None
+        # report accumulators (truth only for metrics)
+        self._att_err2: list[float] = []
+        self._pos_err2: list[float] = []
+        self._track_err: list[float] = []
+        self._psi0: list[float] = []
+        self._hold_from: float | None = None
+
+    # --- one exchange ---------------------------------------------------------------------------
+    def on_bundle(self, b: msg.SensorBundle) -> msg.ActuatorCommand:
+        """Run the rate groups due at this sensor sample; the command answering it. A repeated
+        exchange (the plant re-sends one it got no answer to) gets the same command again."""
+        if self._last_cmd is not None and b.step == self._last_cmd.step:
+            self.repeats += 1
+            return self._last_cmd
+        self.bundle = b
+        t = b.t if not self.cfg.realtime else self.clock.now()
+        if self.started_at is None:
+            self.started_at = t
+        self.scheduler.step(t, events=(SENSORS,))
+        self.exchanges += 1
+        self._accumulate(b)
+        self._last_cmd = msg.ActuatorCommand(t=b.t, step=b.step, u=self.u.copy(), armed=self.commander.armed)
+        return self._last_cmd
+
+    # --- tasks ------------------------------------------------------------------------------------
+    def _task_estimator(self, t: float) -> None:
+        b = self.bundle
+        E = self.estimator
+        E.on_imu(b.t, b.imu.gyro, b.imu.accel)
+        E.on_encoders(b.t, b.encoders.R0i, b.encoders.angles)
+        if b.mocap is not None:
+            E.on_mocap(b.mocap.t, b.mocap.x, b.mocap.R)
+        self.est = est = E.state(b.t)
+        m = self.meas
+        m.x0, m.v0, m.R0 = est.x0, est.v0, est.R0
+        m.gyro = b.imu.gyro - est.gyro_bias
+        m.accel = b.imu.accel
+        # TA rates: the ESC and servo velocity feedback of the bundle (the encoder-derived estimate
+        # est.w_rel is kept for monitoring); TA attitudes from the estimator (the encoders)
+        m.R0i, m.w_rel = est.R0i, b.w_rel
+
+    def _estimator_ok(self) -> bool:
+        return self.est is not None and int(self.est.faults) == 0
+
+    def _task_pose(self, t: float) -> None:
+        if not (self.commander.armed and self._chain_ready):
+            return
+        self.chain.hold_integral = self.commander.land == LandState.ON_GROUND
+        self.chain.pose_group(self.meas, self._setpoint(t))
+
+    def _task_vectoring(self, t: float) -> None:
+        if not (self.commander.armed and self._chain_ready):
+            self.u[:] = 0.0
+            return
+        if self.chain.pose_due:  # the pose group did not run this tick (first tick after arming)
+            self.chain.pose_group(self.meas, self._setpoint(t))
+        out = self.chain.vectoring_group(self.meas)
+        self.u[:] = out.u
+
+    def _setpoint(self, t: float):
+        if self.source is None:
+            est = self.est
+            self.source = HoldSource(est.x0.copy(), est.R0.copy())
+        return self.source.setpoint(t)
+
+    def _task_commander(self, t: float) -> None:
+        c = self.commander
+        est = self.est
+        if est is None:
+            return
+        c.update(t, est.x0, est.v0, estimator_ok=self._estimator_ok(),
+                 saturated=self.chain.alloc_saturated, plant_ok=not self.plant_lost)
+        if not c.armed:
+            self._chain_ready = False
+            if (self.cfg.hover is not None and self._hold_from is None
+                    and t - self.started_at >= self.cfg.arm_delay):
+                self._arm_and_take_off(t)
+            return
+        src = self.source
+        if c.nav == msg.NavState.TAKEOFF and isinstance(src, TrajectorySource) and src.done(t):
+            c.set_mode(t, msg.NavState.HOLD)
+            goal = self.source.traj.evaluate(t)
+            self.source = HoldSource(goal.x.copy(), goal.R_d.copy())
+            self._hold_from = t
+
+    def _arm_and_take_off(self, t: float) -> None:
+        est = self.est
+        try:
+            self.commander.arm(t, {"estimator healthy": self._estimator_ok(),
+                                   "plant connected": not self.plant_lost})
+        except ArmingDeniedError as exc:
+            log.warning("%s", exc)
+            return
+        self._start_chain(t)
+        goal = est.x0.copy()
+        goal[2] = self.cfg.hover
+        self.commander.takeoff(t)
+        self.source = TrajectorySource(transition(t + 0.5, est.x0, est.R0, goal, self.cfg.climb_speed,
+                                                  min_time=2.0))
+
+    def _start_chain(self, t: float) -> None:
+        """Arming: start the chain from the measured TA pointing and spin (no transient)."""
+        est = self.est
+        q = est.R0i[:, :, 2]
+        spin = self.meas.w_rel[:, 2] + np.einsum("nji,j->ni", est.R0i, est.w0)[:, 2]
+        gyro = self.meas.gyro
+        self.chain.reset(est.R0, q, np.maximum(spin, 0.0), gyro=gyro,
+                         accel_inertial=est.R0 @ self.meas.accel - self.params.g * np.array([0, 0, 1.0]))
+        self._chain_ready = True
+
+    def _task_telemetry(self, t: float) -> None:
+        est = self.est
+        if est is None:
+            return
+        self.bus.publish(ESTIMATE, msg.VehicleStateEstimate(
+            t=t, x0=est.x0, v0=est.v0, R0=est.R0, w0=est.w0, dw0=est.dw0, dv0=est.dv0,
+            gyro_bias=est.gyro_bias, accel_bias=est.accel_error, attitude_std=np.full(3, math.nan),
+            position_std=np.full(3, math.nan), R0i=est.R0i, w_rel=est.w_rel, health=msg.EstimatorHealth(0)))
+        c = self.commander
+        text = c.text[-1] if c.text else ""
+        self.bus.publish(COMMANDER_STATUS, msg.CommanderStatus(
+            t=t, arming_state=c.arming, nav_state=c.nav, failsafe=c.failsafe,
+            faults=msg.Fault(0), text=text))
+
+    def _task_status(self, t: float) -> None:
+        self.bus.publish(SCHEDULER_STATUS, self.scheduler_status(t))
+
+    def scheduler_status(self, t: float) -> msg.SchedulerStatus:
+        tasks = [msg.TaskStatus(name=s.name, period_s=s.period_s, runs=s.runs, exec_p50_s=s.exec_p50_s,
+                                exec_p99_s=s.exec_p99_s, exec_max_s=s.exec_max_s, jitter_p50_s=s.jitter_p50_s,
+                                jitter_p99_s=s.jitter_p99_s, jitter_max_s=s.jitter_max_s,
+                                deadline_misses=s.deadline_misses)
+                 for s in self.scheduler.stats()]
+        return msg.SchedulerStatus(t=t, clock=msg.ClockSource.REALTIME if self.cfg.realtime
+                                   else msg.ClockSource.LOCKSTEP,
+                                   sched_fifo=bool((self.scheduler.realtime_config or {}).get("sched_fifo")),
+                                   tasks=tasks)
+
+    def _task_error(self, name: str, exc: BaseException) -> None:
+        n = self.errors.get(name, 0) + 1
+        self.errors[name] = n
+        if n <= 3:
+            log.exception("task %s failed: %s", name, exc)
+        if name in ("vectoring", "pose"):
+            self.u[:] = 0.0  # failsafe: no torque from a failed law (the motors brake)
+
+    # --- process loop ---------------------------------------------------------------------------
+    def run(self) -> dict:
+        """Serve bundles until the duration, a stop request or a lost plant; the report."""
+        mb = self.bus.mailbox(SENSORS, depth=8)
+        wall0 = time.perf_counter()
+        first = True
+        try:
+            while not self.stop_event.is_set():
+                b = mb.wait_for(None, timeout=self.cfg.sensor_timeout if not first else 60.0)
+                if b is None:
+                    log.error("plant lost: no sensor bundle for %.1f s; failsafe (motors stopped)",
+                              self.cfg.sensor_timeout)
+                    self.plant_lost = True
+                    self.commander.failsafe |= msg.Failsafe.PLANT_LOST
+                    break
+                first = False
+                cmd = self.on_bundle(b)
+                self.bus.publish(ACTUATOR_COMMAND, cmd)
+                last = self.cfg.duration - 1.0 / self.gains.rates.vectoring_hz if self.cfg.duration else None
+                if last is not None and b.t >= last - 1e-9:
+                    break  # the plant's last exchange of its duration
+        finally:
+            mb.close()
+        return self.report(time.perf_counter() - wall0)
+
+    # --- report -------------------------------------------------------------------------------------
+    def _accumulate(self, b: msg.SensorBundle) -> None:
+        tr = b.truth
+        est = self.est
+        if tr is None or est is None:
+            return
+        self._att_err2.append(rotation_angle(est.R0.T @ tr.R0) ** 2)
+        self._pos_err2.append(float(np.sum((est.x0 - tr.x0) ** 2)))
+        if self._hold_from is not None and isinstance(self.source, HoldSource):
+            self._track_err.append(float(np.linalg.norm(tr.x0 - self.source.x)))
+            self._psi0.append(psi0_fn(tr.R0, self.source.R_d))
+
+    def report(self, wall: float) -> dict:
+        stats = {s.name: {"rate_hz": 1.0 / s.period_s, "runs": s.runs, "exec_p50_s": s.exec_p50_s,
+                          "exec_p99_s": s.exec_p99_s, "exec_max_s": s.exec_max_s,
+                          "jitter_p50_s": s.jitter_p50_s, "jitter_p99_s": s.jitter_p99_s,
+                          "deadline_misses": s.deadline_misses, "overruns": s.overruns}
+                 for s in self.scheduler.stats()}
+        n = len(self._att_err2)
+        att_rms = math.degrees(math.sqrt(np.mean(self._att_err2))) if n else None
+        return {
+            "process": "stack",
+            "exchanges": self.exchanges,
+            "repeated_exchanges": self.repeats,
+            "wall_seconds": wall,
+            "tasks": stats,
+            "task_errors": self.errors,
+            "attitude_estimate_error_rms_deg": att_rms,
+            "position_estimate_error_rms_m": math.sqrt(np.mean(self._pos_err2)) if n else None,
+            "position_error_max_m": max(self._track_err) if self._track_err else None,
+            "psi0_max_pct": 50.0 * max(self._psi0) if self._psi0 else None,
+            "hold_seconds": len(self._track_err) / self.gains.rates.vectoring_hz,
+            "armed": self.commander.armed,
+            "nav_state": self.commander.nav.name,
+            "plant_lost": self.plant_lost,
+            "messages": list(self.commander.text),
+            "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+        }

@@ -1,0 +1,121 @@
+"""The process commands of ``tricopter``: ``sim`` (the plant alone), ``stack`` (the flight stack
+alone: the two can run on two machines), ``sitl`` (both, over zenoh) and ``status``."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import logging
+import sys
+from pathlib import Path
+
+
+def _speed(text: str) -> float | None:
+    if text == "max":
+        return None
+    v = float(text)
+    if not v > 0.0:
+        raise argparse.ArgumentTypeError("speed must be positive or 'max'")
+    return v
+
+
+def _zenoh_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--vehicle", default="default", help="vehicle name (key tricopter/<vehicle>/...)")
+    p.add_argument("--listen", action="append", default=[], help="zenoh endpoint to listen on, tcp/HOST:PORT")
+    p.add_argument("--connect", action="append", default=[], help="zenoh endpoint to connect to")
+    p.add_argument("--router", default=None, help="a zenoh router endpoint (multi-machine set-ups)")
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seed", type=int, default=0, help="noise seed (same seed, same flight)")
+    p.add_argument("--ideal", action="store_true", help="noise, wind and parameter errors off")
+    p.add_argument("--duration", type=float, default=None, help="simulated seconds, then stop")
+    p.add_argument("--realtime", action="store_true", help="wall clock, no lockstep")
+    p.add_argument("--report", default=None, help="write a JSON report here")
+
+
+def add_parsers(sub) -> None:
+    p = sub.add_parser("sim", help="the plant process alone (publishes sensors, applies commands)")
+    _zenoh_args(p)
+    _common(p)
+    p.add_argument("--speed", type=_speed, default=1.0, help="lockstep pacing, sim s per wall s, or max")
+    p.add_argument("--no-truth", action="store_true", help="do not publish the true state")
+    p.add_argument("--gimbal", action="store_true", help="two-axis gimbal actuator option")
+
+    p = sub.add_parser("stack", help="the flight-stack process alone")
+    _zenoh_args(p)
+    _common(p)
+    p.add_argument("--hover", type=float, default=None, help="take off to this height [m] and hold")
+    p.add_argument("--paper-laws", action="store_true", help="no integral action")
+
+    p = sub.add_parser("sitl", help="plant and flight stack in two processes over zenoh (lockstep)")
+    _common(p)
+    p.add_argument("--speed", type=_speed, default=1.0, help="lockstep pacing, sim s per wall s, or max")
+    p.add_argument("--hover", type=float, default=None, help="take off to this height [m] and hold")
+    p.add_argument("--paper-laws", action="store_true", help="no integral action")
+    p.add_argument("--endpoint", default=None, help="zenoh endpoint between the two (default: a free port)")
+    p.add_argument("--vehicle", default="default")
+
+
+def _bus(args):
+    from flightstack.bus import ZenohBus
+
+    return ZenohBus(args.vehicle, listen=args.listen, connect=args.connect, router=args.router)
+
+
+def _write(report: dict, path: str | None) -> None:
+    text = json.dumps(report, indent=2)
+    if path:
+        Path(path).write_text(text + "\n")
+    else:
+        print(text)
+
+
+def cmd_sim(args) -> int:
+    from sim.node import PlantNode, PlantNodeConfig, install_signal_handlers
+
+    logging.basicConfig(level=logging.INFO, format="sim: %(message)s")
+    cfg = PlantNodeConfig(seed=args.seed, ideal=args.ideal, speed=args.speed, realtime=args.realtime,
+                          duration=args.duration, publish_truth=not args.no_truth,
+                          actuators="gimbal" if args.gimbal else "paper")
+    with _bus(args) as bus:
+        node = PlantNode(bus, cfg)
+        install_signal_handlers(node.stop_event)
+        report = node.run()
+    _write(report, args.report)
+    return 1 if report["stack_lost"] else 0
+
+
+def cmd_stack(args) -> int:
+    from flightstack.runtime import FlightStack, StackConfig
+    from sim.node import install_signal_handlers
+
+    logging.basicConfig(level=logging.INFO, format="stack: %(message)s")
+    cfg = StackConfig(vehicle=args.vehicle, hover=args.hover, ideal=args.ideal, paper_laws=args.paper_laws,
+                      realtime=args.realtime, duration=args.duration)
+    with _bus(args) as bus:
+        stack = FlightStack(bus, cfg)
+        install_signal_handlers(stack.stop_event)
+        report = stack.run()
+    _write(report, args.report)
+    return 1 if report["plant_lost"] else 0
+
+
+def cmd_sitl(args) -> int:
+    from sim.harness.sitl import SitlConfig, run_sitl
+
+    cfg = SitlConfig(speed=args.speed, realtime=args.realtime, seed=args.seed, ideal=args.ideal,
+                     hover=args.hover, duration=args.duration, endpoint=args.endpoint, vehicle=args.vehicle,
+                     report=args.report, paper_laws=args.paper_laws)
+    report = run_sitl(cfg)
+    if not args.report:
+        print(json.dumps({k: v for k, v in report.items() if k not in ("plant", "stack")}, indent=2))
+    ok = all(rc == 0 for rc in report["exit_codes"].values())
+    return 0 if ok else 1
+
+
+COMMANDS = {"sim": cmd_sim, "stack": cmd_stack, "sitl": cmd_sitl}
+
+
+if __name__ == "__main__":  # pragma: no cover
+    sys.exit(2)

@@ -1,0 +1,127 @@
+"""``tricopter sitl``: the plant process and the flight-stack process, connected by zenoh.
+
+The launcher picks a free loopback port (unless endpoints are given), starts ``tricopter sim``
+listening on it and ``tricopter stack`` connecting to it, waits for both, and merges their reports
+into one JSON summary. Ctrl-C or SIGTERM stops both cleanly (SIGTERM to the children, then kill
+after a grace period). A child that dies is reported; its peer detects the loss by its timeout.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from flightstack.bus.net import free_endpoint
+
+__all__ = ["SitlConfig", "run_sitl", "process_args"]
+
+
+@dataclass
+class SitlConfig:
+    """See ``tricopter sitl --help``."""
+
+    speed: float | None = 1.0
+    realtime: bool = False
+    seed: int = 0
+    ideal: bool = False
+    hover: float | None = None
+    duration: float | None = None
+    endpoint: str | None = None
+    vehicle: str = "default"
+    report: str | None = None
+    paper_laws: bool = False
+    extra_stack_args: list[str] = field(default_factory=list)
+    extra_sim_args: list[str] = field(default_factory=list)
+    grace_s: float = 5.0
+
+
+def process_args(cfg: SitlConfig, endpoint: str, sim_report: str, stack_report: str) -> tuple[list, list]:
+    """The two command lines (plant first)."""
+    exe = [sys.executable, "-m", "sim.harness.cli"]
+    common = ["--vehicle", cfg.vehicle, "--seed", str(cfg.seed)]
+    if cfg.ideal:
+        common.append("--ideal")
+    if cfg.duration is not None:
+        common += ["--duration", str(cfg.duration)]
+    if cfg.realtime:
+        common.append("--realtime")
+    sim = [*exe, "sim", *common, "--listen", endpoint, "--report", sim_report,
+           "--speed", "max" if cfg.speed is None else str(cfg.speed), *cfg.extra_sim_args]
+    stack = [*exe, "stack", *common, "--connect", endpoint, "--report", stack_report, *cfg.extra_stack_args]
+    if cfg.hover is not None:
+        stack += ["--hover", str(cfg.hover)]
+    if cfg.paper_laws:
+        stack.append("--paper-laws")
+    return sim, stack
+
+
+def run_sitl(cfg: SitlConfig) -> dict:
+    """Run the SITL to completion (duration, Ctrl-C, SIGTERM or a dead process); the merged report."""
+    endpoint = cfg.endpoint or free_endpoint()
+    tmp = Path(tempfile.mkdtemp(prefix="tricopter-sitl-"))
+    sim_rep, stack_rep = str(tmp / "sim.json"), str(tmp / "stack.json")
+    sim_cmd, stack_cmd = process_args(cfg, endpoint, sim_rep, stack_rep)
+    env = dict(os.environ)
+    procs: dict[str, subprocess.Popen] = {}
+    stopping = {"flag": False}
+
+    def stop(signum=None, frame=None) -> None:  # noqa: ARG001
+        stopping["flag"] = True
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+
+    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    wall0 = time.perf_counter()
+    try:
+        procs["plant"] = subprocess.Popen(sim_cmd, env=env)
+        procs["stack"] = subprocess.Popen(stack_cmd, env=env)
+        exited: dict[str, int] = {}
+        while len(exited) < 2:
+            for name, p in procs.items():
+                if name not in exited and (rc := p.poll()) is not None:
+                    exited[name] = rc
+                    if rc != 0 and not stopping["flag"]:
+                        print(f"tricopter sitl: the {name} process exited with code {rc}", file=sys.stderr)
+            time.sleep(0.05)
+    finally:
+        deadline = time.perf_counter() + cfg.grace_s
+        for p in procs.values():
+            while p.poll() is None and time.perf_counter() < deadline:
+                time.sleep(0.05)
+            if p.poll() is None:
+                p.kill()
+        for s, h in old.items():
+            signal.signal(s, h)
+    wall = time.perf_counter() - wall0
+    report: dict = {"endpoint": endpoint, "wall_seconds": wall,
+                    "exit_codes": {k: p.returncode for k, p in procs.items()}}
+    for name, path in (("plant", sim_rep), ("stack", stack_rep)):
+        try:
+            report[name] = json.loads(Path(path).read_text())
+        except (OSError, ValueError):
+            report[name] = None
+    plant, stack = report.get("plant") or {}, report.get("stack") or {}
+    report.update({
+        "real_time_factor": plant.get("real_time_factor"),
+        "tasks": stack.get("tasks"),
+        "attitude_estimate_error_rms_deg": stack.get("attitude_estimate_error_rms_deg"),
+        "position_estimate_error_rms_m": stack.get("position_estimate_error_rms_m"),
+        "position_error_max_m": stack.get("position_error_max_m"),
+        "psi0_max_pct": stack.get("psi0_max_pct"),
+        "exchange_latency_p50_s": plant.get("exchange_latency_p50_s"),
+        "exchange_latency_p99_s": plant.get("exchange_latency_p99_s"),
+        "peak_rss_mb": {"plant": plant.get("peak_rss_mb"), "stack": stack.get("peak_rss_mb")},
+        "stack_lost": plant.get("stack_lost"),
+        "plant_lost": stack.get("plant_lost"),
+    })
+    if cfg.report:
+        Path(cfg.report).write_text(json.dumps(report, indent=2) + "\n")
+    return report
