@@ -25,6 +25,13 @@ def build_parser() -> argparse.ArgumentParser:
     sc.add_argument("--paper-laws", action="store_true", help="the paper's laws alone (no integral action)")
     sc.add_argument("--gimbal", action="store_true", help="two-axis gimbal actuator option")
     sc.add_argument("--duration", type=float, default=None, help="override the scenario length [s]")
+    sc.add_argument("--replay", metavar="DIR/runs.csv", default=None,
+                    help="fly run --run K of a campaign alone again, with its recorded conditions")
+    sc.add_argument("--run", type=int, default=None, metavar="K", help="the campaign run to replay")
+
+    from sim.harness import campaign
+
+    campaign.add_parser(sub)
 
     from sim.harness import processes
 
@@ -38,6 +45,14 @@ def main(argv: list[str] | None = None) -> int:
         from sim.harness.bench import main as bench_main
 
         return bench_main(args)
+    if args.command == "scenario" and args.replay:
+        from sim.harness.campaign import replay_main
+
+        return replay_main(args)
+    if args.command == "campaign":
+        from sim.harness.campaign import main as campaign_main
+
+        return campaign_main(args)
     if args.command == "scenario":
         import json
 
