@@ -312,5 +312,6 @@ class FlightStack:
             "nav_state": self.commander.nav.name,
             "plant_lost": self.plant_lost,
             "messages": list(self.commander.text),
+            "bus": self.bus.stats.snapshot(),
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
         }

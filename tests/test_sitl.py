@@ -1,0 +1,92 @@
+"""SITL integration: the plant and the flight stack as real processes over a real zenoh session on
+loopback, on free ports picked here."""
+
+from __future__ import annotations
+
+import json
+import signal
+import subprocess
+import sys
+import time
+
+import pytest
+
+from flightstack.bus import free_endpoint
+from sim.harness.sitl import SitlConfig, run_sitl
+
+pytestmark = pytest.mark.timeout(300)
+
+CLI = [sys.executable, "-m", "sim.harness.cli"]
+
+
+@pytest.mark.slow
+def test_lockstep_hover_across_two_processes(tmp_path) -> None:
+    rep = run_sitl(SitlConfig(speed=None, hover=1.0, duration=12.0, seed=3, report=str(tmp_path / "r.json")))
+    assert rep["exit_codes"] == {"plant": 0, "stack": 0}
+    stack, plant = rep["stack"], rep["plant"]
+    assert stack["nav_state"] == "HOLD" and stack["hold_seconds"] > 5.0
+    assert rep["position_error_max_m"] < 0.05  # hover under noise, wind and parameter errors
+    assert rep["psi0_max_pct"] < 0.5
+    assert rep["attitude_estimate_error_rms_deg"] < 0.1582
+    assert plant["exchanges"] == 24_000 and not plant["stack_lost"]
+    assert set(rep["tasks"]) >= {"estimator", "pose", "vectoring", "commander"}
+    assert rep["tasks"]["vectoring"]["runs"] == 24_000 and rep["tasks"]["pose"]["runs"] == 6_000
+    assert json.loads((tmp_path / "r.json").read_text())["real_time_factor"] > 0
+
+
+@pytest.mark.slow
+def test_same_seed_same_flight() -> None:
+    a = run_sitl(SitlConfig(speed=None, hover=0.5, duration=4.0, seed=11))
+    b = run_sitl(SitlConfig(speed=None, hover=0.5, duration=4.0, seed=11))
+    assert a["plant"]["final_position_m"] == b["plant"]["final_position_m"]
+    c = run_sitl(SitlConfig(speed=None, hover=0.5, duration=4.0, seed=12))
+    assert a["plant"]["final_position_m"] != c["plant"]["final_position_m"]
+
+
+def _start(args: list[str], tmp_path, name: str) -> tuple[subprocess.Popen, str]:
+    report = str(tmp_path / f"{name}.json")
+    return subprocess.Popen([*CLI, *args, "--report", report]), report
+
+
+def test_killed_plant_is_detected_and_the_stack_fails_safe(tmp_path) -> None:
+    ep = free_endpoint()
+    plant, _ = _start(["sim", "--listen", ep, "--speed", "max"], tmp_path, "plant")
+    stack, stack_rep = _start(["stack", "--connect", ep, "--hover", "1.0"], tmp_path, "stack")
+    try:
+        time.sleep(8.0)  # started, exchanging
+        assert plant.poll() is None and stack.poll() is None
+        plant.send_signal(signal.SIGKILL)
+        t0 = time.monotonic()
+        rc = stack.wait(timeout=30)
+        detected = time.monotonic() - t0
+    finally:
+        for p in (plant, stack):
+            if p.poll() is None:
+                p.kill()
+    assert rc == 1
+    rep = json.loads(open(stack_rep).read())
+    assert rep["plant_lost"] is True and rep["exchanges"] > 100
+    assert detected < 2.0 + 5.0  # the stated 2 s timeout, plus process shutdown
+
+
+def test_malformed_message_on_a_topic_is_counted_and_dropped(tmp_path) -> None:
+    from flightstack.bus import ZenohBus
+
+    ep, ep_stack = free_endpoint(), free_endpoint()
+    plant, _ = _start(["sim", "--listen", ep, "--speed", "max", "--duration", "3"], tmp_path, "plant")
+    stack, stack_rep = _start(["stack", "--connect", ep, "--listen", ep_stack, "--duration", "3"], tmp_path,
+                              "stack")
+    try:
+        with ZenohBus(connect=[ep_stack]) as bus:  # a third peer, talking to the stack directly
+            assert bus.wait_connected(1, timeout=20)
+            for _ in range(20):
+                bus.publish_raw("sensors", b"\x00garbage that is no SensorBundle")
+                time.sleep(0.05)
+        assert stack.wait(timeout=120) == 0 and plant.wait(timeout=60) == 0
+    finally:
+        for p in (plant, stack):
+            if p.poll() is None:
+                p.kill()
+    rep = json.loads(open(stack_rep).read())
+    assert rep["bus"]["sensors"]["decode_errors"] >= 1
+    assert rep["exchanges"] == 6000 and not rep["plant_lost"]
