@@ -539,6 +539,14 @@ def test_manual_clock():
         c.sleep_until(math.inf)
 
 
+def test_stop_right_after_start_thread_is_not_lost():
+    sched = Scheduler(MonotonicClock(spin_s=0.0), [Task("tick", lambda t: None, 1000.0)])
+    th = sched.start_thread()
+    sched.stop()
+    th.join(5.0)
+    assert not th.is_alive() and sched.thread_error is None
+
+
 def test_realtime_run_loop_serves_triggers_from_another_thread_and_stops():
     """run() on the MonotonicClock in its own thread; the main thread triggers 200 samples. Every
     release either runs or is counted skipped; latency is printed only."""

@@ -28,6 +28,8 @@ from abc import ABC, abstractmethod
 
 __all__ = ["Clock", "MonotonicClock", "LockstepClock", "ManualClock"]
 
+_monotonic = time.monotonic
+
 
 class Clock(ABC):
     """Interface of the stack's clocks: ``now()`` [s] and ``sleep_until(t)``.
@@ -125,7 +127,9 @@ class LockstepClock(Clock):
 
     def __init__(self, t0: float = 0.0, timeout_s: float | None = None) -> None:
         self._t = float(t0)
-        self._cv = threading.Condition(threading.Lock())
+        self._lock = threading.Lock()
+        self._cv = threading.Condition(self._lock)
+        self._waiting = 0
         self._interrupted = False
         self._stopped = False
         self.timeout_s = timeout_s
@@ -140,17 +144,18 @@ class LockstepClock(Clock):
         """Set the time to ``t`` (the stamp of the arriving bundle) and wake sleepers.
 
         Raises ValueError if ``t`` is earlier than ``now()``: simulated time never runs back."""
-        with self._cv:
+        with self._lock:
             if t < self._t:
                 raise ValueError(f"LockstepClock: time may not run back ({t} < {self._t})")
             self._t = float(t)
-            self._last_advance_wall = time.monotonic()
-            self._cv.notify_all()
+            self._last_advance_wall = _monotonic()
+            if self._waiting:
+                self._cv.notify_all()
 
     def sleep_until(self, t: float) -> bool:
         """Block until the plant advanced the clock to ``t`` (True), or until ``interrupt``, ``stop`` or
         the wall-clock safety timeout (False)."""
-        with self._cv:
+        with self._lock:
             deadline = None if self.timeout_s is None else time.monotonic() + self.timeout_s
             while self._t < t:
                 if self._interrupted:
@@ -158,14 +163,18 @@ class LockstepClock(Clock):
                     return False
                 if self._stopped:
                     return False
-                if deadline is None:
-                    self._cv.wait()
-                else:
-                    rem = deadline - time.monotonic()
-                    if rem <= 0.0:
-                        self.timeouts += 1
-                        return False
-                    self._cv.wait(rem)
+                self._waiting += 1
+                try:
+                    if deadline is None:
+                        self._cv.wait()
+                    else:
+                        rem = deadline - time.monotonic()
+                        if rem <= 0.0:
+                            self.timeouts += 1
+                            return False
+                        self._cv.wait(rem)
+                finally:
+                    self._waiting -= 1
             return True
 
     def interrupt(self) -> None:

@@ -62,6 +62,7 @@ SAME_INSTANT_S = 1e-6
 so start up to 1 us before its nominal release (jitter down to -1 us)."""
 
 _DEADLINE_TOL_S = 1e-12
+_NO_MARK = -2  # the step mark of ``run`` (no task is ever marked with it)
 
 
 @dataclass(frozen=True)
@@ -117,7 +118,7 @@ class _State:
     __slots__ = ("task", "fn", "name", "rate", "period", "deadline", "periodic", "event", "divider", "phase",
                  "base", "k", "next_release", "events_seen", "pending", "pending_t", "releases", "runs",
                  "skipped", "overruns", "misses", "errors", "exec_h", "jit_h", "first_start", "last_start",
-                 "last_exec_s", "last_jitter_s", "ran_in_step")
+                 "last_exec_s", "last_jitter_s", "step_mark")
 
     def __init__(self, task: Task) -> None:
         self.task = task
@@ -136,7 +137,7 @@ class _State:
         self.events_seen = 0
         self.pending = False
         self.pending_t = 0.0
-        self.ran_in_step = False
+        self.step_mark = -1
         self.reset_stats()
 
     def reset_stats(self) -> None:
@@ -203,6 +204,9 @@ class Scheduler:
         if timer is None and not clock.measures_execution:
             timer = time.perf_counter
         self._timer = timer
+        self._now = clock.now
+        self._advance = getattr(clock, "advance_to", None)
+        self._step_no = 0
         self._epoch = epoch
         self._started = False
         self.on_error = on_error
@@ -315,24 +319,30 @@ class Scheduler:
         thread (measured: far lower latency than waking the loop thread; see ``bench``)."""
         clock = self.clock
         with self._exec_lock:
-            if t is not None and hasattr(clock, "advance_to") and t > clock.now():
-                clock.advance_to(t)
             if t is None:
                 t = clock.now()
+            elif self._advance is not None and t > clock.now():
+                self._advance(t)
             if not self._started:
                 self.start()
             for e in events:
                 self._trigger(e, t, False)
-            for st in self._states:
-                st.ran_in_step = not periodic and st.periodic
+            self._step_no += 1
+            mark = self._step_no
+            if not periodic:
+                for st in self._states:
+                    if st.periodic:
+                        st.step_mark = mark
             runs = 0
             horizon = t + SAME_INSTANT_S
+            select = self._select
+            dispatch = self._dispatch
             while True:
-                st, rel = self._select(horizon, once=True)
+                st, rel = select(horizon, mark)
                 if st is None:
                     return runs
-                st.ran_in_step = True
-                self._dispatch(st, rel, t)
+                st.step_mark = mark
+                dispatch(st, rel, t)
                 runs += 1
 
     # --- real time ----------------------------------------------------------------------------
@@ -340,8 +350,11 @@ class Scheduler:
         """Loop in this thread: run each task at its release in release order, sleeping on the clock in
         between, until ``stop()``, the clock's stop, ``max_runs`` runs, or the clock reaching ``until``
         (releases at or after ``until`` do not run). Returns the number of runs."""
-        clock = self.clock
         self._stop = False
+        return self._run(until, max_runs)
+
+    def _run(self, until: float | None, max_runs: int | None) -> int:
+        clock = self.clock
         self._running = True
         if not self._started:
             self.start()
@@ -351,7 +364,7 @@ class Scheduler:
             while not self._stop:
                 now = clock.now()
                 with self._exec_lock:
-                    st, rel = self._select(min(now + SAME_INSTANT_S, end), once=False)
+                    st, rel = self._select(min(now + SAME_INSTANT_S, end), _NO_MARK)
                     if st is not None:
                         self._dispatch(st, rel, now)
                         runs += 1
@@ -390,12 +403,14 @@ class Scheduler:
                     self.realtime_config = configure_realtime(**realtime)
                 self._running = True
                 ready.set()
-                self.run(until=until)
+                self._run(until, None)
             except BaseException as e:  # kept for the owner, not lost in the thread
                 self._thread_error = e
             finally:
                 ready.set()
 
+        self._stop = False  # a stop() right after this call is not lost
+        self._thread_error = None
         self._thread = threading.Thread(target=body, name=name, daemon=True)
         self._thread.start()
         ready.wait()
@@ -441,12 +456,13 @@ class Scheduler:
                 nxt = st.next_release
         return nxt
 
-    def _select(self, horizon: float, once: bool) -> tuple[_State | None, float]:
-        """The ready task to run next (earliest release; same instant: dispatch order) and its release."""
+    def _select(self, horizon: float, mark: int) -> tuple[_State | None, float]:
+        """The ready task to run next (earliest release; same instant: dispatch order) and its release;
+        tasks whose step_mark is ``mark`` already ran in this step."""
         best = None
         best_rel = math.inf
         for st in self._states:
-            if once and st.ran_in_step:
+            if st.step_mark == mark:
                 continue
             if st.periodic:
                 rel = st.next_release
@@ -457,7 +473,8 @@ class Scheduler:
             else:
                 continue
             if rel < best_rel - SAME_INSTANT_S:
-                best, best_rel = st, rel
+                best = st
+                best_rel = rel
         return best, best_rel
 
     def _dispatch(self, st: _State, rel: float, now: float) -> None:
@@ -480,26 +497,40 @@ class Scheduler:
             with self._pending_lock:
                 rel = st.pending_t
                 st.pending = False
-        clock_now = self.clock.now
+        clock_now = self._now
         timer = self._timer
         start = clock_now()
         t0 = timer() if timer is not None else start
         try:
             st.fn(rel)
         except BaseException as e:
+            end = clock_now()
             st.errors += 1
-            self._account(st, rel, start, clock_now(), (timer() - t0) if timer is not None else None)
+            self._account(st, rel, start, end, (timer() - t0) if timer is not None else end - start)
             if self.on_error is None or not isinstance(e, Exception):
                 raise
             self.on_error(st.name, e)
             return
         end = clock_now()
-        self._account(st, rel, start, end, (timer() - t0) if timer is not None else None)
+        # accounting (inline: this is the hot path)
+        exec_s = (timer() - t0) if timer is not None else end - start
+        jit = start - rel
+        runs = st.runs + 1
+        st.runs = runs
+        st.exec_h.add(exec_s)
+        st.jit_h.add(jit)
+        st.last_exec_s = exec_s
+        st.last_jitter_s = jit
+        if runs == 1:
+            st.first_start = start
+        st.last_start = start
+        if exec_s > st.period:
+            st.overruns += 1
+        if end - rel > st.deadline + _DEADLINE_TOL_S:
+            st.misses += 1
 
     @staticmethod
-    def _account(st: _State, rel: float, start: float, end: float, exec_s: float | None) -> None:
-        if exec_s is None:
-            exec_s = end - start
+    def _account(st: _State, rel: float, start: float, end: float, exec_s: float) -> None:
         jit = start - rel
         st.runs += 1
         st.exec_h.add(exec_s)

@@ -16,6 +16,8 @@ from dataclasses import asdict, dataclass
 
 __all__ = ["LogHistogram", "TaskStats"]
 
+_log = math.log
+
 
 class LogHistogram:
     """Histogram of values [s] in log-spaced bins between lo and hi.
@@ -24,7 +26,7 @@ class LogHistogram:
     overflow bin; both report through the exact min/max."""
 
     __slots__ = ("lo", "hi", "bins_per_decade", "counts", "n", "total", "min", "max",
-                 "_loglo", "_scale", "_nb", "_ratio")
+                 "_loglo", "_scale", "_nb", "_ratio", "_off")
 
     def __init__(self, lo: float = 1e-8, hi: float = 10.0, bins_per_decade: int = 64) -> None:
         if not (0.0 < lo < hi) or bins_per_decade < 1:
@@ -36,6 +38,7 @@ class LogHistogram:
         self._loglo = math.log(lo)
         self._scale = bins_per_decade / math.log(10.0)
         self._ratio = 10.0 ** (1.0 / bins_per_decade)
+        self._off = self._loglo * self._scale - 1.0  # bin i = int(log(x) * scale - off)
         self.counts = [0] * (self._nb + 2)
         self.n = 0
         self.total = 0.0
@@ -49,9 +52,11 @@ class LogHistogram:
         elif x >= self.hi:
             i = self._nb + 1
         else:
-            i = 1 + int((math.log(x) - self._loglo) * self._scale)
-            if i > self._nb:  # rounding at the top edge
+            i = int(_log(x) * self._scale - self._off)
+            if i > self._nb:  # rounding at the edges
                 i = self._nb
+            elif i < 1:
+                i = 1
         self.counts[i] += 1
         self.n += 1
         self.total += x
