@@ -1,0 +1,322 @@
+"""Every message of the stack, declared in this one place, field by field with unit and frame.
+
+Frames are the paper's (DESIGN.md, Conventions): inertial ENU; body 0 Right-Forward-Up; TA frame i
+with e3 along the propeller axis. ``R0`` is ^I R_0, ``R0i[i]`` is ^0 R_i, ``R[i]`` is ^I R_i,
+``u[i]`` is ^i u_i. Arrays indexed by TA have the TA as their first axis (row i is TA i).
+``python -m flightstack.msg`` prints the reference table.
+
+Schema versions: bump ``version`` whenever a field, shape, dtype, unit, frame or enum changes
+(the header's fingerprint refuses a forgotten bump).
+"""
+
+from __future__ import annotations
+
+import enum
+
+import numpy as np
+
+from flightstack.msg.schema import Message, array, message, record, records, scalar, sub
+from flightstack.msg.schema import text as text_field
+
+__all__ = [
+    "ArmingState", "NavState", "SetpointSource", "ClockSource", "Failsafe", "Fault", "EstimatorHealth",
+    "ActuatorFault",
+    "Clock", "ImuSample", "EncoderSample", "PoseMeasurement", "TruthState", "SensorBundle",
+    "VehicleStateEstimate", "PoseSetpoint", "WrenchSetpoint", "TaSetpoints", "ActuatorCommand",
+    "ActuatorStatus", "TaskStatus", "SchedulerStatus", "CommanderStatus",
+]
+
+
+# --- enumerations and named bits ---------------------------------------------------------------
+class ArmingState(enum.IntEnum):
+    """Whether the motors may spin."""
+
+    DISARMED = 0
+    ARMED = 1
+
+
+class NavState(enum.IntEnum):
+    """The commander's navigation state (PX4's nav_state, for a full-pose vehicle)."""
+
+    IDLE = 0        # on the ground, waiting
+    TAKEOFF = 1
+    HOLD = 2        # hold the present pose (PX4 loiter / position control)
+    OFFBOARD = 3
+    MISSION = 4
+    LAND = 5
+    RTL = 6
+    EMERGENCY = 7   # failsafe descent or motor stop
+
+
+class SetpointSource(enum.IntEnum):
+    """Which part of the stack produced a pose setpoint."""
+
+    NONE = 0
+    HOLD = 1
+    TAKEOFF = 2
+    LAND = 3
+    OFFBOARD = 4
+    MISSION = 5
+    SCENARIO = 6
+    FAILSAFE = 7
+
+
+class ClockSource(enum.IntEnum):
+    """The clock the scheduler runs on."""
+
+    LOCKSTEP = 0    # simulated time from the plant
+    REALTIME = 1    # monotonic wall clock
+
+
+class Failsafe(enum.IntFlag):
+    """Failsafe conditions the commander is acting on."""
+
+    GCS_LINK_LOST = 1
+    OFFBOARD_LOST = 2
+    PLANT_LOST = 4          # the lockstep peer stopped answering
+    ESTIMATOR = 8
+    SENSOR_TIMEOUT = 16
+    ACTUATOR = 32
+    GEOFENCE = 64
+
+
+class Fault(enum.IntFlag):
+    """Faults raised anywhere in the stack (CommanderStatus.faults)."""
+
+    ESTIMATOR_DIVERGED = 1
+    ESTIMATOR_STALE = 2
+    IMU_TIMEOUT = 4
+    ENCODER_TIMEOUT = 8
+    MOCAP_TIMEOUT = 16
+    PLANT_TIMEOUT = 32
+    VECTORING = 64
+    POSE_LAW = 128
+    ALLOCATION_SATURATED = 256
+    ACTUATOR_SATURATED = 512
+    ENVELOPE_EXCEEDED = 1024
+    SCHEDULER_OVERRUN = 2048
+    MISSION_INFEASIBLE = 4096
+    DECODE_ERRORS = 8192
+
+
+class EstimatorHealth(enum.IntFlag):
+    """Validity and staleness flags of the state estimate."""
+
+    ATTITUDE_VALID = 1
+    POSITION_VALID = 2
+    VELOCITY_VALID = 4
+    BIAS_CONVERGED = 8
+    IMU_STALE = 16
+    ENCODERS_STALE = 32
+    MOCAP_STALE = 64
+    DIVERGED = 128
+
+
+class ActuatorFault(enum.IntFlag):
+    """Faults of the actuator layer."""
+
+    VECTORING_TA1 = 1
+    VECTORING_TA2 = 2
+    VECTORING_TA3 = 4
+    POSE_LAW = 8
+    ALLOCATION_SATURATED = 16
+    NONFINITE_COMMAND = 32
+    COMMAND_TIMEOUT = 64
+
+
+# --- plant -> stack ------------------------------------------------------------------------------
+@message(id=1, version=1)
+class Clock(Message):
+    """The time base: simulated time in lockstep (published by the plant), wall time otherwise."""
+
+    t: float = scalar("f8", "s", "-", "time")
+    step: int = scalar("u8", "count", "-", "lockstep exchange index k (0 in real time)")
+
+
+@message(id=2, version=1)
+class ImuSample(Message):
+    """One IMU sample (2 kHz): rate gyro and accelerometer of body 0, bias and noise included."""
+
+    t: float = scalar("f8", "s", "-", "sample time")
+    gyro: np.ndarray = array("f8", (3,), "rad/s", "body0", "measured ^0 omega_0")
+    accel: np.ndarray = array("f8", (3,), "m/s^2", "body0",
+                              "specific force (acceleration minus gravity), ^0 R_I (dv0 + g E3)")
+
+
+@message(id=3, version=1)
+class EncoderSample(Message):
+    """TA encoders (2 kHz): the attitude of each TA relative to body 0, quantised."""
+
+    t: float = scalar("f8", "s", "-", "sample time")
+    R0i: np.ndarray = array("f8", (3, 3, 3), "1", "body0<-TA_i", "measured ^0 R_i of TA i")
+    angles: np.ndarray = array("f8", (3, 3), "rad", "gimbal_i",
+                               "reported [theta_outer, theta_inner, psi_spin] of TA i")
+
+
+@message(id=4, version=1)
+class PoseMeasurement(Message):
+    """A motion-capture pose of body 0 (100 Hz)."""
+
+    t: float = scalar("f8", "s", "-", "sample time")
+    x: np.ndarray = array("f8", (3,), "m", "ENU", "position of body 0's CM")
+    R: np.ndarray = array("f8", (3, 3), "1", "ENU<-body0", "measured ^I R_0")
+
+
+@message(id=5, version=1, truth=True)
+class TruthState(Message):
+    """The plant's true state, for logging and metrics only: the flight stack never flies on it."""
+
+    t: float = scalar("f8", "s", "-", "simulated time")
+    x0: np.ndarray = array("f8", (3,), "m", "ENU", "position of body 0's CM")
+    v0: np.ndarray = array("f8", (3,), "m/s", "ENU", "velocity of body 0's CM")
+    R0: np.ndarray = array("f8", (3, 3), "1", "ENU<-body0", "^I R_0")
+    w0: np.ndarray = array("f8", (3,), "rad/s", "body0", "^0 omega_0")
+    R: np.ndarray = array("f8", (3, 3, 3), "1", "ENU<-TA_i", "^I R_i of TA i")
+    w: np.ndarray = array("f8", (3, 3), "rad/s", "TA_i", "^i omega_i, absolute rate of TA i")
+    u_applied: np.ndarray = array("f8", (3, 3), "N m", "TA_i",
+                                  "^i u_i the plant's actuators really applied (after servo/motor physics)")
+
+
+@message(id=6, version=1)
+class SensorBundle(Message):
+    """One lockstep exchange from the plant: every sensor at one sensor instant (2 kHz).
+
+    The plant publishes it on topic ``sensors`` and waits for the ActuatorCommand whose ``step``
+    equals this ``step``. ``truth`` is present only when the plant is asked to publish it."""
+
+    t: float = scalar("f8", "s", "-", "simulated time of the sensor instant")
+    step: int = scalar("u8", "count", "-", "exchange index k; the answering ActuatorCommand carries it")
+    imu: ImuSample = sub(ImuSample, "IMU sample")
+    encoders: EncoderSample = sub(EncoderSample, "TA encoder sample")
+    w_rel: np.ndarray = array("f8", (3, 3), "rad/s", "TA_i",
+                              "^i omega_{i/0}, TA rates relative to body 0 (ESC and servo velocity feedback)")
+    mocap: PoseMeasurement | None = sub(PoseMeasurement, "motion-capture pose when one is due",
+                                        optional=True)
+    R0_est: np.ndarray | None = array("f8", (3, 3), "1", "ENU<-body0",
+                                      "the paper's attitude-estimate model of ^I R_0 (Eq. 45), when on",
+                                      optional=True)
+    truth: TruthState | None = sub(TruthState, "true state at t (logging and metrics only)",
+                                   optional=True, truth=True)
+
+
+# --- estimator ------------------------------------------------------------------------------------
+@message(id=10, version=1)
+class VehicleStateEstimate(Message):
+    """The estimator's state of the vehicle (the paper's hat quantities) the controllers fly on."""
+
+    t: float = scalar("f8", "s", "-", "time of the estimate")
+    x0: np.ndarray = array("f8", (3,), "m", "ENU", "position of body 0's CM")
+    v0: np.ndarray = array("f8", (3,), "m/s", "ENU", "velocity of body 0's CM")
+    R0: np.ndarray = array("f8", (3, 3), "1", "ENU<-body0", "^I R_0")
+    w0: np.ndarray = array("f8", (3,), "rad/s", "body0", "^0 omega_0, filtered, bias removed")
+    dw0: np.ndarray = array("f8", (3,), "rad/s^2", "body0", "^0 omega_dot_0, filtered")
+    dv0: np.ndarray = array("f8", (3,), "m/s^2", "ENU", "acceleration of body 0's CM, filtered")
+    gyro_bias: np.ndarray = array("f8", (3,), "rad/s", "body0", "estimated gyro bias")
+    accel_bias: np.ndarray = array("f8", (3,), "m/s^2", "body0", "estimated accelerometer bias")
+    attitude_std: np.ndarray = array("f8", (3,), "rad", "body0", "1-sigma attitude error about each axis")
+    position_std: np.ndarray = array("f8", (3,), "m", "ENU", "1-sigma position error per axis")
+    R0i: np.ndarray = array("f8", (3, 3, 3), "1", "body0<-TA_i", "^0 R_i of TA i")
+    w_rel: np.ndarray = array("f8", (3, 3), "rad/s", "TA_i", "^i omega_{i/0}, TA rates relative to body 0")
+    health: EstimatorHealth = scalar("u4", "bitfield", "-", "validity and staleness flags",
+                                     enum=EstimatorHealth)
+
+
+# --- controllers ----------------------------------------------------------------------------------
+@message(id=20, version=1)
+class PoseSetpoint(Message):
+    """A full-pose setpoint with its derivatives (the navigator's or offboard output)."""
+
+    t: float = scalar("f8", "s", "-", "time the setpoint is for")
+    x: np.ndarray = array("f8", (3,), "m", "ENU", "desired position of body 0's CM")
+    v: np.ndarray = array("f8", (3,), "m/s", "ENU", "desired velocity")
+    a: np.ndarray = array("f8", (3,), "m/s^2", "ENU", "desired acceleration")
+    R_d: np.ndarray = array("f8", (3, 3), "1", "ENU<-body0_d", "desired attitude ^I R_{0_d}")
+    w_d: np.ndarray = array("f8", (3,), "rad/s", "body0_d", "desired body rate")
+    dw_d: np.ndarray = array("f8", (3,), "rad/s^2", "body0_d", "desired body angular acceleration")
+    source: SetpointSource = scalar("u1", "enum", "-", "producer of the setpoint", enum=SetpointSource)
+
+
+@message(id=21, version=1)
+class WrenchSetpoint(Message):
+    """The pose law's (Eq. 37) output: the wrench body 0 needs."""
+
+    t: float = scalar("f8", "s", "-", "time of the pose update")
+    f0: np.ndarray = array("f8", (3,), "N", "ENU", "desired total force f0_d")
+    n0: np.ndarray = array("f8", (3,), "N m", "body0", "desired torque n0_d about body 0's CM")
+    psi0: float = scalar("f8", "1", "-", "attitude error function Psi_0 at this update")
+
+
+@message(id=22, version=1)
+class TaSetpoints(Message):
+    """Allocation and shaping output (Eqs. 39-40): what each TA's vectoring loop tracks."""
+
+    t: float = scalar("f8", "s", "-", "time")
+    q_d: np.ndarray = array("f8", (3, 3), "1", "body0", "^0 q_{i_d}, unit thrust direction of TA i")
+    W_d: np.ndarray = array("f8", (3, 3), "rad/s", "body0",
+                            "^0 R_{i_d} ^i omega_{i_d/0}, desired relative rate of TA i")
+    dW_d: np.ndarray = array("f8", (3, 3), "rad/s^2", "body0", "d/dt W_d of TA i")
+    spin_d: np.ndarray = array("f8", (3,), "rad/s", "TA_i", "desired absolute spin of TA i about its e3")
+
+
+@message(id=30, version=1)
+class ActuatorCommand(Message):
+    """The torque command of the three TAs (stack -> plant or HAL), Eq. (46)-saturated."""
+
+    t: float = scalar("f8", "s", "-", "time of the sensor sample the command was computed from")
+    step: int = scalar("u8", "count", "-", "exchange index k of the SensorBundle it answers")
+    u: np.ndarray = array("f8", (3, 3), "N m", "TA_i", "^i u_i: gimbal torques (e1, e2) and spin motor (e3)")
+    armed: bool = scalar("?", "bool", "-", "False: the plant applies no torque and brakes the motors")
+
+
+@message(id=31, version=1)
+class ActuatorStatus(Message):
+    """The stack's own command saturation (Eq. 46) and the XL430 envelope check."""
+
+    t: float = scalar("f8", "s", "-", "time")
+    step: int = scalar("u8", "count", "-", "exchange index of the last command")
+    saturated: np.ndarray = array("?", (3, 3), "bool", "TA_i", "axis j of TA i saturated in the last command")
+    saturation_counts: np.ndarray = array("u4", (3, 3), "count", "TA_i",
+                                          "commands saturated per TA and axis since start")
+    envelope_exceeded: np.ndarray = array("?", (3, 2), "bool", "TA_i",
+                                          "gimbal axis j of TA i outside the XL430 torque-speed envelope")
+    envelope_counts: np.ndarray = array("u4", (3, 2), "count", "TA_i", "envelope excursions since start")
+    faults: ActuatorFault = scalar("u4", "bitfield", "-", "actuator-layer faults", enum=ActuatorFault)
+
+
+# --- supervision ----------------------------------------------------------------------------------
+@record(version=1)
+class TaskStatus(Message):
+    """Timing of one scheduler task (a SchedulerStatus list element)."""
+
+    name: str = text_field("task name")
+    period_s: float = scalar("f8", "s", "-", "nominal period")
+    runs: int = scalar("u8", "count", "-", "runs since start")
+    exec_p50_s: float = scalar("f8", "s", "-", "execution time, median")
+    exec_p99_s: float = scalar("f8", "s", "-", "execution time, 99th percentile")
+    exec_max_s: float = scalar("f8", "s", "-", "execution time, maximum")
+    jitter_p50_s: float = scalar("f8", "s", "-", "release jitter (start - release), median")
+    jitter_p99_s: float = scalar("f8", "s", "-", "release jitter, 99th percentile")
+    jitter_max_s: float = scalar("f8", "s", "-", "release jitter, maximum")
+    deadline_misses: int = scalar("u8", "count", "-", "runs not finished by their next release")
+
+
+@message(id=40, version=1)
+class SchedulerStatus(Message):
+    """Per-task timing of the scheduler (shown by ``tricopter status``)."""
+
+    t: float = scalar("f8", "s", "-", "time")
+    clock: ClockSource = scalar("u1", "enum", "-", "clock the scheduler runs on", enum=ClockSource)
+    sched_fifo: bool = scalar("?", "bool", "-", "SCHED_FIFO granted")
+    tasks: list[TaskStatus] = records(TaskStatus, "one entry per task")
+
+
+@message(id=41, version=1)
+class CommanderStatus(Message):
+    """Arming, navigation state, failsafes and faults of the commander."""
+
+    t: float = scalar("f8", "s", "-", "time")
+    arming_state: ArmingState = scalar("u1", "enum", "-", "arming state", enum=ArmingState)
+    nav_state: NavState = scalar("u1", "enum", "-", "navigation state", enum=NavState)
+    failsafe: Failsafe = scalar("u4", "bitfield", "-", "failsafe conditions acted on", enum=Failsafe)
+    faults: Fault = scalar("u4", "bitfield", "-", "active faults", enum=Fault)
+    text: str = text_field("human-readable status line")
