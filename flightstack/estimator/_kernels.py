@@ -1,0 +1,560 @@
+"""Compiled kernels of the estimator (numba, ``cache=True``), in one module on purpose.
+
+numba's on-disk cache keys a function on its own file only, so helpers called from another
+module's kernels would not invalidate them when edited; keeping every kernel and helper of the
+package here avoids stale caches. Scalar loops throughout: numba's small matmuls and temporaries
+cost ~0.2 us each (DESIGN.md "Costs").
+
+Notation (DESIGN.md "Conventions"): ``R`` = ^I R_0 (3, 3); error state of the attitude filter
+dx = [dtheta, db] (6,) with R = R_hat exp(S(dtheta)) (dtheta in body 0, right/body-frame error) and
+b = b_hat + db (gyro bias, body 0); navigation per inertial axis s = [p, v, c] with the true
+acceleration a = a_m - c (c an inertial acceleration error: tilt error times the specific force
+plus the accelerometer bias), one 3x3 covariance shared by the three axes.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+# status codes of imu_step
+IMU_OK = 0
+IMU_FIRST = 1  # first sample after a (re)start: stored, nothing propagated
+IMU_INPUT_INVALID = 2  # sample refused (non-finite or beyond the sensor's range), state untouched
+IMU_STATE_NONFINITE = 3  # the state became non-finite (reported; the caller raises a fault)
+
+TWO_PI = 2.0 * math.pi
+
+
+# --- SO(3) helpers -----------------------------------------------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def _exp_into(p0: float, p1: float, p2: float, E: np.ndarray) -> None:
+    """E (3, 3) = exp(S(p)), Rodrigues (Eq. (A19) with a = |p|, xi = p / |p|), series near 0."""
+    th2 = p0 * p0 + p1 * p1 + p2 * p2
+    if th2 < 1e-12:
+        a = 1.0 - th2 / 6.0
+        b = 0.5 - th2 / 24.0
+    else:
+        th = math.sqrt(th2)
+        a = math.sin(th) / th
+        b = (1.0 - math.cos(th)) / th2
+    E[0, 0] = 1.0 - b * (p1 * p1 + p2 * p2)
+    E[1, 1] = 1.0 - b * (p0 * p0 + p2 * p2)
+    E[2, 2] = 1.0 - b * (p0 * p0 + p1 * p1)
+    E[0, 1] = -a * p2 + b * p0 * p1
+    E[1, 0] = a * p2 + b * p0 * p1
+    E[0, 2] = a * p1 + b * p0 * p2
+    E[2, 0] = -a * p1 + b * p0 * p2
+    E[1, 2] = -a * p0 + b * p1 * p2
+    E[2, 1] = a * p0 + b * p1 * p2
+
+
+@njit(cache=True)
+def exp_so3(phi: np.ndarray) -> np.ndarray:
+    """exp(S(phi)) (3, 3) of a rotation vector phi (3,) [rad]."""
+    E = np.empty((3, 3))
+    _exp_into(phi[0], phi[1], phi[2], E)
+    return E
+
+
+@njit(cache=True)
+def log_so3(M: np.ndarray) -> np.ndarray:
+    """Rotation vector (3,) [rad] of the rotation M (3, 3), angle in [0, pi] (robust near 0 and pi)."""
+    c = 0.5 * (M[0, 0] + M[1, 1] + M[2, 2] - 1.0)
+    c = min(1.0, max(-1.0, c))
+    w0 = 0.5 * (M[2, 1] - M[1, 2])
+    w1 = 0.5 * (M[0, 2] - M[2, 0])
+    w2 = 0.5 * (M[1, 0] - M[0, 1])
+    s = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    th = math.atan2(s, c)
+    out = np.empty(3)
+    if th < 1e-6:
+        f = 1.0 + th * th / 6.0
+        out[0], out[1], out[2] = w0 * f, w1 * f, w2 * f
+        return out
+    if math.pi - th < 1e-4:
+        # near pi: the axis from the symmetric part (M + 1) / 2 = a a^T (up to O(pi - th))
+        k = 0
+        for j in range(1, 3):
+            if M[j, j] > M[k, k]:
+                k = j
+        a0 = 0.5 * (M[0, k] + M[k, 0]) + (1.0 if k == 0 else 0.0)
+        a1 = 0.5 * (M[1, k] + M[k, 1]) + (1.0 if k == 1 else 0.0)
+        a2 = 0.5 * (M[2, k] + M[k, 2]) + (1.0 if k == 2 else 0.0)
+        n = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        if a0 * w0 + a1 * w1 + a2 * w2 < 0.0:
+            n = -n
+        out[0], out[1], out[2] = th * a0 / n, th * a1 / n, th * a2 / n
+        return out
+    f = th / s
+    out[0], out[1], out[2] = w0 * f, w1 * f, w2 * f
+    return out
+
+
+@njit(cache=True, inline="always")
+def _mul_into(A: np.ndarray, B: np.ndarray, out: np.ndarray) -> None:
+    """out (3, 3) = A B (out must not alias A or B)."""
+    for i in range(3):
+        for j in range(3):
+            out[i, j] = A[i, 0] * B[0, j] + A[i, 1] * B[1, j] + A[i, 2] * B[2, j]
+
+
+@njit(cache=True, inline="always")
+def _renormalise(R: np.ndarray) -> None:
+    """First-order re-orthonormalisation R <- R (3 1 - R^T R) / 2, in place (round-off only)."""
+    T = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            T[i, j] = -(R[0, i] * R[0, j] + R[1, i] * R[1, j] + R[2, i] * R[2, j])
+        T[i, i] += 3.0
+    O = np.empty((3, 3))
+    _mul_into(R, T, O)
+    for i in range(3):
+        for j in range(3):
+            R[i, j] = 0.5 * O[i, j]
+
+
+@njit(cache=True, inline="always")
+def _inv3_sym(S: np.ndarray, out: np.ndarray) -> float:
+    """out = S^-1 for a symmetric (3, 3) S by the adjugate; returns det(S)."""
+    c00 = S[1, 1] * S[2, 2] - S[1, 2] * S[2, 1]
+    c01 = S[1, 2] * S[2, 0] - S[1, 0] * S[2, 2]
+    c02 = S[1, 0] * S[2, 1] - S[1, 1] * S[2, 0]
+    det = S[0, 0] * c00 + S[0, 1] * c01 + S[0, 2] * c02
+    if not (det > 0.0):
+        return det
+    inv = 1.0 / det
+    out[0, 0] = c00 * inv
+    out[0, 1] = (S[0, 2] * S[2, 1] - S[0, 1] * S[2, 2]) * inv
+    out[0, 2] = (S[0, 1] * S[1, 2] - S[0, 2] * S[1, 1]) * inv
+    out[1, 0] = c01 * inv
+    out[1, 1] = (S[0, 0] * S[2, 2] - S[0, 2] * S[2, 0]) * inv
+    out[1, 2] = (S[0, 2] * S[1, 0] - S[0, 0] * S[1, 2]) * inv
+    out[2, 0] = c02 * inv
+    out[2, 1] = (S[0, 1] * S[2, 0] - S[0, 0] * S[2, 1]) * inv
+    out[2, 2] = (S[0, 0] * S[1, 1] - S[0, 1] * S[1, 0]) * inv
+    return det
+
+
+# --- covariance models (shared by the kernels and the steady-state analysis) -------------------------
+
+
+@njit(cache=True)
+def attitude_process_noise(dt: float, q_arw: float, q_bias: float, Q: np.ndarray) -> None:
+    """Q (6, 6) of the attitude error over dt [s] (continuous white noise, integrated exactly for
+    dtheta_dot = -db - n_w, db_dot = n_b at zero rate; the rotation of dtheta is O(|w| dt) smaller).
+
+    q_arw = N^2 [rad^2/s] (N the angular random walk), q_bias = sigma_b^2 [rad^2/s^3].
+    """
+    for i in range(6):
+        for j in range(6):
+            Q[i, j] = 0.0
+    a = q_arw * dt + q_bias * dt * dt * dt / 3.0
+    c = -q_bias * dt * dt / 2.0
+    d = q_bias * dt
+    for k in range(3):
+        Q[k, k] = a
+        Q[k, k + 3] = c
+        Q[k + 3, k] = c
+        Q[k + 3, k + 3] = d
+
+
+@njit(cache=True)
+def attitude_predict_cov(P: np.ndarray, E: np.ndarray, dt: float, Q: np.ndarray) -> None:
+    """P (6, 6) <- Phi P Phi^T + Q in place, Phi = [[E, -dt 1], [0, 1]], E = exp(S(dtheta))^T.
+
+    Error dynamics of R = R_hat exp(S(dtheta)) with R_hat propagated by w_hat = gyro - b_hat:
+    dtheta_dot = -S(w_hat) dtheta - db - n_w (Sola, "Quaternion kinematics for the error-state
+    Kalman filter", 2017, Eq. (236), body-frame error), discretised with E = exp(-S(w_hat) dt).
+    """
+    T = np.empty((6, 6))
+    # T = Phi P
+    for j in range(6):
+        for i in range(3):
+            T[i, j] = E[i, 0] * P[0, j] + E[i, 1] * P[1, j] + E[i, 2] * P[2, j] - dt * P[i + 3, j]
+            T[i + 3, j] = P[i + 3, j]
+    # P = T Phi^T + Q
+    for i in range(6):
+        for j in range(3):
+            P[i, j] = T[i, 0] * E[j, 0] + T[i, 1] * E[j, 1] + T[i, 2] * E[j, 2] - dt * T[i, j + 3]
+            P[i, j + 3] = T[i, j + 3]
+    for i in range(6):
+        for j in range(i, 6):
+            s = 0.5 * (P[i, j] + P[j, i]) + Q[i, j]
+            P[i, j] = s
+            P[j, i] = s
+
+
+@njit(cache=True)
+def nav_transition(dt: float, F: np.ndarray, Q: np.ndarray, q_acc: float, q_c: float) -> None:
+    """F, Q (3, 3) of one navigation axis s = [p, v, c] over dt [s].
+
+    p_dot = v, v_dot = a_m - c - n_a, c_dot = n_c (constant-velocity model driven by the measured
+    acceleration; Farrell, "Aided Navigation", 2008, Ch. 7): q_acc = accelerometer noise density^2
+    [m^2/s^3], q_c = density^2 of the acceleration-error random walk [m^2/s^5]. Q is the exact
+    integral of the two white inputs.
+    """
+    F[0, 0], F[0, 1], F[0, 2] = 1.0, dt, -0.5 * dt * dt
+    F[1, 0], F[1, 1], F[1, 2] = 0.0, 1.0, -dt
+    F[2, 0], F[2, 1], F[2, 2] = 0.0, 0.0, 1.0
+    d2 = dt * dt
+    d3 = d2 * dt
+    d4 = d3 * dt
+    d5 = d4 * dt
+    Q[0, 0] = q_acc * d3 / 3.0 + q_c * d5 / 20.0
+    Q[0, 1] = q_acc * d2 / 2.0 + q_c * d4 / 8.0
+    Q[0, 2] = -q_c * d3 / 6.0
+    Q[1, 1] = q_acc * dt + q_c * d3 / 3.0
+    Q[1, 2] = -q_c * d2 / 2.0
+    Q[2, 2] = q_c * dt
+    Q[1, 0] = Q[0, 1]
+    Q[2, 0] = Q[0, 2]
+    Q[2, 1] = Q[1, 2]
+
+
+@njit(cache=True)
+def nav_predict_cov(P: np.ndarray, F: np.ndarray, Q: np.ndarray) -> None:
+    """P (3, 3) <- F P F^T + Q in place."""
+    T = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            T[i, j] = F[i, 0] * P[0, j] + F[i, 1] * P[1, j] + F[i, 2] * P[2, j]
+    for i in range(3):
+        for j in range(i, 3):
+            s = T[i, 0] * F[j, 0] + T[i, 1] * F[j, 1] + T[i, 2] * F[j, 2] + Q[i, j]
+            P[i, j] = s
+            P[j, i] = s
+
+
+# --- the 2 kHz IMU step ------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def imu_step(
+    R: np.ndarray,
+    b: np.ndarray,
+    P: np.ndarray,
+    nav: np.ndarray,
+    Pn: np.ndarray,
+    prev: np.ndarray,
+    gyro: np.ndarray,
+    accel: np.ndarray,
+    dt: float,
+    par: np.ndarray,
+    out: np.ndarray,
+    hist_R: np.ndarray,
+    hist_x: np.ndarray,
+    hist_t: np.ndarray,
+    slot: int,
+    t: float,
+) -> int:
+    """Propagate attitude, gyro bias and navigation from the previous IMU sample to this one.
+
+    R (3, 3) ^I R_0; b (3,) gyro bias [rad/s]; P (6, 6); nav (3, 3) rows = inertial axes, columns
+    [p [m], v [m/s], c [m/s^2]]; Pn (3, 3); prev (7,) [gyro (3), ^I specific force (3), valid];
+    gyro (3,) [rad/s], accel (3,) specific force [m/s^2], body 0; dt [s] since the previous sample;
+    par (8,) [N^2, sigma_b^2, accel density^2, acceleration-error density^2, g, renormalise,
+    gyro range [rad/s], accelerometer range [m/s^2]] (a sample beyond a range is refused);
+    out (11,) <- [w (3) = gyro - b_hat, gyro difference / dt (3), a (3) = R_hat f - g E3 - c_hat,
+    trace P_theta, Pn[0, 0]]. The attitude and position after the step are stored in the history
+    slot ``slot`` (hist_R (n, 3, 3), hist_x (n, 3), hist_t (n,)) with time t.
+
+    Attitude: R_hat <- R_hat exp(S(dtheta)) with the two-sample rate algorithm
+    dtheta = dt (w_{k-1} + w_k) / 2 + dt^2 / 12 w_{k-1} x w_k (trapezoid plus the second-order
+    coning term; Savage, "Strapdown Inertial Navigation Integration Algorithm Design Part 1",
+    JGCD 21(1), 1998, Eq. (57) for a linearly varying rate). Navigation: trapezoid of the two
+    inertial accelerations R_hat f - g E3 (DESIGN.md: gravity -g E3). Returns a status code.
+    """
+    for k in range(3):
+        if not (abs(gyro[k]) <= par[6] and abs(accel[k]) <= par[7]):  # also refuses NaN
+            return IMU_INPUT_INVALID
+    g = par[4]
+    w0 = gyro[0] - b[0]
+    w1 = gyro[1] - b[1]
+    w2 = gyro[2] - b[2]
+    status = IMU_OK
+    if prev[6] == 0.0:
+        status = IMU_FIRST
+        out[3], out[4], out[5] = 0.0, 0.0, 0.0
+    else:
+        u0 = prev[0] - b[0]
+        u1 = prev[1] - b[1]
+        u2 = prev[2] - b[2]
+        h = 0.5 * dt
+        c12 = dt * dt / 12.0
+        d0 = h * (u0 + w0) + c12 * (u1 * w2 - u2 * w1)
+        d1 = h * (u1 + w1) + c12 * (u2 * w0 - u0 * w2)
+        d2 = h * (u2 + w2) + c12 * (u0 * w1 - u1 * w0)
+        E = np.empty((3, 3))
+        _exp_into(d0, d1, d2, E)
+        Rn = np.empty((3, 3))
+        _mul_into(R, E, Rn)
+        R[:, :] = Rn
+        if par[5] != 0.0:
+            _renormalise(R)
+        # covariance with Phi_theta = exp(S(dtheta))^T
+        Et = np.empty((3, 3))
+        for i in range(3):
+            for j in range(3):
+                Et[i, j] = E[j, i]
+        Q = np.empty((6, 6))
+        attitude_process_noise(dt, par[0], par[1], Q)
+        attitude_predict_cov(P, Et, dt, Q)
+        inv = 1.0 / dt
+        out[3] = (gyro[0] - prev[0]) * inv
+        out[4] = (gyro[1] - prev[1]) * inv
+        out[5] = (gyro[2] - prev[2]) * inv
+    # inertial specific force with the attitude at this sample
+    f0 = R[0, 0] * accel[0] + R[0, 1] * accel[1] + R[0, 2] * accel[2]
+    f1 = R[1, 0] * accel[0] + R[1, 1] * accel[1] + R[1, 2] * accel[2]
+    f2 = R[2, 0] * accel[0] + R[2, 1] * accel[1] + R[2, 2] * accel[2]
+    if status == IMU_OK:
+        F = np.empty((3, 3))
+        Qn = np.empty((3, 3))
+        nav_transition(dt, F, Qn, par[2], par[3])
+        fm = (0.5 * (prev[3] + f0), 0.5 * (prev[4] + f1), 0.5 * (prev[5] + f2) - g)
+        for k in range(3):
+            a = fm[k] - nav[k, 2]
+            nav[k, 0] += nav[k, 1] * dt + 0.5 * a * dt * dt
+            nav[k, 1] += a * dt
+        nav_predict_cov(Pn, F, Qn)
+    prev[0], prev[1], prev[2] = gyro[0], gyro[1], gyro[2]
+    prev[3], prev[4], prev[5] = f0, f1, f2
+    prev[6] = 1.0
+    out[0], out[1], out[2] = w0, w1, w2
+    out[6] = f0 - nav[0, 2]
+    out[7] = f1 - nav[1, 2]
+    out[8] = f2 - g - nav[2, 2]
+    out[9] = P[0, 0] + P[1, 1] + P[2, 2]
+    out[10] = Pn[0, 0]
+    hist_R[slot] = R
+    hist_x[slot, 0], hist_x[slot, 1], hist_x[slot, 2] = nav[0, 0], nav[1, 0], nav[2, 0]
+    hist_t[slot] = t
+    ok = True
+    for i in range(3):
+        ok = ok and math.isfinite(b[i]) and math.isfinite(nav[i, 0]) and math.isfinite(nav[i, 1])
+        ok = ok and math.isfinite(R[i, 0] + R[i, 1] + R[i, 2]) and math.isfinite(P[i, i] + P[i + 3, i + 3])
+    if not (ok and math.isfinite(Pn[0, 0] + Pn[1, 1] + Pn[2, 2])):
+        return IMU_STATE_NONFINITE
+    return status
+
+
+# --- motion-capture updates (100 Hz) -----------------------------------------------------------------
+
+
+@njit(cache=True)
+def attitude_update(
+    R: np.ndarray, b: np.ndarray, P: np.ndarray, R_meas: np.ndarray, R_ref: np.ndarray, var: float,
+    gate: float, force: bool, res: np.ndarray,
+) -> bool:
+    """Multiplicative EKF update with an attitude measurement R_meas (3, 3) of ^I R_0.
+
+    Residual r = log(R_ref^T R_meas) (3,) body 0, R_ref the estimate at the measurement's instant
+    (R itself without latency). Measurement model R_meas = exp(S(n t)) R (Eq. (45)): the noise
+    rotation vector n t has covariance sigma^2 / 3 1 about a uniform axis, and in body 0 the same
+    (isotropic), so H = [1, 0] and R_n = var 1 with var = sigma^2 / 3 (Markley, "Attitude error
+    representations for Kalman filtering", JGCD 26(2), 2003). Gate: NIS r^T S^-1 r <= gate, else no
+    update (unless ``force``). Joseph-form covariance update, then the reset
+    R_hat <- R_hat exp(S(dtheta)), P <- G P G^T with G = blockdiag(1 - S(dtheta) / 2, 1).
+
+    res (4,) <- [NIS, r (3)]; returns True when the update was applied.
+    """
+    M = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            M[i, j] = R_ref[0, i] * R_meas[0, j] + R_ref[1, i] * R_meas[1, j] + R_ref[2, i] * R_meas[2, j]
+    r = log_so3(M)
+    S = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            S[i, j] = P[i, j]
+        S[i, i] += var
+    Si = np.empty((3, 3))
+    det = _inv3_sym(S, Si)
+    res[1], res[2], res[3] = r[0], r[1], r[2]
+    if not (det > 0.0 and math.isfinite(det)):
+        res[0] = np.inf
+        return False
+    nis = 0.0
+    for i in range(3):
+        for j in range(3):
+            nis += r[i] * Si[i, j] * r[j]
+    res[0] = nis
+    if not (nis <= gate) and not force:
+        return False
+    # K = P H^T S^-1 = P[:, :3] S^-1 (6, 3)
+    K = np.empty((6, 3))
+    for i in range(6):
+        for j in range(3):
+            K[i, j] = P[i, 0] * Si[0, j] + P[i, 1] * Si[1, j] + P[i, 2] * Si[2, j]
+    dx = np.empty(6)
+    for i in range(6):
+        dx[i] = K[i, 0] * r[0] + K[i, 1] * r[1] + K[i, 2] * r[2]
+    # Joseph form: P = A P A^T + var K K^T, A = 1 - K H
+    A = np.zeros((6, 6))
+    for i in range(6):
+        A[i, i] = 1.0
+        for j in range(3):
+            A[i, j] -= K[i, j]
+    T = np.empty((6, 6))
+    for i in range(6):
+        for j in range(6):
+            s = 0.0
+            for k in range(6):
+                s += A[i, k] * P[k, j]
+            T[i, j] = s
+    for i in range(6):
+        for j in range(i, 6):
+            s = 0.0
+            for k in range(6):
+                s += T[i, k] * A[j, k]
+            s += var * (K[i, 0] * K[j, 0] + K[i, 1] * K[j, 1] + K[i, 2] * K[j, 2])
+            P[i, j] = s
+            P[j, i] = s
+    # reset: R_hat exp(S(dtheta)), b_hat + db, P <- G P G^T
+    E = np.empty((3, 3))
+    _exp_into(dx[0], dx[1], dx[2], E)
+    Rn = np.empty((3, 3))
+    _mul_into(R, E, Rn)
+    R[:, :] = Rn
+    for k in range(3):
+        b[k] += dx[3 + k]
+    G = np.zeros((6, 6))
+    for i in range(6):
+        G[i, i] = 1.0
+    h0, h1, h2 = 0.5 * dx[0], 0.5 * dx[1], 0.5 * dx[2]
+    G[0, 1], G[0, 2] = h2, -h1
+    G[1, 0], G[1, 2] = -h2, h0
+    G[2, 0], G[2, 1] = h1, -h0
+    for i in range(6):
+        for j in range(6):
+            s = 0.0
+            for k in range(3):
+                s += G[i, k] * P[k, j]
+            T[i, j] = s if i < 3 else P[i, j]
+    for i in range(6):
+        for j in range(i, 6):
+            s = 0.0
+            for k in range(3):
+                s += T[i, k] * G[j, k]
+            if j >= 3:
+                s = T[i, j]
+            P[i, j] = s
+            P[j, i] = s
+    return True
+
+
+@njit(cache=True)
+def position_update(
+    nav: np.ndarray, Pn: np.ndarray, z: np.ndarray, x_ref: np.ndarray, var: float, gate: float,
+    force: bool, res: np.ndarray,
+) -> bool:
+    """Linear KF update of the three axes with a position fix z (3,) [m], per-axis noise var [m^2].
+
+    The axes share Pn (H = [1, 0, 0] on each, same noise), so one gain serves all three:
+    K = Pn[:, 0] / (Pn[0, 0] + var). Innovation y = z - x_ref (x_ref: the position estimate at the
+    measurement's instant). Gate on NIS = |y|^2 / S (chi-square, 3 dof); Joseph form.
+    res (4,) <- [NIS, y (3)]; returns True when applied.
+    """
+    S = Pn[0, 0] + var
+    y0 = z[0] - x_ref[0]
+    y1 = z[1] - x_ref[1]
+    y2 = z[2] - x_ref[2]
+    res[1], res[2], res[3] = y0, y1, y2
+    if not (S > 0.0 and math.isfinite(S)):
+        res[0] = np.inf
+        return False
+    nis = (y0 * y0 + y1 * y1 + y2 * y2) / S
+    res[0] = nis
+    if not (nis <= gate) and not force:
+        return False
+    K0, K1, K2 = Pn[0, 0] / S, Pn[1, 0] / S, Pn[2, 0] / S
+    ys = (y0, y1, y2)
+    for a in range(3):
+        nav[a, 0] += K0 * ys[a]
+        nav[a, 1] += K1 * ys[a]
+        nav[a, 2] += K2 * ys[a]
+    Kv = (K0, K1, K2)
+    # Joseph: (1 - K H) P (1 - K H)^T + var K K^T; (1 - K H) P = P - K P[0, :]
+    T = np.empty((3, 3))
+    for i in range(3):
+        for j in range(3):
+            T[i, j] = Pn[i, j] - Kv[i] * Pn[0, j]
+    for i in range(3):
+        for j in range(i, 3):
+            s = T[i, j] - T[i, 0] * Kv[j] + var * Kv[i] * Kv[j]
+            Pn[i, j] = s
+            Pn[j, i] = s
+    return True
+
+
+# --- TA encoders: angle trackers and relative rates --------------------------------------------------
+
+
+@njit(cache=True)
+def encoder_step(
+    trk: np.ndarray, gains: np.ndarray, G: np.ndarray, z: np.ndarray, dt: float, mode: int,
+    w_rel: np.ndarray,
+) -> bool:
+    """Track the nine gimbal angles and map their rates to ^i omega_{i/0}.
+
+    trk (3, 3, 3): TA i, angle j (outer, inner, spin), [angle (unwrapped) [rad], rate [rad/s],
+    acceleration [rad/s^2]]; gains (3, 3): row j = steady-state Kalman gain of angle j's
+    tracker (``flightstack.estimator.encoders.tracker_gain``; K[2] = 0: order 2); G (3, 3, 3)
+    gimbal frames; z (3, 3) measured angles [rad] (``flightstack.model.gimbal_angles``); dt [s] since
+    the previous sample; mode 0: first sample (angles stored, rates zero), 1: second (two-point
+    rates), 2: track, -1: first sample with the rates already set (angles stored, rates kept).
+    w_rel (3, 3) <- ^i omega_{i/0} [rad/s] (row i, frame i).
+
+    Tracker (per angle, a posteriori): predict th + dt w + dt^2/2 a, w + dt a, a; innovation
+    wrapped to (-pi, pi] (which unwraps the spin); x <- x_pred + K innovation.
+    Rates -> w_rel: ^0R_i = G M G^T, M = Rx(a) Ry(b) Rz(c) (flightstack.model), so
+    ^0R_i^T d/dt ^0R_i = G (M^T M_dot) G^T = S(G w_M) with the XYZ body rates
+    w_M = [cb cc a_dot + sc b_dot, -cb sc a_dot + cc b_dot, sb a_dot + c_dot]  (``rate_jacobian``).
+    Returns False (nothing changed) on a non-finite input.
+    """
+    for i in range(3):
+        for j in range(3):
+            if not math.isfinite(z[i, j]):
+                return False
+    for i in range(3):
+        for j in range(3):
+            zz = z[i, j]
+            if mode <= 0:
+                trk[i, j, 0] = zz
+                if mode == 0:
+                    trk[i, j, 1] = 0.0
+                trk[i, j, 2] = 0.0
+                continue
+            th = trk[i, j, 0]
+            y = zz - th
+            y -= TWO_PI * math.floor(y / TWO_PI + 0.5)
+            if mode == 1:
+                trk[i, j, 0] = th + y
+                trk[i, j, 1] = y / dt
+                trk[i, j, 2] = 0.0
+                continue
+            w = trk[i, j, 1]
+            a = trk[i, j, 2]
+            thp = th + dt * w + 0.5 * dt * dt * a
+            wp = w + dt * a
+            y = zz - thp
+            y -= TWO_PI * math.floor(y / TWO_PI + 0.5)
+            trk[i, j, 0] = thp + gains[j, 0] * y
+            trk[i, j, 1] = wp + gains[j, 1] * y
+            trk[i, j, 2] = a + gains[j, 2] * y
+        # ^i omega_{i/0} = G w_M
+        ca = trk[i, 1, 0]
+        cb, sb = math.cos(ca), math.sin(ca)
+        cc, sc = math.cos(trk[i, 2, 0]), math.sin(trk[i, 2, 0])
+        ad, bd, cd = trk[i, 0, 1], trk[i, 1, 1], trk[i, 2, 1]
+        m0 = cb * cc * ad + sc * bd
+        m1 = -cb * sc * ad + cc * bd
+        m2 = sb * ad + cd
+        for k in range(3):
+            w_rel[i, k] = G[i, k, 0] * m0 + G[i, k, 1] * m1 + G[i, k, 2] * m2
+    return True

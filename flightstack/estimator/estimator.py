@@ -1,0 +1,724 @@
+"""The body-0 and TA state estimator of the flight stack (Section 5.1.2; DESIGN.md "Sensors").
+
+Pure computation: samples in, a ``EstimatorState`` out; no clock, no I/O. Time is what the samples
+carry (the stack's clock: simulated time in lockstep).
+
+Filters
+-------
+Attitude and gyro bias: a multiplicative (error-state) EKF on SO(3) (Markley 2003; Sola 2017).
+    Nominal R_hat = ^I R_0 propagated at the IMU rate with the two-sample rate algorithm (trapezoid
+    plus coning term); error state [dtheta, db] (6,), R = R_hat exp(S(dtheta)) (body 0). Process noise
+    from the IMU figures: angular random walk N (white gyro noise of density N) and the bias Wiener
+    process sigma_b = drift / sqrt(horizon) (Eq. (45) with DESIGN.md's 2.5 deg/hr over 100 s).
+    Update with each motion-capture attitude: residual log(R_hat^T R_meas), noise sigma^2 / 3 per
+    axis (Eq. (45)'s total-angle model N(0, sigma) about a uniform axis, sigma = 0.5 deg).
+    The accelerometer is not used for attitude: under the tricopter's thrust it measures the
+    specific force R0^T (dv0 + g E3), equal to gravity's direction only when dv0 = 0, and a
+    norm gate cannot see a horizontal acceleration (|dv0 + g E3| - g is second order in it); the
+    100 Hz motion capture already holds the attitude to ~0.01 deg per axis, where an unmodelled
+    horizontal acceleration of 2 mm/s^2 would already add 0.012 deg of tilt.
+Position and velocity: a linear KF per inertial axis, [p, v, c], driven by the inertial
+    acceleration R_hat f - g E3 (trapezoid at the IMU rate), with c an acceleration error (the
+    accelerometer bias and, dominant, the attitude estimate's tilt error times g: 0.01 deg is
+    1.7 mm/s^2) as a random walk; updated with the motion-capture position (5 mm per axis).
+    The three axes share one covariance (same model and noise on each).
+Signals for the controllers (Section 5.1.2): w0 = gyro - b_hat, dw0 = the gyro's first difference
+    and dv0 = R_hat f - g E3 - c_hat, each through the paper's 25 Hz 2nd-order Butterworth
+    (``flightstack.control.filters.Butterworth2``).
+TAs: ^0 R_i as the encoders report it; ^i omega_{i/0} from per-angle trackers of the encoder
+    angles (``flightstack.estimator.encoders``).
+Motion-capture latency: a pose stamped earlier than the latest IMU sample is compared with the
+    estimate stored at its own instant (history of ``history_s``) and the correction applied now;
+    a pose stamped later waits for the IMU sample of its instant.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from flightstack.control.filters import Butterworth2
+from flightstack.estimator import _kernels as kn
+from flightstack.estimator.encoders import quantum, rate_noise, rate_response, tracker_gain
+from flightstack.estimator.health import Fault, Health
+from flightstack.model import VehicleParams, gimbal_frame
+
+__all__ = ["EstimatorConfig", "EstimatorState", "Estimator", "steady_state"]
+
+DEG = math.pi / 180.0
+UG = 9.80665e-6  # one micro-g [m/s^2]
+CHI2_3DOF_1E4 = 21.108  # chi-square, 3 degrees of freedom, P(X > x) = 1e-4
+# Eq. (45)'s attitude noise is a Gaussian angle about a uniform axis: with the per-axis variance
+# sigma^2 / 3 its NIS is 3 z^2 (z standard normal), not chi-square(3); P(3 z^2 > x) = 1e-4 here
+ATTITUDE_GATE_1E4 = 3.0 * 15.137
+
+_NOT_INITIALISED = int(Fault.NOT_INITIALISED)
+_IMU_STALE = int(Fault.IMU_STALE)
+_ENCODER_STALE = int(Fault.ENCODER_STALE)
+_MOCAP_STALE = int(Fault.MOCAP_STALE)
+_IMU_INVALID = int(Fault.IMU_INVALID)
+_ENCODER_INVALID = int(Fault.ENCODER_INVALID)
+_MOCAP_INVALID = int(Fault.MOCAP_INVALID)
+_ATTITUDE_INNOVATION = int(Fault.ATTITUDE_INNOVATION)
+_POSITION_INNOVATION = int(Fault.POSITION_INNOVATION)
+_COVARIANCE = int(Fault.COVARIANCE)
+_NONFINITE = int(Fault.NONFINITE)
+_MAX_PENDING = 8  # poses stamped ahead of the IMU kept waiting for it
+_FAULTS: dict[int, Fault] = {}  # Fault objects by value (constructing an IntFlag costs ~0.8 us)
+
+
+@dataclass(frozen=True)
+class EstimatorConfig:
+    """Estimator figures. The sensor figures are the stack's knowledge of DESIGN.md's sensors.
+
+    IMU (process noise)
+        imu_rate                 nominal sample rate [Hz] (Butterworth and tracker design)
+        gyro_arw_deg_sqrt_hr     angular random walk N [deg/sqrt(hr)]
+        gyro_bias_deg_hr         gyro bias drift after ``bias_horizon_s`` (1 sigma) [deg/hr]
+        accel_noise_ug_sqrt_hz   accelerometer white noise density [ug/sqrt(Hz)]
+        accel_error_density      random-walk density of the inertial acceleration error c
+                                 [m/s^2/sqrt(s)]; covers the accelerometer bias walk (20 ug / 100 s
+                                 = 2e-5) and the tilt error of the attitude estimate (~1.7 mm/s^2,
+                                 correlated over seconds), tuned on the simulated hover
+        bias_horizon_s           horizon of the drift figures [s]
+        gyro_range_deg_s         samples beyond this are refused [deg/s] (ADIS16477-3: 2000)
+        accel_range_g            samples beyond this are refused [g] (ADIS16477: 40)
+    Motion capture
+        mocap_attitude_std_deg   RMS total angle of the pose's attitude noise [deg] (Eq. (45) model)
+        mocap_position_std       per-axis position noise [m]
+    Initial uncertainty (1 sigma, per axis)
+        init_attitude_sigma_deg [deg], init_gyro_bias_sigma_deg_s [deg/s], init_position_sigma [m],
+        init_velocity_sigma [m/s], init_accel_error_sigma [m/s^2]
+    Signals
+        filter_fc                Butterworth cutoff [Hz] (Section 5.1.2: 25 Hz)
+    Encoders
+        counts_per_rev           quantisation [counts/rev]
+        gimbal_jerk_density      tracker white-jerk density of the outer and inner angles
+                                 [rad^2/s^5]; 1e10: rate noise 0.97 rad/s for white quantisation
+                                 error, group delay 0.003 ms at 20 Hz, 0.06 ms at 100 Hz, 0.28 ms
+                                 at the 237 Hz nutation (gain 1.45 there)
+        spin_jerk_density        the same for the spin angle; 1e8: 0.35 rad/s, 0.03 ms at 20 Hz,
+                                 0.19 ms at 50 Hz (the spin loop's band is ~30 Hz)
+    Health
+        imu_timeout_s, encoder_timeout_s, mocap_timeout_s   stale after this long [s]
+        attitude_gate            gate of the attitude NIS (1e-4 false alarms under Eq. (45)'s
+                                 noise model, whose NIS is 3 z^2, z standard normal)
+        position_gate            gate of the position NIS (chi-square, 3 dof, 1e-4)
+        innovation_reject_limit  consecutive gated updates that raise the innovation fault
+        nis_average_updates      time constant of the NIS average [updates]
+        nis_average_limit        fault when the NIS average exceeds this (expected 3)
+        attitude_sigma_max_deg   COVARIANCE fault above this sqrt(trace P_theta) [deg]
+        position_sigma_max       COVARIANCE fault above this RMS position sigma (norm) [m]
+        reinit_on_divergence     after ``innovation_reject_limit`` gated poses, restart the
+                                 attitude (or position) from the pose (the fault stays latched)
+    Timing
+        latency_tolerance_s      a pose within this of an IMU instant belongs to it [s]
+        history_s                how far back a late pose is still used [s]
+    """
+
+    imu_rate: float = 2000.0
+    gyro_arw_deg_sqrt_hr: float = 0.3
+    gyro_bias_deg_hr: float = 2.5
+    accel_noise_ug_sqrt_hz: float = 100.0
+    accel_error_density: float = 2e-3
+    bias_horizon_s: float = 100.0
+    gyro_range_deg_s: float = 2000.0
+    accel_range_g: float = 40.0
+    mocap_attitude_std_deg: float = 0.5
+    mocap_position_std: float = 0.005
+    init_attitude_sigma_deg: float = 10.0
+    init_gyro_bias_sigma_deg_s: float = 1.0
+    init_position_sigma: float = 0.1
+    init_velocity_sigma: float = 0.5
+    init_accel_error_sigma: float = 0.2
+    filter_fc: float = 25.0
+    counts_per_rev: int = 4096
+    gimbal_jerk_density: float = 1e10
+    spin_jerk_density: float = 1e8
+    gimbal_tracker_order: int = 3
+    spin_tracker_order: int = 3
+    imu_timeout_s: float = 0.005
+    encoder_timeout_s: float = 0.005
+    mocap_timeout_s: float = 0.1
+    attitude_gate: float = ATTITUDE_GATE_1E4
+    position_gate: float = CHI2_3DOF_1E4
+    innovation_reject_limit: int = 10
+    nis_average_updates: float = 100.0
+    nis_average_limit: float = 9.0
+    attitude_sigma_max_deg: float = 30.0
+    position_sigma_max: float = 0.5
+    reinit_on_divergence: bool = True
+    latency_tolerance_s: float = 0.25e-3
+    history_s: float = 0.05
+
+    def __post_init__(self) -> None:
+        for name in (
+            "imu_rate", "gyro_arw_deg_sqrt_hr", "gyro_bias_deg_hr", "accel_noise_ug_sqrt_hz",
+            "accel_error_density", "bias_horizon_s", "gyro_range_deg_s", "accel_range_g",
+            "mocap_attitude_std_deg", "mocap_position_std",
+            "init_attitude_sigma_deg", "init_gyro_bias_sigma_deg_s", "init_position_sigma",
+            "init_velocity_sigma", "init_accel_error_sigma", "filter_fc", "gimbal_jerk_density",
+            "spin_jerk_density", "imu_timeout_s", "encoder_timeout_s", "mocap_timeout_s",
+            "attitude_gate", "position_gate", "nis_average_updates", "nis_average_limit",
+            "attitude_sigma_max_deg", "position_sigma_max", "latency_tolerance_s", "history_s",
+        ):
+            v = getattr(self, name)
+            if not (isinstance(v, int | float) and math.isfinite(v) and v > 0.0):
+                raise ValueError(f"{name}: must be a positive finite number, got {v!r}")
+        if self.counts_per_rev < 1 or self.innovation_reject_limit < 1:
+            raise ValueError("counts_per_rev, innovation_reject_limit: must be at least 1")
+        if not self.filter_fc < 0.5 * self.imu_rate:
+            raise ValueError(f"filter_fc: {self.filter_fc} Hz must be below imu_rate / 2")
+
+    # --- derived noise figures (SI) ------------------------------------------------------------
+    @property
+    def q_arw(self) -> float:
+        """N^2 [rad^2/s]: 0.3 deg/sqrt(hr) = 0.3 deg / 60 / sqrt(s)."""
+        return (self.gyro_arw_deg_sqrt_hr * DEG / 60.0) ** 2
+
+    @property
+    def q_gyro_bias(self) -> float:
+        """sigma_b^2 [rad^2/s^3] of the bias Wiener process (drift / sqrt(horizon))."""
+        return (self.gyro_bias_deg_hr * DEG / 3600.0) ** 2 / self.bias_horizon_s
+
+    @property
+    def q_accel(self) -> float:
+        """Accelerometer noise density^2 [m^2/s^3]."""
+        return (self.accel_noise_ug_sqrt_hz * UG) ** 2
+
+    @property
+    def q_accel_error(self) -> float:
+        """Acceleration-error random-walk density^2 [m^2/s^5]."""
+        return self.accel_error_density**2
+
+    @property
+    def mocap_attitude_var(self) -> float:
+        """Per-axis variance of the pose's attitude noise [rad^2]: sigma^2 / 3."""
+        return (self.mocap_attitude_std_deg * DEG) ** 2 / 3.0
+
+
+@dataclass(slots=True)
+class EstimatorState:
+    """The estimate at time t [s] (that of the latest IMU sample).
+
+    x0 (3,) [m], v0 (3,) [m/s]    position and velocity of body 0's CM, inertial (ENU)
+    R0 (3, 3)                     ^I R_0
+    w0 (3,) [rad/s]               ^0 omega_0 = gyro - b_hat, 25 Hz Butterworth
+    dw0 (3,) [rad/s^2]            ^0 omega_dot_0, the gyro's first difference, 25 Hz Butterworth
+    dv0 (3,) [m/s^2]              ^I v_dot_0 = R_hat f - g E3 - c_hat, 25 Hz Butterworth
+    gyro_bias (3,) [rad/s]        b_hat, body 0
+    R0i (3, 3, 3)                 ^0 R_i as the encoders report it
+    w_rel (3, 3) [rad/s]          ^i omega_{i/0}, row i in frame i
+    faults                        Fault bits present now
+    accel_error (3,) [m/s^2]      c_hat, the inertial acceleration error (accelerometer bias + tilt)
+    gimbal_angles (3, 3) [rad]    tracked (outer, inner, spin unwrapped) per TA
+    gimbal_rates (3, 3) [rad/s]   their rates
+    attitude_sigma_deg            sqrt(trace P_theta) [deg], predicted RMS total attitude error
+    position_sigma_m              sqrt(3 P_pp) [m], predicted RMS position error (norm)
+    """
+
+    t: float
+    x0: np.ndarray
+    v0: np.ndarray
+    R0: np.ndarray
+    w0: np.ndarray
+    dw0: np.ndarray
+    dv0: np.ndarray
+    gyro_bias: np.ndarray
+    R0i: np.ndarray
+    w_rel: np.ndarray
+    faults: Fault
+    accel_error: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    gimbal_angles: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    gimbal_rates: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
+    attitude_sigma_deg: float = math.nan
+    position_sigma_m: float = math.nan
+
+
+def _is_rotation(R: np.ndarray) -> bool:
+    if not np.all(np.isfinite(R)):
+        return False
+    return bool(np.abs(R.T @ R - np.eye(3)).max() < 1e-6 and np.linalg.det(R) > 0.0)
+
+
+class Estimator:
+    """The estimator facade (module docstring).
+
+    params_hat: the stack's VehicleParams (legs r fix the gimbal frames; g); config: EstimatorConfig.
+
+    ``reset(t, R0, ...)`` then, per sensor instant, ``on_imu``, ``on_encoders``, ``on_mocap`` (any
+    order within an instant; a pose waits for its IMU sample) and ``state()``; ``health()``.
+    """
+
+    def __init__(
+        self, params_hat: VehicleParams | None = None, config: EstimatorConfig | None = None
+    ) -> None:
+        self.params = params_hat if params_hat is not None else VehicleParams()
+        self.config = c = config if config is not None else EstimatorConfig()
+        self.g = float(self.params.g)
+        self.dt_nominal = 1.0 / c.imu_rate
+        self._G = np.ascontiguousarray(np.stack([gimbal_frame(np.asarray(self.params.r[i], dtype=float))
+                                                 for i in range(3)]))
+        # kernel parameters [N^2, sigma_b^2, accel density^2, accel-error density^2, g, renormalise,
+        # gyro range, accel range]
+        self._par = np.array([c.q_arw, c.q_gyro_bias, c.q_accel, c.q_accel_error, self.g, 1.0,
+                              c.gyro_range_deg_s * DEG, c.accel_range_g * 9.80665])
+        self._var_att = c.mocap_attitude_var
+        self._var_pos = c.mocap_position_std**2
+        q = quantum(c.counts_per_rev)
+        self.encoder_r = q * q / 12.0  # mid-tread quantiser noise [rad^2]
+        kg = tracker_gain(self.dt_nominal, c.gimbal_jerk_density, self.encoder_r, c.gimbal_tracker_order)
+        ks = tracker_gain(self.dt_nominal, c.spin_jerk_density, self.encoder_r, c.spin_tracker_order)
+        self._enc_gains = np.ascontiguousarray(np.stack([kg, kg, ks]))
+        n_hist = int(math.ceil(c.history_s * c.imu_rate)) + 2
+        self._hist_R = np.zeros((n_hist, 3, 3))
+        self._hist_x = np.zeros((n_hist, 3))
+        self._hist_t = np.full(n_hist, -np.inf)
+        self._bw = Butterworth2(c.imu_rate, c.filter_fc, (3, 3))
+        self._nis_alpha = 1.0 / c.nis_average_updates
+        self._att_var_max = (c.attitude_sigma_max_deg * DEG) ** 2  # on trace P_theta
+        self._pos_var_max = c.position_sigma_max**2 / 3.0  # on P_pp of one axis
+        self.reset(0.0)
+
+    # --- start -----------------------------------------------------------------------------------
+    def reset(
+        self,
+        t: float = 0.0,
+        R0: np.ndarray | None = None,
+        x0: np.ndarray | None = None,
+        v0: np.ndarray | None = None,
+        gyro_bias: np.ndarray | None = None,
+        *,
+        gimbal_rates: np.ndarray | None = None,
+        attitude_sigma_deg: float | None = None,
+        gyro_bias_sigma_deg_s: float | None = None,
+        position_sigma: float | None = None,
+        velocity_sigma: float | None = None,
+    ) -> None:
+        """Start at time t [s] from R0 (3, 3) ^I R_0, x0 (3,) [m], v0 (3,) [m/s], gyro_bias (3,)
+        [rad/s] with the given 1-sigma uncertainties per axis (config defaults when None).
+
+        R0 None: wait for the first motion-capture pose and start from it (attitude and position
+        at the pose's noise); x0 None with R0 given: position from the first pose. gimbal_rates
+        (3, 3) [rad/s]: the TAs' angle rates (outer, inner, spin) at the start (e.g. the spin of a
+        run that starts in flight, Eq. (48)); the trackers then track from the first encoder
+        sample instead of starting from two samples.
+        """
+        c = self.config
+        self._R = np.eye(3)
+        self._b = np.zeros(3)
+        self._P = np.zeros((6, 6))
+        self._nav = np.zeros((3, 3))
+        self._Pn = np.zeros((3, 3))
+        self._prev = np.zeros(7)
+        self._out = np.zeros(11)
+        self._res = np.zeros(4)
+        self._sig = np.zeros((3, 3))  # filtered [w0, dw0, dv0]
+        self._bw_seeded = False
+        self._trk = np.zeros((3, 3, 3))
+        self._w_rel = np.zeros((3, 3))
+        self._R0i = np.stack([np.eye(3)] * 3)
+        self._enc_mode = 0
+        if gimbal_rates is not None:
+            self._trk[:, :, 1] = np.asarray(gimbal_rates, dtype=float).reshape(3, 3)
+            self._enc_mode = -1  # first sample: angles only, keep these rates
+        self._hist_t[:] = -np.inf
+        self._slot = 0
+        self._pending: list[tuple[float, np.ndarray, np.ndarray]] = []
+        t = float(t)
+        self._t_reset = t
+        self._t = t  # time of the estimate (latest IMU sample)
+        self._now = t  # latest time seen on any input
+        self._t_imu = -math.inf
+        self._t_enc = -math.inf
+        self._t_enc_prev = -math.inf
+        self._t_mocap = -math.inf
+        self._flags = 0  # Fault bits as a plain int (IntFlag arithmetic costs ~0.5 us per operation)
+        self._latched = 0
+        self._att_rejects = 0
+        self._pos_rejects = 0
+        self._att_accepts = 0
+        self._pos_accepts = 0
+        self._att_nis = math.nan
+        self._pos_nis = math.nan
+        self._att_nis_avg = 3.0
+        self._pos_nis_avg = 3.0
+        self.counters = {
+            "imu_refused": 0, "encoder_refused": 0, "mocap_refused": 0, "mocap_late": 0,
+            "attitude_gated": 0, "position_gated": 0, "attitude_reinit": 0, "position_reinit": 0,
+            "mocap_used": 0,
+        }
+        self._init_sigmas = (
+            (c.init_attitude_sigma_deg if attitude_sigma_deg is None else attitude_sigma_deg) * DEG,
+            (c.init_gyro_bias_sigma_deg_s if gyro_bias_sigma_deg_s is None else gyro_bias_sigma_deg_s) * DEG,
+            c.init_position_sigma if position_sigma is None else position_sigma,
+            c.init_velocity_sigma if velocity_sigma is None else velocity_sigma,
+        )
+        sa, sb, sp, sv = self._init_sigmas
+        self._P[:3, :3] = np.eye(3) * sa**2
+        self._P[3:, 3:] = np.eye(3) * sb**2
+        self._Pn[:] = np.diag([sp**2, sv**2, c.init_accel_error_sigma**2])
+        if gyro_bias is not None:
+            self._b[:] = gyro_bias
+        if v0 is not None:
+            self._nav[:, 1] = v0
+        self._initialised = R0 is not None
+        self._pos_initialised = x0 is not None
+        if R0 is not None:
+            R0 = np.array(R0, dtype=float)
+            if not _is_rotation(R0):
+                raise ValueError("R0: not a rotation matrix")
+            self._R[:] = R0
+        else:
+            self._flags |= _NOT_INITIALISED
+        if x0 is not None:
+            self._nav[:, 0] = x0
+        self._refresh_sigmas()
+
+    def _refresh_sigmas(self) -> None:
+        """out[9], out[10] <- trace P_theta, P_pp (the kernel writes them at each IMU step)."""
+        P = self._P
+        self._out[9] = P[0, 0] + P[1, 1] + P[2, 2]
+        self._out[10] = self._Pn[0, 0]
+
+    def _start_from_pose(self, x: np.ndarray, R: np.ndarray, attitude: bool, position: bool) -> None:
+        """(Re)start the attitude and/or position from a pose at its noise level."""
+        c = self.config
+        if attitude:
+            self._R[:] = R
+            self._P[:3, :] = 0.0
+            self._P[:, :3] = 0.0
+            self._P[:3, :3] = np.eye(3) * self._var_att
+            if not self._initialised:
+                self._P[3:, 3:] = np.eye(3) * self._init_sigmas[1] ** 2
+            self._initialised = True
+            self._flags &= ~_NOT_INITIALISED
+            self._prev[6] = 0.0  # restart the two-sample integration at the next IMU sample
+            self._bw_seeded = False
+        if position:
+            self._nav[:, 0] = x
+            self._Pn[0, :] = 0.0
+            self._Pn[:, 0] = 0.0
+            self._Pn[0, 0] = self._var_pos
+            if not self._pos_initialised:
+                self._Pn[1, 1] = self._init_sigmas[3] ** 2
+                self._Pn[2, 2] = c.init_accel_error_sigma**2
+            self._pos_initialised = True
+        self._refresh_sigmas()
+
+    # --- inputs ----------------------------------------------------------------------------------
+    def _raise(self, f: int) -> None:
+        self._flags |= f
+        self._latched |= f
+
+    def on_imu(self, t: float, gyro: np.ndarray, accel: np.ndarray) -> None:
+        """IMU sample at t [s]: gyro (3,) [rad/s], accel (3,) specific force [m/s^2], body 0."""
+        t = float(t)
+        if t > self._now:
+            self._now = t
+        if not self._initialised:
+            if np.all(np.isfinite(gyro)) and np.all(np.isfinite(accel)):
+                self._t_imu = t
+                self._flags &= ~_IMU_INVALID
+            return
+        first = self._prev[6] == 0.0
+        dt = t - self._t_imu
+        if not first and not dt > 0.0:
+            self.counters["imu_refused"] += 1
+            self._raise(_IMU_INVALID)
+            return
+        gyro = np.asarray(gyro, dtype=float)
+        accel = np.asarray(accel, dtype=float)
+        slot = self._slot
+        status = kn.imu_step(self._R, self._b, self._P, self._nav, self._Pn, self._prev, gyro, accel,
+                            dt if not first else self.dt_nominal, self._par, self._out,
+                            self._hist_R, self._hist_x, self._hist_t, slot, t)
+        if status == kn.IMU_INPUT_INVALID:
+            self.counters["imu_refused"] += 1
+            self._raise(_IMU_INVALID)
+            return
+        self._slot = slot + 1 if slot + 1 < self._hist_t.size else 0
+        self._t_imu = t
+        self._t = t
+        self._flags &= ~_IMU_INVALID
+        out = self._out
+        if status == kn.IMU_STATE_NONFINITE:
+            self._raise(_NONFINITE)
+        if not self._bw_seeded:
+            self._bw.reset(out[:9].reshape(3, 3))
+            self._bw_seeded = True
+        self._sig = self._bw.step(out[:9])
+        if not (out[9] <= self._att_var_max and 0.0 < out[10] <= self._pos_var_max):
+            self._raise(_COVARIANCE)
+        elif self._flags & _COVARIANCE:
+            self._flags &= ~_COVARIANCE
+        if self._pending:
+            self._apply_pending()
+
+    def on_encoders(self, t: float, R0i: np.ndarray, angles: np.ndarray) -> None:
+        """Encoder sample at t [s]: R0i (3, 3, 3) ^0 R_i, angles (3, 3) [rad] (outer, inner, spin)
+        per TA as ``flightstack.model.gimbal_angles`` defines them."""
+        t = float(t)
+        if t > self._now:
+            self._now = t
+        dt = t - self._t_enc
+        angles = np.asarray(angles, dtype=float)
+        R0i = np.asarray(R0i, dtype=float)
+        mode = self._enc_mode
+        if (mode > 0 and not dt > 0.0) or not np.all(np.isfinite(R0i)):
+            self.counters["encoder_refused"] += 1
+            self._raise(_ENCODER_INVALID)
+            return
+        if not kn.encoder_step(self._trk, self._enc_gains, self._G, angles, dt, mode, self._w_rel):
+            self.counters["encoder_refused"] += 1
+            self._raise(_ENCODER_INVALID)
+            return
+        self._enc_mode = 2 if mode < 0 else min(mode + 1, 2)
+        self._R0i = R0i.copy()
+        self._t_enc = t
+        self._flags &= ~_ENCODER_INVALID
+
+    def on_mocap(self, t: float, x: np.ndarray, R: np.ndarray) -> None:
+        """Motion-capture pose at t [s]: x (3,) [m] inertial, R (3, 3) ^I R_0."""
+        t = float(t)
+        if t > self._now:
+            self._now = t
+        x = np.array(x, dtype=float)
+        R = np.array(R, dtype=float)
+        if x.shape != (3,) or R.shape != (3, 3) or not np.all(np.isfinite(x)) or not _is_rotation(R):
+            self.counters["mocap_refused"] += 1
+            self._raise(_MOCAP_INVALID)
+            return
+        self._t_mocap = max(self._t_mocap, t)
+        self._flags &= ~_MOCAP_INVALID
+        if not self._initialised or not self._pos_initialised:
+            self._start_from_pose(x, R, not self._initialised, not self._pos_initialised)
+            self._t = max(self._t, t)
+            return
+        tol = self.config.latency_tolerance_s
+        if t > self._t + tol:
+            self._pending.append((t, x, R))
+            if len(self._pending) > _MAX_PENDING:
+                self._pending.pop(0)
+                self.counters["mocap_refused"] += 1
+            return
+        self._use_pose(t, x, R)
+
+    def _apply_pending(self) -> None:
+        tol = self.config.latency_tolerance_s
+        keep = []
+        for t, x, R in self._pending:
+            if t <= self._t + tol:
+                self._use_pose(t, x, R)
+            else:
+                keep.append((t, x, R))
+        self._pending = keep
+
+    def _use_pose(self, t: float, x: np.ndarray, R: np.ndarray) -> None:
+        c = self.config
+        tol = c.latency_tolerance_s
+        if abs(t - self._t) <= tol:
+            R_ref = self._R
+            x_ref = self._nav[:, 0].copy()
+        else:
+            k = int(np.argmin(np.abs(self._hist_t - t)))
+            if not abs(self._hist_t[k] - t) <= tol:
+                self.counters["mocap_late"] += 1
+                self._raise(_MOCAP_INVALID)
+                return
+            R_ref = self._hist_R[k].copy()
+            x_ref = self._hist_x[k].copy()
+        self.counters["mocap_used"] += 1
+        res = self._res
+        limit = c.innovation_reject_limit
+        # attitude
+        if kn.attitude_update(self._R, self._b, self._P, R, R_ref, self._var_att, c.attitude_gate, False,
+                              res):
+            self._att_nis = res[0]
+            self._att_nis_avg += self._nis_alpha * (res[0] - self._att_nis_avg)
+            self._att_rejects = 0
+            self._att_accepts += 1
+            if self._att_accepts >= limit and self._att_nis_avg <= c.nis_average_limit:
+                self._flags &= ~_ATTITUDE_INNOVATION
+        else:
+            self._att_nis = res[0]
+            self.counters["attitude_gated"] += 1
+            self._att_rejects += 1
+            self._att_accepts = 0
+            if self._att_rejects >= limit:
+                self._raise(_ATTITUDE_INNOVATION)
+                if c.reinit_on_divergence:
+                    self.counters["attitude_reinit"] += 1
+                    self._restart_attitude(R, R_ref)
+                    self._att_rejects = 0
+        if self._att_nis_avg > c.nis_average_limit:
+            self._raise(_ATTITUDE_INNOVATION)
+        # position
+        if kn.position_update(self._nav, self._Pn, x, x_ref, self._var_pos, c.position_gate, False, res):
+            self._pos_nis = res[0]
+            self._pos_nis_avg += self._nis_alpha * (res[0] - self._pos_nis_avg)
+            self._pos_rejects = 0
+            self._pos_accepts += 1
+            if self._pos_accepts >= limit and self._pos_nis_avg <= c.nis_average_limit:
+                self._flags &= ~_POSITION_INNOVATION
+        else:
+            self._pos_nis = res[0]
+            self.counters["position_gated"] += 1
+            self._pos_rejects += 1
+            self._pos_accepts = 0
+            if self._pos_rejects >= limit:
+                self._raise(_POSITION_INNOVATION)
+                if c.reinit_on_divergence:
+                    self.counters["position_reinit"] += 1
+                    self._nav[:, 0] += x - x_ref
+                    self._start_from_pose(self._nav[:, 0].copy(), self._R, False, True)
+                    self._pos_rejects = 0
+        if self._pos_nis_avg > c.nis_average_limit:
+            self._raise(_POSITION_INNOVATION)
+        self._refresh_sigmas()
+
+    def _restart_attitude(self, R_meas: np.ndarray, R_ref: np.ndarray) -> None:
+        """Take the pose's attitude (carried to now by the estimate's own motion since R_ref)."""
+        R_now = R_meas @ (R_ref.T @ self._R)
+        prev_valid = self._prev[6]
+        self._start_from_pose(self._nav[:, 0].copy(), R_now, True, False)
+        self._prev[6] = prev_valid  # keep integrating: the IMU is fine, the attitude was not
+        self._bw_seeded = True
+        self._att_nis_avg = 3.0
+
+    # --- outputs ---------------------------------------------------------------------------------
+    def faults(self, t: float | None = None) -> Fault:
+        """Fault bits present at t [s] (default: the latest time seen on any input)."""
+        now = self._now if t is None else max(float(t), self._now)
+        c = self.config
+        f = self._flags
+        if now - max(self._t_imu, self._t_reset) > c.imu_timeout_s:
+            f |= _IMU_STALE
+        if now - max(self._t_enc, self._t_reset) > c.encoder_timeout_s:
+            f |= _ENCODER_STALE
+        if now - max(self._t_mocap, self._t_reset) > c.mocap_timeout_s:
+            f |= _MOCAP_STALE
+        self._latched |= f
+        out = _FAULTS.get(f)
+        if out is None:
+            out = _FAULTS[f] = Fault(f)
+        return out
+
+    def state(self, t: float | None = None) -> EstimatorState:
+        """The current estimate (copies); faults evaluated at t (default: latest input time)."""
+        nav = self._nav.T.copy()  # rows: x0, v0, c
+        sig = self._sig.copy()  # rows: w0, dw0, dv0 (filtered)
+        trk = self._trk[:, :, :2].copy()
+        out = self._out
+        return EstimatorState(
+            self._t, nav[0], nav[1], self._R.copy(), sig[0], sig[1], sig[2], self._b.copy(),
+            self._R0i.copy(), self._w_rel.copy(), self.faults(t), nav[2], trk[:, :, 0], trk[:, :, 1],
+            math.sqrt(max(0.0, out[9])) / DEG, math.sqrt(max(0.0, 3.0 * out[10])),
+        )
+
+    @property
+    def attitude_sigma_deg(self) -> float:
+        """sqrt(trace P_theta) [deg]: the filter's RMS total attitude error."""
+        P = self._P
+        return math.sqrt(max(0.0, P[0, 0] + P[1, 1] + P[2, 2])) / DEG
+
+    @property
+    def position_sigma_m(self) -> float:
+        """sqrt(3 P_pp) [m]: the filter's RMS position error (norm)."""
+        return math.sqrt(max(0.0, 3.0 * float(self._Pn[0, 0])))
+
+    @property
+    def covariance(self) -> tuple[np.ndarray, np.ndarray]:
+        """(P (6, 6) attitude error [rad, rad/s], Pn (3, 3) per navigation axis [m, m/s, m/s^2])."""
+        return self._P.copy(), self._Pn.copy()
+
+    def health(self, t: float | None = None) -> Health:
+        """Health at t [s] (default: the latest time seen on any input)."""
+        now = self._now if t is None else max(float(t), self._now)
+        f = self.faults(now)
+
+        def age(t_last: float) -> float:
+            return now - t_last if math.isfinite(t_last) else math.inf
+
+        return Health(
+            t=now, faults=f, latched=Fault(self._latched), imu_age_s=age(self._t_imu),
+            encoder_age_s=age(self._t_enc), mocap_age_s=age(self._t_mocap),
+            attitude_sigma_deg=self.attitude_sigma_deg, position_sigma_m=self.position_sigma_m,
+            attitude_nis=self._att_nis, position_nis=self._pos_nis,
+            attitude_nis_avg=self._att_nis_avg, position_nis_avg=self._pos_nis_avg,
+            counters=dict(self.counters),
+        )
+
+    # --- design figures --------------------------------------------------------------------------
+    def encoder_design(self, f: np.ndarray | None = None) -> dict[str, dict[str, object]]:
+        """Rate-tracker figures per angle kind: gain, rate noise [rad/s] for white quantisation
+        error, group delay [s] and gain at frequencies f [Hz] (default 1, 20, 50, 100, 237 Hz)."""
+        f = np.array([1.0, 20.0, 50.0, 100.0, 237.0]) if f is None else np.asarray(f, dtype=float)
+        out = {}
+        for name, k in (("gimbal", self._enc_gains[0]), ("spin", self._enc_gains[2])):
+            H = rate_response(self.dt_nominal, k, f)
+            out[name] = {
+                "gain": k.copy(), "noise_rad_s": rate_noise(self.dt_nominal, k, self.encoder_r),
+                "f_hz": f, "delay_s": -np.angle(H) / (2.0 * np.pi * f), "magnitude": np.abs(H),
+            }
+        return out
+
+
+def steady_state(config: EstimatorConfig | None = None, mocap_rate: float = 100.0,
+                 updates: int = 3000) -> dict[str, float]:
+    """The filters' predicted steady-state errors at rest (w = 0), from their own covariances.
+
+    Runs the covariance recursions (IMU-rate prediction, pose updates at ``mocap_rate``) to steady
+    state and averages over one pose period. Returns RMS figures: ``attitude_deg`` (total angle,
+    sqrt of the time-averaged trace P_theta), ``attitude_post_deg`` / ``attitude_prior_deg``
+    (just after / before an update), ``gyro_bias_deg_hr`` (RMS norm), ``position_m`` (norm) and
+    ``position_axis_m``, ``velocity_m_s`` (norm).
+    """
+    c = config if config is not None else EstimatorConfig()
+    dt = 1.0 / c.imu_rate
+    n = int(round(c.imu_rate / mocap_rate))
+    P = np.zeros((6, 6))
+    P[:3, :3] = np.eye(3) * (c.init_attitude_sigma_deg * DEG) ** 2
+    P[3:, 3:] = np.eye(3) * (c.init_gyro_bias_sigma_deg_s * DEG) ** 2
+    Pn = np.diag([c.init_position_sigma**2, c.init_velocity_sigma**2, c.init_accel_error_sigma**2])
+    Q = np.empty((6, 6))
+    kn.attitude_process_noise(dt, c.q_arw, c.q_gyro_bias, Q)
+    F3, Q3 = np.empty((3, 3)), np.empty((3, 3))
+    kn.nav_transition(dt, F3, Q3, c.q_accel, c.q_accel_error)
+    E = np.eye(3)
+    va, vp = c.mocap_attitude_var, c.mocap_position_std**2
+    tr_att, tr_pos, tr_vel = [], [], []
+    post = prior = 0.0
+    for u in range(updates):
+        last = u == updates - 1
+        for _ in range(n):
+            kn.attitude_predict_cov(P, E, dt, Q)
+            kn.nav_predict_cov(Pn, F3, Q3)
+            if last:
+                tr_att.append(np.trace(P[:3, :3]))
+                tr_pos.append(3.0 * Pn[0, 0])
+                tr_vel.append(3.0 * Pn[1, 1])
+        if last:
+            prior = np.trace(P[:3, :3])
+        S = P[:3, :3] + va * np.eye(3)
+        Kg = P[:, :3] @ np.linalg.inv(S)
+        A = np.eye(6)
+        A[:, :3] -= Kg
+        P = A @ P @ A.T + va * Kg @ Kg.T
+        s = Pn[0, 0] + vp
+        k3 = Pn[:, 0] / s
+        A3 = np.eye(3) - np.outer(k3, [1.0, 0.0, 0.0])
+        Pn = A3 @ Pn @ A3.T + vp * np.outer(k3, k3)
+        if last:
+            post = np.trace(P[:3, :3])
+    return {
+        "attitude_deg": math.sqrt(np.mean(tr_att)) / DEG,
+        "attitude_post_deg": math.sqrt(post) / DEG,
+        "attitude_prior_deg": math.sqrt(prior) / DEG,
+        "gyro_bias_deg_hr": math.sqrt(np.trace(P[3:, 3:])) / DEG * 3600.0,
+        "position_m": math.sqrt(np.mean(tr_pos)),
+        "position_axis_m": math.sqrt(np.mean(tr_pos) / 3.0),
+        "velocity_m_s": math.sqrt(np.mean(tr_vel)),
+    }
