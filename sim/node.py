@@ -142,34 +142,60 @@ class PlantNode:
         return self.stop_event.is_set() or (d is not None and self.plant.t >= d - 1e-12)
 
     def _run_lockstep(self, mb, wall0: float) -> None:
+        """Lockstep driven from the command callback: receiving the answer to exchange k applies it,
+        integrates the period and publishes exchange k+1 in the same thread (no thread hand-off on
+        the hot path). This thread only watches for a lost or silent stack and re-sends."""
         cfg = self.cfg
         period = 1.0 / cfg.vectoring_hz
-        while not self._done():
-            k = self.k
-            t0 = time.perf_counter_ns()
-            bundle = self.bundle()
-            self.bus.publish(SENSORS, bundle)
-            cmd = mb.wait_for(lambda c, k=k: c.step == k, timeout=RESEND_S)
-            waited = RESEND_S
-            while cmd is None and waited < cfg.peer_timeout and not self.stop_event.is_set():
-                # a lost exchange (e.g. the first, before the subscriptions met): send it again; the
-                # stack answers a repeated step with the same command without running anything
-                self.resent += 1
-                self.bus.publish(SENSORS, bundle)
-                cmd = mb.wait_for(lambda c, k=k: c.step == k, timeout=RESEND_S)
-                waited += RESEND_S
-            if cmd is None:
-                log.error("flight stack lost: no command for exchange %d within %.1f s", k, cfg.peer_timeout)
-                self.stack_lost = True
+        mb.close()  # the callback replaces the mailbox on this path
+        lock = threading.Lock()
+        done = threading.Event()
+        state = {"bundle": None, "t_pub": 0, "last": time.perf_counter()}
+
+        def publish_next() -> None:
+            if self._done():
+                done.set()
                 return
-            self.latency_ns.append(time.perf_counter_ns() - t0)
-            self._apply(cmd)
-            self.plant.step(self._u, steps=self.steps)
-            self.k += 1
-            if cfg.speed is not None:
-                ahead = (self.k * period) / cfg.speed - (time.perf_counter() - wall0)
-                if ahead > 0.002:
-                    time.sleep(ahead - 0.001)
+            state["bundle"] = b = self.bundle()
+            state["t_pub"] = time.perf_counter_ns()
+            self.bus.publish(SENSORS, b)
+
+        def on_command(cmd: msg.ActuatorCommand) -> None:
+            with lock:
+                if done.is_set() or cmd.step != self.k:
+                    return  # a late or repeated answer
+                self.latency_ns.append(time.perf_counter_ns() - state["t_pub"])
+                state["last"] = time.perf_counter()
+                self._apply(cmd)
+                self.plant.step(self._u, steps=self.steps)
+                self.k += 1
+                if cfg.speed is not None:
+                    ahead = (self.k * period) / cfg.speed - (time.perf_counter() - wall0)
+                    if ahead > 0.002:
+                        time.sleep(ahead - 0.001)
+                publish_next()
+
+        sub = self.bus.subscribe(ACTUATOR_COMMAND, on_command)
+        try:
+            with lock:
+                publish_next()
+            while not done.wait(RESEND_S):
+                with lock:
+                    silent = time.perf_counter() - state["last"]
+                    if self.stop_event.is_set():
+                        done.set()
+                    elif silent > cfg.peer_timeout:
+                        log.error("flight stack lost: no command for exchange %d within %.1f s", self.k,
+                                  cfg.peer_timeout)
+                        self.stack_lost = True
+                        done.set()
+                    elif silent > RESEND_S and state["bundle"] is not None:
+                        # a lost exchange (e.g. the first, before the subscriptions met): send it again;
+                        # the stack answers a repeated step with the same command without running anything
+                        self.resent += 1
+                        self.bus.publish(SENSORS, state["bundle"])
+        finally:
+            sub.close()
 
     def _run_realtime(self, mb, wall0: float) -> None:
         cfg = self.cfg

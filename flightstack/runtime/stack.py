@@ -253,28 +253,46 @@ class FlightStack:
 
     # --- process loop ---------------------------------------------------------------------------
     def run(self) -> dict:
-        """Serve bundles until the duration, a stop request or a lost plant; the report."""
-        mb = self.bus.mailbox(SENSORS, depth=8)
+        """Serve bundles until the duration, a stop request or a lost plant; the report.
+
+        Each bundle is handled in the bus' delivery thread and answered at once (no hand-off on
+        the hot path); this thread watches for a silent plant."""
         wall0 = time.perf_counter()
-        first = True
-        try:
-            while not self.stop_event.is_set():
-                b = mb.wait_for(None, timeout=self.cfg.sensor_timeout if not first else 60.0)
-                if b is None:
-                    log.error("plant lost: no sensor bundle for %.1f s; failsafe (motors stopped)",
-                              self.cfg.sensor_timeout)
-                    self.plant_lost = True
-                    self.commander.failsafe |= msg.Failsafe.PLANT_LOST
-                    break
-                first = False
+        done = threading.Event()
+        state = {"last": None}
+        lock = threading.Lock()
+        f = self.gains.rates.vectoring_hz
+        last_t = None if self.cfg.duration is None else self.cfg.duration - 1.0 / f
+
+        def on_sensors(b: msg.SensorBundle) -> None:
+            with lock:
+                if done.is_set():
+                    return
                 cmd = self.on_bundle(b)
                 self.bus.publish(ACTUATOR_COMMAND, cmd)
-                last = self.cfg.duration - 1.0 / self.gains.rates.vectoring_hz if self.cfg.duration else None
-                if last is not None and b.t >= last - 1e-9:
-                    break  # the plant's last exchange of its duration
+                state["last"] = time.perf_counter()
+                if last_t is not None and b.t >= last_t - 1e-9:
+                    done.set()  # the plant's last exchange of its duration
+
+        sub = self.bus.subscribe(SENSORS, on_sensors)
+        try:
+            while not done.wait(0.1):
+                if self.stop_event.is_set():
+                    break
+                last = state["last"]
+                if last is not None and time.perf_counter() - last > self.cfg.sensor_timeout:
+                    with lock:
+                        log.error("plant lost: no sensor bundle for %.1f s; failsafe (motors stopped)",
+                                  self.cfg.sensor_timeout)
+                        self.plant_lost = True
+                        self.commander.failsafe |= msg.Failsafe.PLANT_LOST
+                        self.u[:] = 0.0
+                        done.set()
         finally:
-            mb.close()
-        return self.report(time.perf_counter() - wall0)
+            sub.close()
+            done.set()
+        with lock:
+            return self.report(time.perf_counter() - wall0)
 
     # --- report -------------------------------------------------------------------------------------
     def _accumulate(self, b: msg.SensorBundle) -> None:
