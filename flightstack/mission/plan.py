@@ -11,8 +11,9 @@ Supported items (anything else is refused with MAV_MISSION_UNSUPPORTED):
 - MAV_CMD_NAV_WAYPOINT (16): position and yaw (param4 [deg], NaN keeps the yaw; the shortest turn);
   roll and pitch level. param1 hold time [s]: 0 flies through (free derivatives), > 0 stops and waits.
 - MAV_CMD_NAV_TAKEOFF (22): climb to z (x, y unset -> the present horizontal position), level, param4
-  yaw. MAV_CMD_NAV_LAND (21): fly level to above x, y (unset -> here) and land there (the mission's
-  trajectory ends above the spot; the stack's land mode descends). MAV_CMD_NAV_LOITER_TIME (19): go to
+  yaw (already as high or higher: reached at once). MAV_CMD_NAV_LAND (21): fly level to above x, y
+  (unset -> here) and land there (the mission's trajectory ends above the spot; the stack's land mode
+  descends). MAV_CMD_NAV_LOITER_TIME (19): go to
   x, y, z (unset -> here) and wait param1 s. MAV_CMD_NAV_RETURN_TO_LAUNCH (20): fly to above home and
   land. MAV_CMD_DO_CHANGE_SPEED (178): param1 speed type (0/1 horizontal, 2 climb, 3 descent), param2
   speed [m/s] for the untimed segments that follow. Items after a land or return are refused.
@@ -402,12 +403,9 @@ def plan_mission(
         elif cmd in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_TAKEOFF, MavCmd.NAV_LOITER_TIME):
             x1 = target_xyz(it)
             h1 = np.array([yaw_to(it.param4), 0.0, 0.0])
-            if cmd == MavCmd.NAV_TAKEOFF and x1[2] <= x_cur[2] + 1e-3:
-                raise MissionError(
-                    MissionResult.INVALID_PARAM7,
-                    f"item {s}: takeoff altitude {it.z:g} m is not above the vehicle",
-                    s,
-                )
+            if cmd == MavCmd.NAV_TAKEOFF and x1[2] <= x_cur[2] + 0.05:
+                item_time[s] = t_cur  # already at or above the takeoff altitude: reached (as PX4)
+                continue
             hold = 0.0
             if cmd in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TIME) and _finite(it.param1):
                 hold = float(it.param1)

@@ -47,12 +47,13 @@ def validate(
     start: StartPose | None = None,
     start_time: float = 0.0,
     first_item: int = 0,
+    fallback_start: StartPose | None = None,
 ) -> MissionCheck:
     """Plan and check ``items``: MAV_MISSION_ACCEPTED, or the error (malformed: the specific result;
     infeasible: MAV_MISSION_INVALID) with a text naming the item and the limit.
 
-    ``start``: the vehicle's pose at the start (default: standing at home; a first item timed t = 0
-    defines it).
+    ``start``: the vehicle's pose at the start. Without it (an upload): item 0 when it is a full pose
+    at t = 0, else ``fallback_start`` (the vehicle's present pose), else standing at home.
     """
     limits = MissionLimits() if limits is None else limits
     geo = GeoFrame() if geo is None else geo
@@ -63,7 +64,7 @@ def validate(
     if not items:
         return MissionCheck(True, MissionResult.ACCEPTED, "")
     if start is None:
-        start = _nominal_start(items, geo, vehicle_model)
+        start = _nominal_start(items, geo, vehicle_model, fallback_start)
     try:
         plan = plan_mission(items, geo, limits, start, start_time, first_item)
     except MissionError as exc:
@@ -75,7 +76,9 @@ def validate(
     return MissionCheck(True, MissionResult.ACCEPTED, "", None, plan, rep)
 
 
-def _nominal_start(items: list[MissionItem], geo: GeoFrame, model: VehicleModel) -> StartPose:
+def _nominal_start(
+    items: list[MissionItem], geo: GeoFrame, model: VehicleModel, fallback: StartPose | None = None
+) -> StartPose:
     """The start a plan is checked from at upload: item 0 itself when it is a full pose at t = 0,
     else standing at home."""
     from flightstack import frames
@@ -90,6 +93,8 @@ def _nominal_start(items: list[MissionItem], geo: GeoFrame, model: VehicleModel)
                 return StartPose(x, R)
         except ValueError:
             pass
+    if fallback is not None:
+        return fallback
     return StartPose.ground(geo, model.ground_z)
 
 
@@ -164,14 +169,26 @@ class MissionStore:
         with self._lock:
             return self._report
 
-    def validate(self, items: list[MissionItem], start: StartPose | None = None) -> MissionCheck:
+    def validate(
+        self,
+        items: list[MissionItem],
+        start: StartPose | None = None,
+        fallback_start: StartPose | None = None,
+    ) -> MissionCheck:
         """Validate without storing (the staging check)."""
-        return validate(list(items), self.model, self.limits(), self.geo, start)
+        return validate(
+            list(items), self.model, self.limits(), self.geo, start, fallback_start=fallback_start
+        )
 
-    def replace(self, items: list[MissionItem], start: StartPose | None = None) -> MissionCheck:
+    def replace(
+        self,
+        items: list[MissionItem],
+        start: StartPose | None = None,
+        fallback_start: StartPose | None = None,
+    ) -> MissionCheck:
         """Validate ``items`` and, only if accepted, make them the stored mission (current = 0)."""
         items = [it for it in items]
-        chk = self.validate(items, start)
+        chk = self.validate(items, start, fallback_start)
         if chk.ok:
             with self._lock:
                 self._items = tuple(items)
