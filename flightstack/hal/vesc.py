@@ -115,7 +115,7 @@ VALUE_FIELDS: tuple[tuple[int, str, str, float], ...] = (
     (17, "controller_id", ">B", 1e0),
     (18, "temp_mos", ">hhh", 1e1),
 )
-_MAX_PAYLOAD = 4096
+_MAX_PAYLOAD = 512  # the firmware's PACKET_MAX_PL_LEN for its UART/USB ports
 
 
 def crc16(payload: bytes) -> int:
@@ -135,13 +135,18 @@ def encode_frame(payload: bytes) -> bytes:
 class FrameDecoder:
     """Stream decoder with the firmware's resynchronisation: a byte that cannot start a valid
     frame (bad start byte, length, stop byte or CRC) is dropped and decoding retried one byte on.
+    A partial frame that no byte has extended for ``stale_s`` [s] (a corrupted length byte
+    promising more than will come) is given up the same way, so an idle line cannot hide the next
+    reply.
 
     Counters: ``frames`` decoded, ``crc_errors`` (complete frames whose CRC failed),
-    ``framing_errors`` (bad start/stop/length), ``discarded`` bytes.
+    ``framing_errors`` (bad start/stop/length, stale partials), ``discarded`` bytes.
     """
 
-    def __init__(self, max_payload: int = _MAX_PAYLOAD) -> None:
+    def __init__(self, max_payload: int = _MAX_PAYLOAD, stale_s: float = 0.005) -> None:
         self.max_payload = max_payload
+        self.stale_s = float(stale_s)
+        self._last = 0.0
         self._buf = bytearray()
         self.frames = 0
         self.crc_errors = 0
@@ -152,9 +157,17 @@ class FrameDecoder:
         del self._buf[:1]
         self.discarded += 1
 
-    def feed(self, data: bytes) -> list[bytes]:
-        """Add received bytes; return the payloads of the frames completed."""
+    def feed(self, data: bytes, now: float | None = None) -> list[bytes]:
+        """Add received bytes (``now``: time.monotonic() [s], for the staleness rule); return the
+        payloads of the frames completed."""
         buf = self._buf
+        now = time.monotonic() if now is None else now
+        if data:
+            self._last = now
+        elif buf and now - self._last > self.stale_s:
+            self.framing_errors += 1
+            self._drop()
+            self._last = now
         buf.extend(data)
         out: list[bytes] = []
         while buf:
@@ -435,7 +448,7 @@ class _Link:
 
     def receive(self) -> list[bytes]:
         n = self.ser.in_waiting
-        return self.decoder.feed(self.ser.read(n)) if n else []
+        return self.decoder.feed(self.ser.read(n) if n else b"")
 
     def close(self) -> None:
         self.ser.close()
