@@ -135,7 +135,7 @@ class SimVesc:
 
     # --- injection -------------------------------------------------------------------------------
     def corrupt(self, n: int = 1) -> None:
-        self._corrupt += int(n)
+        self._corrupt = max(0, int(n))
 
     def inject_fault(self, code: int) -> None:
         self._injected_fault = int(code)

@@ -25,10 +25,12 @@ Physics of one servo (only PWM mode drives the motor; other modes produce no out
   torque on stops the motor, reads -1 and makes the goal values read-only until written 0.
   Changing Operating Mode(11) resets Goal PWM to PWM Limit (e-manual note under Operating Mode).
 
-Fault injection (all thread-safe): ``silent`` (receives and answers nothing, so its bus watchdog
-trips), ``corrupt(n)`` (the next n status packets get a flipped bit after the CRC), model number and
-firmware at construction or ``set_model_number``, ``set_temperature``, ``set_supply_voltage``
-(brown-out), ``inject_hardware_error(bits)``; on the bus ``inject_garbage(bytes)``.
+Fault injection: ``silent`` (receives and answers nothing, so its bus watchdog trips),
+``corrupt(n)`` (the next n status packets get a flipped bit after the CRC; 0 stops), model number
+and firmware at construction or ``set_model_number``, ``set_temperature``, ``set_supply_voltage``
+(brown-out), ``inject_hardware_error(bits)``; on the bus ``inject_garbage(bytes)``. Injection is
+a plain attribute change, safe between packets (the serving thread holds ``bus.lock`` while it
+handles one).
 """
 
 from __future__ import annotations
@@ -169,8 +171,8 @@ class SimXL430:
 
     # --- fault injection ------------------------------------------------------------------------------
     def corrupt(self, n: int = 1) -> None:
-        """Flip a bit in each of the next ``n`` status packets (after the CRC)."""
-        self._corrupt += int(n)
+        """Flip a bit in each of the next ``n`` status packets (after the CRC); 0 stops."""
+        self._corrupt = max(0, int(n))
 
     def set_model_number(self, model: int) -> None:
         self._model_number = int(model)
