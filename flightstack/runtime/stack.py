@@ -63,6 +63,7 @@ class StackConfig:
     arm_delay: float = 1.0
     climb_speed: float = 0.5
     duration: float | None = None
+    log_dir: str | None = "logs"
 
 
 class FlightStack:
@@ -91,7 +92,18 @@ class FlightStack:
             Task("telemetry", self._task_telemetry, 10.0, trigger=SENSORS, divider=round(f / 10),
                  priority=5),
             Task("status", self._task_status, 1.0, trigger=SENSORS, divider=round(f), priority=0),
+            Task("logger", self._task_logger, 250.0, trigger=SENSORS, divider=round(f / 250), priority=1),
         ], on_error=self._task_error)
+        self.logger = None
+        if cfg.log_dir:
+            from flightstack.logger import actuator_limit_params, open_flight_logger
+
+            lim = self.chain.limits
+            self.logger = open_flight_logger(
+                cfg.log_dir, params=actuator_limit_params(lim.u_gimbal_max, lim.u_spin_min, lim.u_spin_max),
+                info={"sys_name": "holonomic-tricopter", "ver_sw": "0.1.0",
+                      "clock": "realtime" if cfg.realtime else "lockstep"})
+        self._logged_text = 0
         self.meas = Measurement(np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3),
                                 np.stack([np.eye(3)] * 3), np.zeros((3, 3)))
         self.u = np.zeros((3, 3))
@@ -229,6 +241,26 @@ class FlightStack:
             t=t, arming_state=c.arming, nav_state=c.nav, failsafe=c.failsafe,
             faults=msg.Fault(0), text=text))
 
+    def _task_logger(self, t: float) -> None:
+        L, est = self.logger, self.est
+        if L is None or est is None:
+            return
+        L.log_local_position(t, est.x0, est.v0, est.dv0, est.R0)
+        L.log_attitude(t, est.R0, est.w0)
+        if self.commander.armed and self.source is not None:
+            sp = self.source.setpoint(t)
+            L.log_setpoint(t, sp.x, sp.v, sp.a, sp.R_d, sp.w_d)
+            f0, n0 = self.chain.wrench
+            L.log_wrench(t, f0, n0, est.R0)
+            o = self.chain._out
+            L.log_ta_states(t, o.q_d, o.psi, o.u, q=est.R0i[:, :, 2], u_raw=o.u_raw, w_rel=self.meas.w_rel,
+                            saturated=o.saturated, faults=o.vectoring_fault)
+        L.log_actuator_outputs(t, self.u)
+        texts = self.commander.text
+        while self._logged_text < len(texts):
+            L.message("INFO", texts[self._logged_text], t)
+            self._logged_text += 1
+
     def _task_status(self, t: float) -> None:
         self.bus.publish(SCHEDULER_STATUS, self.scheduler_status(t))
 
@@ -292,7 +324,11 @@ class FlightStack:
             sub.close()
             done.set()
         with lock:
-            return self.report(time.perf_counter() - wall0)
+            rep = self.report(time.perf_counter() - wall0)
+            if self.logger is not None:
+                self.logger.close()
+                rep["log_file"] = str(getattr(self.logger, "path", "")) or None
+            return rep
 
     # --- report -------------------------------------------------------------------------------------
     def _accumulate(self, b: msg.SensorBundle) -> None:

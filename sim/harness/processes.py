@@ -47,6 +47,7 @@ def add_parsers(sub) -> None:
     _common(p)
     p.add_argument("--hover", type=float, default=None, help="take off to this height [m] and hold")
     p.add_argument("--paper-laws", action="store_true", help="no integral action")
+    p.add_argument("--log-dir", default="logs", help="ULog folder, one file per flight ('' to disable)")
 
     p = sub.add_parser("sitl", help="plant and flight stack in two processes over zenoh (lockstep)")
     _common(p)
@@ -55,6 +56,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--paper-laws", action="store_true", help="no integral action")
     p.add_argument("--endpoint", default=None, help="zenoh endpoint between the two (default: a free port)")
     p.add_argument("--vehicle", default="default")
+    p.add_argument("--log-dir", default="logs", help="ULog folder, one file per flight ('' to disable)")
 
 
 def _bus(args):
@@ -92,7 +94,7 @@ def cmd_stack(args) -> int:
 
     logging.basicConfig(level=logging.INFO, format="stack: %(message)s")
     cfg = StackConfig(vehicle=args.vehicle, hover=args.hover, ideal=args.ideal, paper_laws=args.paper_laws,
-                      realtime=args.realtime, duration=args.duration)
+                      realtime=args.realtime, duration=args.duration, log_dir=args.log_dir or None)
     with _bus(args) as bus:
         stack = FlightStack(bus, cfg)
         install_signal_handlers(stack.stop_event)
@@ -106,7 +108,8 @@ def cmd_sitl(args) -> int:
 
     cfg = SitlConfig(speed=args.speed, realtime=args.realtime, seed=args.seed, ideal=args.ideal,
                      hover=args.hover, duration=args.duration, endpoint=args.endpoint, vehicle=args.vehicle,
-                     report=args.report, paper_laws=args.paper_laws)
+                     report=args.report, paper_laws=args.paper_laws,
+                     extra_stack_args=["--log-dir", args.log_dir])
     report = run_sitl(cfg)
     if not args.report:
         print(json.dumps({k: v for k, v in report.items() if k not in ("plant", "stack")}, indent=2))
