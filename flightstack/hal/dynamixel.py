@@ -32,6 +32,25 @@ counts, one cycle old) unless the caller passes the gimbal-axis rates. The torqu
 gimbal is also reduced by the gear train's reflected rotor inertia times the axis acceleration,
 which this map does not know.
 
+Faults (``faults()``, latched until ``clear_faults``; counted in reads, which are cycles when
+``read_every`` is 1):
+
+* ``no_response``: ``miss_limit`` (2) consecutive reads without a valid status from a servo (a
+  silent servo, or every packet of it corrupted) -> raised at the 2nd read. A read with a silent
+  servo lasts its wire time plus about two receive timeouts (the fast read fails, the same-cycle
+  plain SYNC READ waits the missing status out): about 2 x (0.5 + 2 latency_ms) ms, measured
+  6-9 ms at latency_ms = 2 against the simulated bus.
+* ``hardware_error`` (Alert bit or Hardware Error Status), ``overheat`` (>= overheat_c, 70 degC by
+  default, below the servo's own 72 degC shutdown), ``torque_off`` (a shutdown took the torque),
+  ``bus_watchdog`` (the servo stopped itself): at the first read that shows it (0.4-0.6 ms).
+* ``brownout`` / ``overvoltage``: 2 consecutive reads outside the window (one bad sample is not a
+  brown-out).
+* a corrupted status packet is counted (``stats["corrupt"]``) and is a miss for that servo in
+  that read; ``bus_error``: the port itself failed.
+
+The cycle never raises; set-up calls (open, identify, configure, enable) raise DynamixelError
+subclasses with the servo named. The driver is not thread-safe: one thread cycles it.
+
 Bus budget: see ``bus_budget`` (numbers in its docstring).
 
 Frames: servo k drives gimbal axis k of ``ids`` = (TA1 outer, TA1 inner, TA2 outer, ...), the
@@ -389,7 +408,8 @@ class XL430Driver:
     read_mode     "fast" (FAST SYNC READ, one status packet; falls back to a plain SYNC READ for
                   ``fast_retry`` reads after any failure, to see which servo failed) or "sync"
     read_every    read feedback every n-th cycle (1: every cycle); writes happen every cycle
-    latency_ms    receive timeout beyond the packet's wire time [ms]
+    latency_ms    receive timeout beyond the packet's wire time [ms]: the adapter's latency
+                  (a U2D2's FTDI latency timer, set it to 1 ms) plus scheduling margin
     watchdog_ms   Bus Watchdog(98) [ms] (rounded up to 20 ms units; 0 disables)
     miss_limit    consecutive reads without a valid status that raise ``no_response``
     overheat_c    Present Temperature at or above which ``overheat`` is raised [degC]
@@ -559,8 +579,7 @@ class XL430Driver:
             mode = self._read(sid, "operating_mode")
             if mode != xt.OPERATING_MODE["pwm"]:
                 raise DynamixelConfigError(f"servo {sid}: Operating Mode reads {mode} after writing 16")
-            data, res, err = self._ph.readTxRx(self.port, sid, _INDIRECT_ADDRESS_1, len(block))
-            if res != COMM_SUCCESS or bytes(data) != block:
+            if self._read_raw(sid, _INDIRECT_ADDRESS_1, len(block), "indirect addresses") != block:
                 raise DynamixelConfigError(f"servo {sid}: indirect address block did not verify")
 
     def enable(self) -> None:
@@ -794,11 +813,17 @@ class XL430Driver:
 
     def _read(self, sid: int, name: str, retries: int = 3) -> int:
         it = xt.item(name)
+        return it.decode(self._read_raw(sid, it.address, it.size, name, retries))
+
+    def _read_raw(self, sid: int, address: int, length: int, what: str, retries: int = 3) -> bytes:
         data, res, err = [], COMM_RX_TIMEOUT, 0
         for _ in range(max(1, retries)):
-            data, res, err = self._ph.readTxRx(self.port, sid, it.address, it.size)
-            if res == COMM_SUCCESS:
+            data, res, err = self._ph.readTxRx(self.port, sid, address, length)
+            if res == COMM_SUCCESS and len(data) == length:
                 break
-        if res != COMM_SUCCESS:
-            raise DynamixelError(f"servo {sid}: reading {name}: {self._ph.getTxRxResult(res)}")
-        return it.decode(bytes(data))
+        if res != COMM_SUCCESS or len(data) != length:
+            raise DynamixelError(f"servo {sid}: reading {what}: {self._ph.getTxRxResult(res)}")
+        if err & 0x7F:
+            raise DynamixelError(f"servo {sid}: reading {what} refused: "
+                                 f"{xt.STATUS_ERRORS.get(err & 0x7F, err)}")
+        return bytes(data)

@@ -21,6 +21,9 @@ and the motor released; an injected fault code does the same until ``clear_fault
 command or COMM_ALIVE for ``timeout_s`` (firmware app setting timeout_msec, default 1000 ms) ->
 the motor is released (or braked with ``timeout_brake_current``).
 
+Plant coupling: with ``external = True`` the rotor speed is imposed (``drive``) and ``torque`` is
+what the motor applies; otherwise the ESC integrates its own rotor.
+
 Fault injection: ``silent`` (answers and obeys nothing), ``corrupt(n)`` (next n replies get a
 flipped bit), ``inject_fault(code)``, ``set_v_in`` (brown-out), ``temp_fet`` / ``temp_motor``.
 """
@@ -153,6 +156,12 @@ class SimVesc:
         if self.v_in < self.min_vin:
             return _FAULT_UNDER_VOLTAGE
         return 0
+
+    def drive(self, omega: float) -> float:
+        """External motion (``external = True``, a plant integrates the rotor): impose the rotor
+        speed [rad/s], return the motor torque [N m] the ESC produces."""
+        self.omega = float(omega)
+        return self.torque
 
     @property
     def torque(self) -> float:
