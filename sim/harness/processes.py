@@ -35,6 +35,7 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 
 def add_parsers(sub) -> None:
+    add_passthrough_parsers(sub)
     p = sub.add_parser("sim", help="the plant process alone (publishes sensors, applies commands)")
     _zenoh_args(p)
     _common(p)
@@ -57,6 +58,17 @@ def add_parsers(sub) -> None:
     p.add_argument("--endpoint", default=None, help="zenoh endpoint between the two (default: a free port)")
     p.add_argument("--vehicle", default="default")
     p.add_argument("--log-dir", default="logs", help="ULog folder, one file per flight ('' to disable)")
+
+
+def add_passthrough_parsers(sub) -> None:
+    """Commands whose own modules parse their arguments (``tricopter log ...``, ``devices ...``)."""
+    for name, help_ in (("log", "look into a flight log: info FILE | plot FILE [--out DIR]"),
+                        ("devices", "serve simulated XL430 servos and VESC ESCs on pseudo-terminals")):
+        p = sub.add_parser(name, help=help_, add_help=False)
+        p.add_argument("rest", nargs=argparse.REMAINDER)
+    p = sub.add_parser("status", help="show the scheduler and commander status of a running stack")
+    _zenoh_args(p)
+    p.add_argument("--timeout", type=float, default=5.0, help="seconds to wait for the status topics")
 
 
 def _bus(args):
@@ -117,7 +129,46 @@ def cmd_sitl(args) -> int:
     return 0 if ok else 1
 
 
-COMMANDS = {"sim": cmd_sim, "stack": cmd_stack, "sitl": cmd_sitl}
+def cmd_log(args) -> int:
+    from sim.harness.logtools import main
+
+    return main(args.rest)
+
+
+def cmd_devices(args) -> int:
+    from sim.devices import main
+
+    return main(args.rest)
+
+
+def cmd_status(args) -> int:
+    """Print the latest SchedulerStatus (per-task timing) and CommanderStatus of a running stack."""
+    from flightstack.msg.topics import COMMANDER_STATUS, SCHEDULER_STATUS
+
+    with _bus(args) as bus:
+        sch, com = bus.mailbox(SCHEDULER_STATUS), bus.mailbox(COMMANDER_STATUS)
+        s = sch.wait_for(None, timeout=args.timeout)
+        c = com.wait_for(None, timeout=args.timeout)
+    if s is None and c is None:
+        print(f"tricopter status: no status from vehicle {args.vehicle!r} within {args.timeout} s",
+              file=sys.stderr)
+        return 1
+    if c is not None:
+        print(f"t = {c.t:.3f} s  {c.arming_state.name}  {c.nav_state.name}  failsafe {c.failsafe!r}  "
+              f"faults {c.faults!r}  {c.text}")
+    if s is not None:
+        print(f"scheduler on {s.clock.name}, SCHED_FIFO {'on' if s.sched_fifo else 'off'}")
+        print(f"{'task':<12}{'rate Hz':>9}{'runs':>9}{'exec p50':>11}{'exec p99':>11}{'exec max':>11}"
+              f"{'jit p99':>11}{'misses':>8}")
+        for k in s.tasks:
+            print(f"{k.name:<12}{1 / k.period_s:>9.1f}{k.runs:>9}{k.exec_p50_s * 1e6:>9.1f}us"
+                  f"{k.exec_p99_s * 1e6:>9.1f}us{k.exec_max_s * 1e6:>9.1f}us{k.jitter_p99_s * 1e6:>9.1f}us"
+                  f"{k.deadline_misses:>8}")
+    return 0
+
+
+COMMANDS = {"sim": cmd_sim, "stack": cmd_stack, "sitl": cmd_sitl, "log": cmd_log, "devices": cmd_devices,
+            "status": cmd_status}
 
 
 if __name__ == "__main__":  # pragma: no cover

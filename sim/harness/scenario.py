@@ -169,6 +169,13 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
 
     n = int(round(duration * f_vec))
     rec = _Recorder(n)
+    flog = None
+    if out_dir is not None:
+        from flightstack.logger import actuator_limit_params, open_flight_logger
+
+        Path(out_dir).mkdir(parents=True, exist_ok=True)
+        flog = open_flight_logger(path=Path(out_dir) / "flight.ulg", params=actuator_limit_params(),
+                                  info={"sys_name": "holonomic-tricopter", "scenario": name})
     iterator = range(n)
     if cfg.progress:
         from tqdm import tqdm
@@ -191,8 +198,12 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
             sp_now = scen.setpoint(t)
         out = chain.step(meas, sp_now)
         rec.record(k, t, y, plant.u_applied, sp_now, out)
+        if flog is not None and k % 8 == 0:  # 250 Hz
+            _log_period(flog, t, meas, sp_now, chain, out)
         plant.step(out.u, steps=steps)
     wall = time.perf_counter() - wall0
+    if flog is not None:
+        flog.close()
     metrics = compute_metrics(name, rec, chain, plant, duration, wall)
     metrics.update({"scenario": name, "seed": cfg.seed, "ideal": cfg.ideal, "paper_laws": cfg.paper_laws,
                     "actuators": "gimbal" if cfg.gimbal else "paper"})
@@ -205,6 +216,18 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
 
         plot_scenario(name, rec.arrays(), metrics, out_dir)
     return metrics
+
+
+def _log_period(flog, t: float, meas: Measurement, sp: PoseSetpoint, chain: ControlChain, out) -> None:
+    """One ULog period of an in-process scenario: what the chain flew on, its setpoint and TA states."""
+    w0 = chain.signals[0:3]
+    flog.log_local_position(t, meas.x0, meas.v0, None, meas.R0)
+    flog.log_attitude(t, meas.R0, w0)
+    flog.log_setpoint(t, sp.x, sp.v, sp.a, sp.R_d, sp.w_d)
+    flog.log_wrench(t, chain.wrench[0], chain.wrench[1], meas.R0)
+    flog.log_ta_states(t, out.q_d, out.psi, out.u, q=meas.R0i[:, :, 2], u_raw=out.u_raw, w_rel=meas.w_rel,
+                       saturated=out.saturated, faults=out.vectoring_fault)
+    flog.log_actuator_outputs(t, out.u)
 
 
 class _Recorder:
