@@ -106,6 +106,25 @@ def test_crc_error_and_resync(xm430_bus) -> None:
     assert got == bytes.fromhex("FFFFFD000107005500060426655D")
 
 
+@pytest.mark.timeout(20)
+def test_byte_stuffed_instruction_packet(xm430_bus) -> None:
+    from dynamixel_sdk import COMM_SUCCESS, PacketHandler, PortHandler
+
+    bus, ser = xm430_bus
+    ser.close()
+    port = PortHandler(bus.path)
+    assert port.openPort()
+    ph = PacketHandler(2.0)
+    try:
+        # -131073 is FF FF FD FF little-endian: the SDK stuffs a 0xFD, the servo must unstuff it
+        res, err = ph.write4ByteTxRx(port, 1, xt.item("goal_position").address, -131073 & 0xFFFFFFFF)
+        assert res == COMM_SUCCESS and err == 0
+        assert bus.servo(1).get("goal_position") == -131073
+        assert bus.stats["crc_errors"] == 0
+    finally:
+        port.closePort()
+
+
 # --- the control table against the e-manual (independent spot checks) ----------------------------
 def test_control_table_rows() -> None:
     rows = {  # name: (address, size, access, initial)  from the XL430-W250-T e-manual tables

@@ -205,6 +205,22 @@ def test_sync_read_reports_every_field(devices, read_mode: str) -> None:
         d.close()
 
 
+@pytest.mark.timeout(60)
+@pytest.mark.parametrize("read_mode", ["fast", "sync"])
+def test_byte_stuffing_in_status_packets(devices, read_mode: str) -> None:
+    d = _driver(devices, read_mode=read_mode)
+    try:
+        d.identify()
+        d.configure()
+        counts = 0x00FDFFFF  # little-endian FF FF FD 00: a header pattern inside the data
+        devices.bus.servo(21).theta = counts * RAD
+        r = d.cycle(np.zeros(6))
+        assert r.fresh.all() and round(r.angle[2] / RAD) == counts
+        assert d.stats["corrupt"] == 0
+    finally:
+        d.close()
+
+
 # --- faults -------------------------------------------------------------------------------------------------
 @pytest.mark.timeout(90)
 def test_servo_that_stops_answering_is_faulted_within_two_reads(devices) -> None:

@@ -693,12 +693,13 @@ class XL430Driver:
             self._bus_error(f"SYNC READ request failed: {ph.getTxRxResult(res)}")
             return
         pending = set(self.ids)
-        expect = 11 + READ_LEN
         while pending:
             rx, res = ph.rxPacket(port, False)
             if res == COMM_SUCCESS:
                 sid = rx[PKT_ID]
-                if sid in pending and len(rx) == expect:
+                # LEN after the SDK's removeStuffing (which leaves the list its stuffed length)
+                n_params = (rx[5] | rx[6] << 8) - 4
+                if sid in pending and n_params == READ_LEN:
                     self._store(sid, rx[PKT_ERROR], bytes(rx[9:9 + READ_LEN]))
                     pending.discard(sid)
                 elif sid in pending:
