@@ -1,0 +1,167 @@
+"""``tricopter-gcs``: a command-line ground station over MAVLink (PX4 dialect).
+
+    tricopter-gcs [--connect URL] [--timeout S] status | arm [--force] | disarm [--force] | takeoff [ALT]
+        | land | rtl | mode NAME | goto X Y Z [--yaw D --pitch D --roll D --enu]
+        | mission upload FILE | mission download [FILE] | mission start [--first N] | mission clear
+        | params get NAME | params set NAME VALUE | params list [--filter TEXT] | watch [--duration S]
+
+--connect defaults to udpin:0.0.0.0:14550 (where PX4 SITL and ``tricopter sitl`` send). goto takes
+NED metres (x north, y east, z down) unless --enu; angles in degrees (ZYX of FRD in NED). Exit status
+0 on success, 1 on a refused or timed-out operation (the reason on stderr), 2 on a usage error.
+"""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+
+from gcs.missionfile import MissionFileError, load_mission, save_mission
+from gcs.vehicle import GcsError, Vehicle
+
+__all__ = ["main", "build_parser"]
+
+
+def build_parser() -> argparse.ArgumentParser:
+    ap = argparse.ArgumentParser(
+        prog="tricopter-gcs",
+        description="MAVLink ground station for the tricopter (works with any PX4-dialect vehicle).",
+    )
+    ap.add_argument("--connect", default="udpin:0.0.0.0:14550", help="pymavlink URL (default %(default)s)")
+    ap.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the vehicle's heartbeat")
+    ap.add_argument("--no-progress", action="store_true", help="no progress bars")
+    sub = ap.add_subparsers(dest="cmd", required=True)
+    sub.add_parser("status", help="one status summary")
+    for name in ("arm", "disarm"):
+        p = sub.add_parser(name)
+        p.add_argument("--force", action="store_true", help="skip the checks (MAVLink's 21196)")
+    p = sub.add_parser("takeoff", help="take off to ALT m above home (default: MIS_TAKEOFF_ALT)")
+    p.add_argument("alt", type=float, nargs="?")
+    sub.add_parser("land")
+    sub.add_parser("rtl")
+    p = sub.add_parser("mode", help="PX4 mode: POSCTL, HOLD, OFFBOARD, MISSION, LAND, RTL, TAKEOFF")
+    p.add_argument("name")
+    p = sub.add_parser("goto", help="full pose through offboard (NED m; --enu for ENU)")
+    for a in ("x", "y", "z"):
+        p.add_argument(a, type=float)
+    p.add_argument("--yaw", type=float, default=0.0)
+    p.add_argument("--pitch", type=float, default=0.0)
+    p.add_argument("--roll", type=float, default=0.0)
+    p.add_argument("--enu", action="store_true", help="x east, y north, z up")
+    p.add_argument("--tolerance", type=float, default=0.1, help="m")
+    p.add_argument("--max-time", type=float, default=60.0, help="s")
+    m = sub.add_parser("mission").add_subparsers(dest="mcmd", required=True)
+    p = m.add_parser("upload", help="QGC WPL 110 file or pose-mission YAML/JSON")
+    p.add_argument("file")
+    p = m.add_parser("download")
+    p.add_argument("file", nargs="?")
+    p = m.add_parser("start")
+    p.add_argument("--first", type=int, default=0)
+    m.add_parser("clear")
+    pr = sub.add_parser("params").add_subparsers(dest="pcmd", required=True)
+    p = pr.add_parser("get")
+    p.add_argument("name")
+    p = pr.add_parser("set")
+    p.add_argument("name")
+    p.add_argument("value", type=float)
+    p = pr.add_parser("list")
+    p.add_argument("--filter", default="")
+    p = sub.add_parser("watch", help="live telemetry")
+    p.add_argument("--duration", type=float, default=0.0, help="s (0: until Ctrl-C)")
+    p.add_argument("--rate", type=float, default=2.0, help="lines per second")
+    return ap
+
+
+def _run(a: argparse.Namespace, v: Vehicle) -> int:
+    if a.cmd == "status":
+        time.sleep(1.2)  # collect a second of telemetry
+        for k, val in v.status().items():
+            print(f"{k:>20}: {val}")
+    elif a.cmd == "arm":
+        v.arm(a.force)
+        print("armed")
+    elif a.cmd == "disarm":
+        v.disarm(a.force)
+        print("disarmed")
+    elif a.cmd == "takeoff":
+        v.takeoff(a.alt)
+        print("taking off")
+    elif a.cmd == "land":
+        v.land()
+        print("landing")
+    elif a.cmd == "rtl":
+        v.rtl()
+        print("returning")
+    elif a.cmd == "mode":
+        v.set_mode(a.name)
+        print(f"mode {v.mode}")
+    elif a.cmd == "goto":
+        pos = v.goto(
+            a.x,
+            a.y,
+            a.z,
+            a.yaw,
+            a.pitch,
+            a.roll,
+            frame="ENU" if a.enu else "NED",
+            tolerance=a.tolerance,
+            timeout=a.max_time,
+        )
+        print(f"reached NED [{pos[0]:.3f} {pos[1]:.3f} {pos[2]:.3f}] m; holding (POSCTL)")
+    elif a.cmd == "mission":
+        if a.mcmd == "upload":
+            items = load_mission(a.file)
+            dt = v.upload_mission(items)
+            print(f"uploaded {len(items)} items in {dt:.2f} s")
+        elif a.mcmd == "download":
+            items = v.download_mission()
+            if a.file:
+                save_mission(a.file, items)
+                print(f"downloaded {len(items)} items to {a.file}")
+            else:
+                from gcs.missionfile import format_wpl
+
+                sys.stdout.write(format_wpl(items))
+        elif a.mcmd == "start":
+            v.start_mission(a.first)
+            print("mission started")
+        elif a.mcmd == "clear":
+            v.clear_mission()
+            print("mission cleared")
+    elif a.cmd == "params":
+        if a.pcmd == "get":
+            print(f"{a.name} = {v.param_get(a.name):g}")
+        elif a.pcmd == "set":
+            print(f"{a.name} = {v.param_set(a.name, a.value):g}")
+        else:
+            for name, val in v.param_list().items():
+                if a.filter.upper() in name:
+                    print(f"{name:<16} {val:g}")
+    elif a.cmd == "watch":
+        try:
+            v.watch(a.duration, a.rate)
+        except KeyboardInterrupt:
+            pass
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = build_parser()
+    a = ap.parse_args(argv)
+    try:
+        v = Vehicle(a.connect, progress=not a.no_progress)
+    except OSError as exc:
+        print(f"tricopter-gcs: cannot open {a.connect}: {exc}", file=sys.stderr)
+        return 1
+    try:
+        v.wait_heartbeat(a.timeout)
+        return _run(a, v)
+    except (GcsError, MissionFileError) as exc:
+        print(f"tricopter-gcs: {exc}", file=sys.stderr)
+        return 1
+    finally:
+        v.close()
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
