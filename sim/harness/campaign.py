@@ -79,6 +79,8 @@ DEFAULT_SPEC = CAMPAIGNS_DIR / "default.yaml"
 ERROR_PARAMS = ("b_T", "b_m", "m0", "m", "J", "J0")
 SCENARIO_NAMES = ("step30", "pitch90", "figure-r", "hover")
 MAX_ATTEMPTS = 2
+# no dashboard, and the scheduler's HTTP endpoints (health, metrics) on a free port rather than 8787
+QUIET_SCHEDULER = {"dashboard": False, "dashboard_address": "127.0.0.1:0"}
 
 # The scenario issue's targets: (metric, "<" bound). "paper": the paper's own results; "beyond": the
 # stack's beyond-the-paper targets, which include the paper's (hover has none beyond the paper's).
@@ -744,7 +746,7 @@ def _start_cluster(scheduler: str | None, workers: int | None):
         return Client(scheduler, timeout="30s"), None
     n = workers or os.cpu_count() or 1
     cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None,
-                           silence_logs=logging.ERROR)
+                           silence_logs=logging.ERROR, scheduler_kwargs=QUIET_SCHEDULER)
     return Client(cluster), cluster
 
 

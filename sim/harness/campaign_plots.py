@@ -102,9 +102,10 @@ def plot_campaign(scenario: str, rows: list[dict[str, Any]], varied: list[str], 
     axes.flat[0].legend(fontsize=8, loc="lower left")
     fig.suptitle(f"campaign {scenario}: success rate against each varied quantity "
                  f"({len(finished)} runs, 95 % Wilson intervals)")
-    fig.tight_layout()
+    fig.subplots_adjust(left=0.08, right=0.98, bottom=0.12 / nrows, top=1.0 - 0.16 / nrows, hspace=0.45,
+                        wspace=0.3)
     p = out / "envelope.png"
-    fig.savefig(p, dpi=110)
+    fig.savefig(p, dpi=90)
     plt.close(fig)
     paths.append(p)
 
@@ -112,7 +113,8 @@ def plot_campaign(scenario: str, rows: list[dict[str, Any]], varied: list[str], 
     if ok:
         cond = set(_condition_cols(ok[0]))
         metrics = [c for c in ok[0] if c not in BOOK_COLUMNS and c not in cond and c not in TIMING_COLUMNS
-                   and all(isinstance(r.get(c), int | float) and not isinstance(r.get(c), bool) for r in ok)]
+                   and all(isinstance(r.get(c), int | float) and not isinstance(r.get(c), bool) for r in ok)
+                   and len({r[c] for r in ok}) > 1]  # constant metrics: in summary.json only
         bounds: dict[str, list[tuple[float, str]]] = {}
         t = TARGETS[scenario]
         for m, bnd in t["paper"]:
@@ -140,10 +142,13 @@ def plot_campaign(scenario: str, rows: list[dict[str, Any]], varied: list[str], 
             nan = a.size - fin.size
             ax.set_title(c + (f" ({nan} NaN)" if nan else ""), fontsize=9)
             ax.tick_params(labelsize=7)
-        fig.suptitle(f"campaign {scenario}: metric distributions over {len(ok)} completed runs")
-        fig.tight_layout()
+            ax.locator_params(axis="x", nbins=4)
+        fig.suptitle(f"campaign {scenario}: metric distributions over {len(ok)} completed runs "
+                     "(constant metrics omitted)")
+        fig.subplots_adjust(left=0.05, right=0.98, bottom=0.1 / nrows, top=1.0 - 0.25 / nrows, hspace=0.6,
+                            wspace=0.3)
         p = out / "distributions.png"
-        fig.savefig(p, dpi=100)
+        fig.savefig(p, dpi=80)
         plt.close(fig)
         paths.append(p)
     return paths
