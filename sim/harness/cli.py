@@ -29,6 +29,12 @@ def build_parser() -> argparse.ArgumentParser:
                     help="fly run --run K of a campaign alone again, with its recorded conditions")
     sc.add_argument("--run", type=int, default=None, metavar="K", help="the campaign run to replay")
 
+    rt = sub.add_parser("router", help="a zenoh router session for set-ups across machines (until Ctrl-C)")
+    rt.add_argument("--listen", action="append", default=None, metavar="ENDPOINT",
+                    help="endpoint to listen on, repeatable (default tcp/127.0.0.1:7447)")
+    rt.add_argument("--connect", action="append", default=[], metavar="ENDPOINT",
+                    help="another router to connect to, repeatable")
+
     from sim.harness import campaign
 
     campaign.add_parser(sub)
@@ -49,6 +55,10 @@ def main(argv: list[str] | None = None) -> int:
         from sim.harness.campaign import replay_main
 
         return replay_main(args)
+    if args.command == "router":
+        from flightstack.bus.router import main as router_main
+
+        return router_main(args)
     if args.command == "campaign":
         from sim.harness.campaign import main as campaign_main
 
