@@ -100,6 +100,20 @@ class _NormalBlock:
         self._k = k + 1
         return self._buf[k]
 
+    def take(self, n: int) -> np.ndarray:
+        """(n, width): the next n rows, exactly what n calls of ``next`` would give."""
+        out = np.empty((n, self._width))
+        j = 0
+        while j < n:
+            if self._k >= self._buf.shape[0]:
+                self._buf = self._rng.standard_normal((_BLOCK, self._width))
+                self._k = 0
+            m = min(n - j, self._buf.shape[0] - self._k)
+            out[j : j + m] = self._buf[self._k : self._k + m]
+            self._k += m
+            j += m
+        return out
+
 
 # --- configuration ----------------------------------------------------------------------------------
 
@@ -572,6 +586,18 @@ class SensorSuite:
         self._p[10] = 1.0 if self.attitude_model else 0.0
         self._imu_normals = self.imu._normals if self.imu is not None and not self.ideal else None
         self._draw_att = self.attitude_model and not self.ideal
+
+    def draw(self, n: int) -> tuple[np.ndarray, np.ndarray]:
+        """Normals of the next n samples, (z_imu (n, 12), z_att (n, 4)), from the same streams and in
+        the same order as n calls of ``sample`` (for compiled loops that sample in a batch; the
+        motion-capture stream is not drawn)."""
+        z_imu = self._imu_normals.take(n) if self._imu_normals is not None else np.zeros((n, 12))
+        z_att = self._att_normals.take(n) if self._draw_att else np.zeros((n, 4))
+        return z_imu, z_att
+
+    def kernel_args(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(p, bias, frames, offsets) of ``_suite_kernel`` (bias is the live state, advanced in place)."""
+        return self._p, self._bias, self._frames, self._offsets
 
     def sample(
         self,

@@ -27,6 +27,7 @@ from flightstack.model import PAPER_ERRORS, VehicleParams
 from flightstack.navigator import PoseSetpoint, PoseTrajectory, PoseWaypoint, figure_r_waypoints
 from flightstack.navigator.modes import hold_setpoint
 from sim.dynamics import PlantState, w_rel_from_state
+from sim.harness.fastloop import run_periods
 from sim.plant import INITIAL_SPIN, Plant
 from sim.sensors import EncoderConfig, SensorSuite
 from sim.wind import ConstantWind, DefaultGust, wind_from_spec
@@ -176,31 +177,39 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
         Path(out_dir).mkdir(parents=True, exist_ok=True)
         flog = open_flight_logger(path=Path(out_dir) / "flight.ulg", params=actuator_limit_params(),
                                   info={"sys_name": "holonomic-tricopter", "scenario": name})
-    iterator = range(n)
+    progress = None
     if cfg.progress:
         from tqdm import tqdm
 
-        iterator = tqdm(iterator, desc=name, unit="step", unit_scale=1.0 / f_vec, mininterval=0.5)
+        progress = tqdm(total=round(duration, 6), desc=name, unit="sim s", mininterval=0.5,
+                        bar_format="{l_bar}{bar}| {n:.1f}/{total:.1f} sim s [{elapsed}<{remaining}]")
     wall0 = time.perf_counter()
-    y = plant.y
-    noise = rng.normal(size=(n, 6)) * np.array([pos_sigma] * 3 + [vel_sigma] * 3)
-    sp_now = scen.setpoint(0.0)
+    noise = rng.normal(size=(n + 1, 6)) * np.array([pos_sigma] * 3 + [vel_sigma] * 3)
+    # period 0's measurement: the sample the plant took at t = 0
     meas = Measurement(np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3), np.zeros((3, 3, 3)),
                        np.zeros((3, 3)))
-    for k in iterator:
+    y = plant.y
+    w_rel_from_state(y, meas.w_rel)
+    meas.x0[:] = y[0:3] + noise[0, 0:3]
+    meas.v0[:] = y[3:6] + noise[0, 3:6]
+    meas.R0[:], meas.gyro[:], meas.accel[:], meas.R0i[:] = smp.R0_est, smp.gyro, smp.accel, smp.encoders
+    loop = _CompiledPeriods(plant, sensors, chain, meas, rec)
+    k = 0
+    while k < n:
         t = k / f_vec
-        smp = plant.sample
-        w_rel_from_state(y, meas.w_rel)
-        np.add(y[0:3], noise[k, 0:3], out=meas.x0)
-        np.add(y[3:6], noise[k, 3:6], out=meas.v0)
-        meas.R0, meas.gyro, meas.accel, meas.R0i = smp.R0_est, smp.gyro, smp.accel, smp.encoders
-        if chain.pose_due:
-            sp_now = scen.setpoint(t)
-        out = chain.step(meas, sp_now)
-        rec.record(k, t, y, plant.u_applied, sp_now, out)
+        sp_now = scen.setpoint(t)
+        chain.pose_group(meas, sp_now)
+        m = min(chain.pose_every, n - k)
+        loop.run(k, m, noise[k + 1 : k + m + 1])
+        rec.x0_d[k : k + m] = sp_now.x
+        rec.R0_d[k : k + m] = sp_now.R_d
         if flog is not None and k % 8 == 0:  # 250 Hz
-            _log_period(flog, t, meas, sp_now, chain, out)
-        plant.step(out.u, steps=steps)
+            _log_period(flog, t, meas, sp_now, chain, chain._out)
+        k += m
+        if progress is not None and k % 2000 == 0:
+            progress.update(1.0)
+    if progress is not None:
+        progress.close()
     wall = time.perf_counter() - wall0
     if flog is not None:
         flog.close()
@@ -228,6 +237,52 @@ def _log_period(flog, t: float, meas: Measurement, sp: PoseSetpoint, chain: Cont
     flog.log_ta_states(t, out.q_d, out.psi, out.u, q=meas.R0i[:, :, 2], u_raw=out.u_raw, w_rel=meas.w_rel,
                        saturated=out.saturated, faults=out.vectoring_fault)
     flog.log_actuator_outputs(t, out.u)
+
+
+class _CompiledPeriods:
+    """Runs the vectoring periods between two pose updates through ``sim.harness.fastloop`` with
+    the plant's, the sensors' and the chain's own state arrays (they stay the objects' state)."""
+
+    def __init__(self, plant: Plant, sensors: SensorSuite, chain: ControlChain, meas: Measurement,
+                 rec: _Recorder) -> None:
+        self.plant, self.sensors, self.chain, self.meas, self.rec = plant, sensors, chain, meas, rec
+        self.steps = round(1.0 / (chain.gains.rates.vectoring_hz * plant.dt))
+        act = plant.actuators
+        self._plant_args = (plant._mp, act.hold, act.mode, act.lim, act.act, self.steps, plant.dt,
+                            plant._zero43, plant._zero43)
+        self._air = (plant._cda, plant._arm, plant._rho, plant.wind is not None, plant._feet, plant._gp,
+                     plant._anchors, plant.ground, plant.acc, plant.u_applied, plant.stats)
+        sh, bw, o = chain.shaper, chain._sig_f, chain._out
+        self._chain_args = (chain._gyro_prev, chain.gE3, chain.dt, chain._sig_x, bw._z1, bw._z2, bw._c, bw._y,
+                            sh.q, sh.w, sh.spin, sh.spin_rate, sh.q_t, sh.w_t, sh.spin_t, sh.wn, sh.wn_s,
+                            sh.spin_slew, chain._q_d, chain._W_d, chain._dW_d, *chain._vec_args,
+                            *chain._vec_gains, chain._lim, o.u, o.u_raw, o.psi, o.saturated,
+                            o.vectoring_fault)
+        m = meas
+        self._meas_args = (m.x0, m.v0, m.R0, m.gyro, m.accel, m.R0i, m.w_rel)
+
+    def run(self, k: int, m: int, noise: np.ndarray) -> None:
+        plant, chain = self.plant, self.chain
+        winds = np.zeros((m, 3))
+        if plant.wind is not None:
+            for j in range(m):
+                winds[j] = plant.wind.velocity((plant.n + j * self.steps) * plant.dt)
+        z_imu, z_att = self.sensors.draw(m)
+        rec = self.rec
+        n_sat, ok = run_periods(m, plant.y, *self._plant_args, winds, *self._air,
+                                z_imu, z_att, *self.sensors.kernel_args(), noise,
+                                *self._chain_args, *self._meas_args,
+                                rec.y[k : k + m], rec.u[k : k + m], rec.q_d[k : k + m], rec.sat[k : k + m])
+        plant.n += m * self.steps
+        chain.k += m
+        chain.samples += m
+        chain._have_prev = True
+        if n_sat:
+            chain.saturation_count += n_sat
+            chain.alloc_saturated = True
+        if not ok:
+            raise ValueError("actuator command is not finite")
+        rec.t[k : k + m] = (k + np.arange(m)) / chain.gains.rates.vectoring_hz
 
 
 class _Recorder:
