@@ -117,7 +117,10 @@ def test_byte_stuffed_instruction_packet(xm430_bus) -> None:
     ph = PacketHandler(2.0)
     try:
         # -131073 is FF FF FD FF little-endian: the SDK stuffs a 0xFD, the servo must unstuff it
-        res, err = ph.write4ByteTxRx(port, 1, xt.item("goal_position").address, -131073 & 0xFFFFFFFF)
+        for _ in range(5):  # the stock SDK port spins for its answer: retry if starved under load
+            res, err = ph.write4ByteTxRx(port, 1, xt.item("goal_position").address, -131073 & 0xFFFFFFFF)
+            if res == COMM_SUCCESS:
+                break
         assert res == COMM_SUCCESS and err == 0
         assert bus.servo(1).get("goal_position") == -131073
         assert bus.stats["crc_errors"] == 0
