@@ -26,7 +26,7 @@ F_i, pointings q_i and spins. Checked, each against TRI_MIS_MARGIN times the lim
 - geofence: horizontal distance from home <= GF_MAX_HOR_DIST, height above home <= GF_MAX_VER_DIST
   (0 disables either), and no dip below the ground.
 
-The first violation is reported with the item the segment flies to, the time and the limit.
+The first violation in time is reported with the item the segment flies to, the time and the limit.
 """
 
 from __future__ import annotations
@@ -54,7 +54,8 @@ class VehicleModel:
     params: VehicleParams; limits: Eq. (46) command limits; servo: XL430 envelope; gimbal: True for
     DESIGN.md's two-axis gimbal option (its lock is refused); spin_sign (3,): sgn of each rotor's spin;
     ground_z [m]: CM height standing on the gear; dt [s]: sampling step; max_step_deg: largest attitude
-    or thrust-direction change between samples.
+    or thrust-direction change between samples (a jump that no smooth trajectory makes: an antipodal or
+    discontinuous command).
     """
 
     params: VehicleParams = field(default_factory=VehicleParams)
@@ -65,7 +66,7 @@ class VehicleModel:
     spin_sign: tuple[float, float, float] = (1.0, 1.0, 1.0)
     ground_z: float = 0.0965
     dt: float = 0.02
-    max_step_deg: float = 5.0
+    max_step_deg: float = 30.0
 
     @property
     def thrust_max(self) -> float:
@@ -114,13 +115,10 @@ def check_plan(
     knots = traj.t_knots
     seg = np.clip(np.searchsorted(knots, t, side="right") - 1, 0, knots.size - 2)
 
-    def fail(k: int, limit: str, what: str) -> FeasibilityReport:
-        rep.ok = False
-        rep.seq = plan.segment_item(int(seg[k]))
-        rep.t = float(t[k] - plan.start_time)
-        rep.limit = limit
-        rep.text = f"item {rep.seq} (t = {rep.t:.1f} s): {what}"
-        return rep
+    fails: list[tuple[int, str, str]] = []
+
+    def fail(k: int, limit: str, what: str) -> None:
+        fails.append((int(k), limit, what))
 
     sp = traj.evaluate_many(t)
     x, a, R, w, dw = sp.x, sp.a, sp.R_d, sp.w_d, sp.dw_d
@@ -130,16 +128,14 @@ def check_plan(
     ver = x[:, 2] - home[2]
     if limits.gf_hor > 0.0 and np.any(hor > limits.gf_hor):
         k = int(np.argmax(hor > limits.gf_hor))
-        return fail(k, "GF_MAX_HOR_DIST", f"{hor[k]:.1f} m from home > GF_MAX_HOR_DIST {limits.gf_hor:g} m")
+        fail(k, "GF_MAX_HOR_DIST", f"{hor[k]:.1f} m from home > GF_MAX_HOR_DIST {limits.gf_hor:g} m")
     if limits.gf_ver > 0.0 and np.any(ver > limits.gf_ver):
         k = int(np.argmax(ver > limits.gf_ver))
-        return fail(k, "GF_MAX_VER_DIST", f"{ver[k]:.1f} m above home > GF_MAX_VER_DIST {limits.gf_ver:g} m")
+        fail(k, "GF_MAX_VER_DIST", f"{ver[k]:.1f} m above home > GF_MAX_VER_DIST {limits.gf_ver:g} m")
     low = x[:, 2] < home[2] + model.ground_z - 0.02
     if np.any(low):
         k = int(np.argmax(low))
-        return fail(
-            k, "ground", f"trajectory {home[2] + model.ground_z - x[k, 2]:.2f} m below the ground stance"
-        )
+        fail(k, "ground", f"trajectory {home[2] + model.ground_z - x[k, 2]:.2f} m below the ground stance")
     # body attitude steps (antipodal rule, Eq. (41))
     cos_step = math.cos(math.radians(model.max_step_deg))
     if M > 1:
@@ -148,7 +144,7 @@ def check_plan(
         if np.any(c < cos_step):
             k = int(np.argmax(c < cos_step))
             ang = math.degrees(math.acos(max(-1.0, min(1.0, c[k]))))
-            return fail(
+            fail(
                 k,
                 "attitude step",
                 f"desired attitude steps {ang:.0f} deg between samples "
@@ -189,7 +185,7 @@ def check_plan(
     rep.min_thrust = float(fn.min())
     if np.any(fn < 0.05 * hover):
         k, i = np.unravel_index(int(np.argmax(fn < 0.05 * hover)), fn.shape)
-        return fail(k, "thrust", f"TA {i + 1} thrust {fn[k, i]:.2f} N vanishes (free fall; < 5 % of hover)")
+        fail(k, "thrust", f"TA {i + 1} thrust {fn[k, i]:.2f} N vanishes (free fall; < 5 % of hover)")
     # spin-motor torque
     if M > 1:
         dspin = np.gradient(spin, t, axis=0)
@@ -200,20 +196,21 @@ def check_plan(
     u3_lim = margin * model.limits.u_spin_max
     if np.any(u3 > u3_lim):
         k, i = np.unravel_index(int(np.argmax(u3 > u3_lim)), u3.shape)
-        return fail(
+        fail(
             k,
             "spin motor",
-            f"TA {i + 1} needs {fn[k, i]:.1f} N thrust ({u3[k, i]:.3f} N m spin torque) > "
-            f"{margin:g} x {model.limits.u_spin_max:g} N m (thrust limit {margin * model.thrust_max:.1f} N)",
+            f"TA {i + 1} spin torque {u3[k, i]:.3f} N m (thrust {fn[k, i]:.1f} N, spin acceleration "
+            f"{abs(dspin[k, i]):.0f} rad/s^2) > {margin:g} x {model.limits.u_spin_max:g} N m "
+            f"(thrust limit {margin * model.thrust_max:.1f} N)",
         )
     # thrust-direction steps and gimbal effort
-    qI = F / fn[:, :, None]
+    qI = F / np.maximum(fn, 1e-9)[:, :, None]
     if M > 2:
         cq = np.einsum("kia,kia->ki", qI[:-1], qI[1:])
         if np.any(cq < cos_step):
             k, i = np.unravel_index(int(np.argmax(cq < cos_step)), cq.shape)
             ang = math.degrees(math.acos(max(-1.0, min(1.0, cq[k, i]))))
-            return fail(k, "thrust step", f"TA {i + 1} thrust direction steps {ang:.0f} deg (antipodal rule)")
+            fail(k, "thrust step", f"TA {i + 1} thrust direction steps {ang:.0f} deg (antipodal rule)")
         dqI = np.gradient(qI, t, axis=0)
         ddqI = np.gradient(dqI, t, axis=0)
         dq0 = np.gradient(Q0, t, axis=0)
@@ -224,7 +221,7 @@ def check_plan(
         g_lim = margin * model.limits.u_gimbal_max
         if np.any(u_perp > g_lim):
             k, i = np.unravel_index(int(np.argmax(u_perp > g_lim)), u_perp.shape)
-            return fail(
+            fail(
                 k,
                 "gimbal torque",
                 f"TA {i + 1} gimbal torque {u_perp[k, i]:.2f} N m > {margin:g} x "
@@ -235,7 +232,7 @@ def check_plan(
         rep.max_envelope_use = float(use.max())
         if np.any(use > margin):
             k, i = np.unravel_index(int(np.argmax(use > margin)), use.shape)
-            return fail(
+            fail(
                 k,
                 "XL430 envelope",
                 f"TA {i + 1} gimbal at {w_perp[k, i]:.2f} rad/s with {u_perp[k, i]:.2f} N m is outside "
@@ -248,10 +245,17 @@ def check_plan(
         if np.any(c > c_lim):
             k, i = np.unravel_index(int(np.argmax(c > c_lim)), c.shape)
             ang = math.degrees(math.acos(min(1.0, c[k, i])))
-            return fail(
+            fail(
                 k,
                 "gimbal lock",
                 f"TA {i + 1} propeller axis {ang:.1f} deg from its outer gimbal axis "
                 f"(< {model.gimbal_lock_margin_deg:g} deg: gimbal lock)",
             )
+    if fails:
+        k, limit, what = min(fails, key=lambda f: f[0])  # the first violation in time
+        rep.ok = False
+        rep.seq = plan.segment_item(int(seg[k]))
+        rep.t = float(t[k] - plan.start_time)
+        rep.limit = limit
+        rep.text = f"item {rep.seq} (t = {rep.t:.1f} s): {what}"
     return rep

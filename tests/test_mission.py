@@ -1,0 +1,225 @@
+"""Missions: items -> minimum-snap pose trajectories, frames, timing, feasibility, the store's staging."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flightstack import frames
+from flightstack.mission import (
+    GeoFrame,
+    MavCmd,
+    MavFrame,
+    MissionError,
+    MissionItem,
+    MissionLimits,
+    MissionProgress,
+    MissionResult,
+    MissionStore,
+    StartPose,
+    VehicleModel,
+    plan_mission,
+    validate,
+)
+from flightstack.navigator import PoseTrajectory, figure_r_waypoints
+from flightstack.params import build_param_store
+
+FIG_R = [
+    (0, [0, 0, 0.0965], [0, 0, 0]),
+    (10, [1, 1, 2], [-180, -64, 0]),
+    (20, [2, 2, 2], [-270, -64, 0]),
+    (30, [3, 1, 2], [-360, -64, 0]),
+    (40, [2, 0, 2], [-450, -64, 0]),
+    (50, [1, 1, 2], [-540, -64, 0]),
+    (60, [0, 1, 2], [-540, -45, 0]),
+]
+
+
+def pose_item(seq: int, t: float, x_enu, h, frame: int = MavFrame.LOCAL_NED) -> MissionItem:
+    """A WAYPOINT_USER_1 item from ENU [m] and h = [yaw, pitch, roll] [deg]."""
+    return MissionItem(
+        seq=seq,
+        frame=frame,
+        command=MavCmd.WAYPOINT_USER_1,
+        param1=t,
+        param2=h[2],
+        param3=h[1],
+        param4=h[0],
+        x=x_enu[1],
+        y=x_enu[0],
+        z=-x_enu[2],
+    )
+
+
+def fig_r_items() -> list[MissionItem]:
+    return [pose_item(k, t, x, h) for k, (t, x, h) in enumerate(FIG_R)]
+
+
+def test_figure_r_items_give_appendix_a6_trajectory_and_are_feasible() -> None:
+    chk = validate(fig_r_items(), VehicleModel())
+    assert chk.ok, chk.text
+    ref = PoseTrajectory.from_waypoints(figure_r_waypoints())
+    t = np.linspace(0.0, 60.0, 601)
+    a, b = chk.plan.trajectory.evaluate_many(t), ref.evaluate_many(t)
+    assert np.abs(a.x - b.x).max() < 1e-9 and np.abs(a.h - b.h).max() < 1e-9
+    rep = chk.report
+    # hover is ~5.6 N per TA; the gimbal effort of A.6 is small
+    assert 5.0 < rep.max_thrust < 7.0 and rep.max_gimbal_torque < 0.1 and rep.max_envelope_use < 0.1
+
+
+def test_user1_yaw_turns_the_way_the_numbers_go_even_for_180_deg() -> None:
+    geo, L = GeoFrame(), MissionLimits()
+    start = StartPose(np.array([0, 0, 2.0]), np.eye(3))
+    for yaw1 in (-180.0, 180.0):
+        plan = plan_mission([pose_item(0, 5, [0, 0, 2], [yaw1, 0, 0])], geo, L, start)
+        h = plan.trajectory.evaluate_many(np.linspace(0, 5, 51)).h[:, 0]
+        assert h[-1] == pytest.approx(yaw1) and np.all(np.sign(np.diff(h)) * np.sign(yaw1) >= -1e-12)
+    # NAV_WAYPOINT takes the shortest turn from the present yaw
+    R_350 = frames.R0_from_h_deg(np.array([350.0, 0, 0]))
+    it = MissionItem(0, MavFrame.LOCAL_NED, MavCmd.NAV_WAYPOINT, param4=10.0, x=0, y=0, z=-2.0)
+    plan = plan_mission([it], geo, L, StartPose(np.array([0, 0, 2.0]), R_350))
+    h0, h1 = plan.waypoints[0].h[0], plan.waypoints[-1].h[0]
+    assert h1 - h0 == pytest.approx(20.0)
+
+
+def test_frames_local_global_and_relative_alt_agree() -> None:
+    geo = GeoFrame()
+    x_enu = np.array([3.0, -2.0, 2.5])
+    for fr in (
+        MavFrame.LOCAL_NED,
+        MavFrame.LOCAL_ENU,
+        MavFrame.GLOBAL_INT,
+        MavFrame.GLOBAL_RELATIVE_ALT,
+        MavFrame.GLOBAL_RELATIVE_ALT_INT,
+        MavFrame.GLOBAL,
+    ):
+        x, y, z = geo.enu_to_item(fr, x_enu)
+        assert np.allclose(geo.item_to_enu(fr, x, y, z), x_enu, atol=1e-6)
+    lat, lon, alt = geo.enu_to_item(MavFrame.GLOBAL_INT, np.zeros(3))
+    assert (lat, lon, alt) == pytest.approx((47.397742, 8.545594, 488.0))
+    # relative altitude counts from home
+    geo.set_home_enu(np.array([0.0, 0.0, 1.0]))
+    _, _, rel = geo.enu_to_item(MavFrame.GLOBAL_RELATIVE_ALT, np.array([0.0, 0.0, 3.0]))
+    assert rel == pytest.approx(2.0, abs=1e-6)
+
+
+def test_untimed_segments_respect_the_speed_limits() -> None:
+    geo, L = GeoFrame(), MissionLimits(v_xy=0.5, v_up=0.25)
+    items = [
+        MissionItem(0, MavFrame.GLOBAL_RELATIVE_ALT_INT, MavCmd.NAV_TAKEOFF, param4=math.nan, z=2.0),
+        MissionItem(1, MavFrame.LOCAL_NED, MavCmd.NAV_WAYPOINT, param4=90.0, x=0.0, y=4.0, z=-2.0),
+        MissionItem(2, MavFrame.LOCAL_NED, MavCmd.NAV_LAND, param4=math.nan, x=math.nan, y=math.nan),
+    ]
+    plan = plan_mission(items, geo, L, StartPose.ground(geo))
+    assert plan.final_action == "land" and plan.knot_seq == [-1, 0, 1, 2]
+    sp = plan.trajectory.evaluate_many(np.linspace(plan.trajectory.t_start, plan.trajectory.t_end, 2000))
+    assert np.abs(sp.v[:, 2]).max() <= 0.25 + 1e-6
+    assert np.hypot(sp.v[:, 0], sp.v[:, 1]).max() <= 0.5 + 1e-6
+    assert plan.waypoints[2].x == pytest.approx([4.0, 0.0, 2.0])
+    assert plan.waypoints[2].h[0] == pytest.approx(90.0)
+
+
+@pytest.mark.parametrize(
+    "item, result",
+    [
+        (
+            MissionItem(0, MavFrame.LOCAL_NED, MavCmd.WAYPOINT_USER_1, math.nan, 0, 0, 0, 0, 0, -2),
+            "INVALID_PARAM1",
+        ),
+        (
+            MissionItem(0, MavFrame.LOCAL_NED, MavCmd.WAYPOINT_USER_1, 5, 0, 0, math.nan, 0, 0, -2),
+            "INVALID_PARAM4",
+        ),
+        (
+            MissionItem(0, MavFrame.LOCAL_NED, MavCmd.NAV_WAYPOINT, 0, 0, 0, 0, math.nan, 0, -2),
+            "INVALID_PARAM5_X",
+        ),
+        (
+            MissionItem(0, MavFrame.GLOBAL_INT, MavCmd.NAV_WAYPOINT, 0, 0, 0, 0, 95.0, 8.5, 2),
+            "INVALID_PARAM5_X",
+        ),
+        (MissionItem(0, 12, MavCmd.NAV_WAYPOINT, 0, 0, 0, 0, 0, 0, -2), "UNSUPPORTED_FRAME"),
+        (MissionItem(0, MavFrame.LOCAL_NED, 183, 0, 0, 0, 0, 0, 0, -2), "UNSUPPORTED"),
+    ],
+)
+def test_malformed_items_get_specific_results(item: MissionItem, result: str) -> None:
+    chk = validate([item], VehicleModel())
+    assert not chk.ok and chk.result == MissionResult[result] and "item 0" in chk.text
+
+
+def test_times_must_increase_and_a_t0_item_must_be_where_the_vehicle_is() -> None:
+    items = fig_r_items()
+    bad = [items[0], pose_item(1, 20, [2, 2, 2], [-270, -64, 0]), pose_item(2, 15, [1, 1, 2], [-180, -64, 0])]
+    chk = validate(bad, VehicleModel())
+    assert not chk.ok and chk.result == MissionResult.INVALID_PARAM1 and "item 2" in chk.text
+    store = MissionStore(params=build_param_store())
+    assert store.replace(items).ok
+    with pytest.raises(MissionError, match="item 0: at t = 0 s but 1.90 m"):
+        store.start(StartPose(np.array([0.0, 0.0, 2.0]), np.eye(3)), 100.0)
+    plan = store.start(StartPose(np.array([0.01, 0.0, 0.0965]), np.eye(3)), 100.0)
+    assert plan.trajectory.t_start == 100.0 and plan.trajectory.t_end == 160.0
+
+
+def test_infeasible_missions_name_the_item_and_the_limit() -> None:
+    start = StartPose(np.array([0, 0, 2.0]), np.eye(3))
+    # 12 m up in 2 s: ~22 m/s^2 peaks need more thrust than the spin motor (0.3 N m / b_m) gives
+    up = [pose_item(0, 0, [0, 0, 2], [0, 0, 0]), pose_item(1, 2, [0, 0, 14], [0, 0, 0])]
+    chk = validate(up, VehicleModel(), MissionLimits(gf_ver=0.0), start=start)
+    assert not chk.ok and chk.result == MissionResult.INVALID
+    assert "item 1" in chk.text and "spin torque" in chk.text and chk.report.limit == "spin motor"
+    # 8 m sideways in 2 s: the thrust axes must swing at ~5 rad/s, outside the XL430 envelope
+    side = [pose_item(0, 0, [0, 0, 2], [0, 0, 0]), pose_item(1, 2, [8, 0, 2], [0, 0, 0])]
+    chk = validate(side, VehicleModel(), start=start)
+    assert not chk.ok and chk.report.limit == "XL430 envelope" and "TA 1" in chk.text
+    # outside the geofence
+    far = [pose_item(0, 30, [25, 0, 2], [0, 0, 0])]
+    chk = validate(
+        far, VehicleModel(), MissionLimits(gf_hor=20.0), start=StartPose(np.array([0, 0, 2.0]), np.eye(3))
+    )
+    assert not chk.ok and "GF_MAX_HOR_DIST" in chk.text and "item 0" in chk.text
+    # the gimbal option refuses the lock (90 deg pitch puts leg 3's axis along its outer gimbal axis)
+    lock = [pose_item(0, 20, [0, 0, 2], [0, -90, 0])]
+    assert validate(lock, VehicleModel(), start=start).ok
+    chk = validate(lock, VehicleModel(gimbal=True), start=start)
+    assert not chk.ok and "gimbal lock" in chk.text and "TA 3" in chk.text
+    # pitching 60 deg in 1.5 s is fine (thrust stays vertical, gimbals turn at ~1.6 rad/s) ...
+    assert validate([pose_item(0, 1.5, [0, 0, 2], [0, -60, 0])], VehicleModel(), start=start).ok
+    # ... in 0.4 s the torque differential needs more spin acceleration than the motor gives, and the
+    # gimbals would turn faster than the XL430's no-load speed
+    chk = validate([pose_item(0, 0.4, [0, 0, 2], [0, -60, 0])], VehicleModel(), start=start)
+    assert not chk.ok and chk.report.limit == "spin motor" and "spin acceleration" in chk.text
+    assert chk.report.max_gimbal_rate > VehicleModel().servo.no_load_speed
+
+
+def test_store_keeps_the_old_mission_when_an_upload_is_refused() -> None:
+    store = MissionStore(params=build_param_store())
+    assert store.replace(fig_r_items()).ok
+    old_items, old_id = store.items, store.plan_id
+    bad = [pose_item(0, 0, [0, 0, 0.0965], [0, 0, 0]), pose_item(1, 1, [9, 0, 2], [0, 0, 0])]
+    chk = store.replace(bad)
+    assert not chk.ok and store.items == old_items and store.plan_id == old_id
+    ok, text = store.validate(bad)  # unpacks as (ok, text)
+    assert not ok and "item 1" in text
+    store.clear()
+    assert store.count == 0 and store.plan_id == 0
+
+
+def test_progress_reports_each_item_once_in_order() -> None:
+    chk = validate(fig_r_items(), VehicleModel())
+    prog = MissionProgress(chk.plan, 0.25)
+    reached = []
+    for t in np.arange(0.0, 66.0, 0.1):
+        reached += prog.update(t, chk.plan.trajectory.evaluate(t).x)
+    assert reached == list(range(7)) and prog.done and prog.current == 6
+
+
+def test_start_from_a_later_item_rebases_the_times() -> None:
+    store = MissionStore(params=build_param_store())
+    store.replace(fig_r_items())
+    x2 = np.array([2.0, 2.0, 2.0])
+    R2 = frames.R0_from_h_deg(np.array([-270.0, -64.0, 0.0]))
+    plan = store.start(StartPose(x2, R2), 0.0, first_item=3)
+    assert plan.knot_seq[1] == 3 and plan.waypoints[1].t == pytest.approx(10.0)
+    assert plan.waypoints[1].h[0] == pytest.approx(-360.0)
