@@ -25,7 +25,7 @@ from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from typing import Any
 
-from flightstack.msg import DecodeError, Message, decode
+from flightstack.msg import DecodeError, Message, decode, encode
 from flightstack.msg.topics import TOPICS
 
 __all__ = [
@@ -88,6 +88,14 @@ class TopicStats:
         self.callback_errors = 0
         self._lock = threading.Lock()
 
+    def count_published(self) -> None:
+        with self._lock:
+            self.published += 1
+
+    def count_received(self) -> None:
+        with self._lock:
+            self.received += 1
+
     def add(self, name: str, n: int = 1) -> int:
         with self._lock:
             v = getattr(self, name) + n
@@ -110,10 +118,10 @@ class BusStats:
 
     def __getitem__(self, topic: str) -> TopicStats:
         s = self._topics.get(topic)
-        if s is None:
-            with self._lock:
-                s = self._topics.setdefault(topic, TopicStats())
-        return s
+        if s is not None:
+            return s
+        with self._lock:
+            return self._topics.setdefault(topic, TopicStats())
 
     def __iter__(self) -> Iterator[str]:
         return iter(list(self._topics))
@@ -250,15 +258,15 @@ class Bus(ABC):
         if expected is not None and type(msg) is not expected:
             raise TypeError(f"topic {topic!r} carries {expected.__name__}, got {type(msg).__name__}")
         self._check_open()
-        self._publish_bytes(topic, msg.encode(), msg)
-        self.stats[topic].add("published")
+        self._publish_bytes(topic, encode(msg), msg)
+        self.stats[topic].count_published()
 
     def publish_raw(self, topic: str, payload: bytes) -> None:
         """Publish bytes as they are (bridges, log replay, tests of malformed input)."""
         self._check_open()
         check_name(topic, "topic")
         self._publish_bytes(topic, bytes(payload), None)
-        self.stats[topic].add("published")
+        self.stats[topic].count_published()
 
     def subscribe(self, topic: str, callback: Callable[[Any], None]) -> Subscription:
         """``callback(msg)`` for every decoded message on ``topic``; returns the Subscription."""
@@ -327,7 +335,7 @@ class Bus(ABC):
             self._log_rate_limited(topic, "decode", n, "dropped a message on %r that failed to decode: %s",
                                    topic, e)
             return None
-        st.add("received")
+        st.count_received()
         return msg
 
     def _dispatch(self, topic: str, callbacks: list[Callable[[Any], None]], msg: Any) -> None:

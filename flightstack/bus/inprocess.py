@@ -33,7 +33,7 @@ class InProcessBus(Bus):
         cbs = self._subs.get(topic)
         if cbs:
             if msg is not None and not self.serialize:
-                self.stats[topic].add("received")
+                self.stats[topic].count_received()
                 self._dispatch(topic, list(cbs), msg)
             else:
                 decoded = self._decode_for(topic, payload)

@@ -196,7 +196,7 @@ class ZenohBus(Bus):
                     return
                 key = str(sample.key_expr)
                 topic = key[len(prefix):] if key.startswith(prefix) else key
-                self.stats[topic].add("received")
+                self.stats[topic].count_received()
                 self._dispatch_raw(topic, [callback], sample.payload.to_bytes())
             except Exception:  # noqa: BLE001
                 log.exception("zenoh raw delivery on %r failed", pattern)
