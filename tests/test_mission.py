@@ -222,4 +222,5 @@ def test_start_from_a_later_item_rebases_the_times() -> None:
     R2 = frames.R0_from_h_deg(np.array([-270.0, -64.0, 0.0]))
     plan = store.start(StartPose(x2, R2), 0.0, first_item=3)
     assert plan.knot_seq[1] == 3 and plan.waypoints[1].t == pytest.approx(10.0)
-    assert plan.waypoints[1].h[0] == pytest.approx(-360.0)
+    # the vehicle (yaw -270 = 90) turns -90 deg to item 3's yaw -360 (= 0), as from item 2
+    assert plan.waypoints[1].h[0] - plan.waypoints[0].h[0] == pytest.approx(-90.0)
