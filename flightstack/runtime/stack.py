@@ -23,12 +23,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightstack.commander import ArmingDeniedError, Commander, CommanderParams, LandState
+from flightstack.commander import Commander, CommanderParams, LandState
 from flightstack.control.chain import ControlChain, Measurement
 from flightstack.control.gains import Gains, load_gains
 from flightstack.estimator import Estimator
 from flightstack.geometry import psi0 as psi0_fn
 from flightstack.geometry import rotation_angle
+from flightstack.mavlink.vehicle import OffboardSetpoint, Result, Telemetry
+from flightstack.mission import MissionStore
+from flightstack.mission.feasibility import VehicleModel
 from flightstack.model import PAPER_ERRORS, VehicleParams
 from flightstack.msg import messages as msg
 from flightstack.msg.topics import (
@@ -38,7 +41,8 @@ from flightstack.msg.topics import (
     SCHEDULER_STATUS,
     SENSORS,
 )
-from flightstack.navigator.modes import HoldSource, SetpointSource, TrajectorySource, transition
+from flightstack.navigator.manager import Navigator
+from flightstack.params import build_param_store, commander_params_from_store, gains_from_store
 from flightstack.scheduler import LockstepClock, MonotonicClock, Scheduler, Task
 
 log = logging.getLogger("flightstack.runtime")
@@ -61,9 +65,9 @@ class StackConfig:
     realtime: bool = False
     sensor_timeout: float = 2.0
     arm_delay: float = 1.0
-    climb_speed: float = 0.5
     duration: float | None = None
     log_dir: str | None = "logs"
+    mavlink: dict | None = None  # BridgeConfig fields; None: no MAVLink bridge
 
 
 class FlightStack:
@@ -74,12 +78,19 @@ class FlightStack:
         self.bus = bus
         self.cfg = cfg
         truth_table = VehicleParams()
-        self.params = params_hat or (truth_table if cfg.ideal else truth_table.with_errors(PAPER_ERRORS))
+        if params_hat is None:
+            params_hat = truth_table if cfg.ideal else truth_table.with_errors(PAPER_ERRORS)
+        self.vehicle_params = params_hat
         self.gains = gains or load_gains()
-        self.chain = ControlChain(self.params, self.gains, paper_laws=cfg.paper_laws)
-        self.estimator = Estimator(self.params)
-        self.commander = Commander(CommanderParams())
-        self.source: SetpointSource | None = None
+        self.chain = ControlChain(self.vehicle_params, self.gains, paper_laws=cfg.paper_laws)
+        self.estimator = Estimator(self.vehicle_params)
+        # the parameters ground stations see and set (gains, rates, failsafe timeouts, mission limits)
+        self.param_store = build_param_store(self.gains, CommanderParams())
+        self.commander = Commander(commander_params_from_store(self.param_store))
+        self.mission_store = MissionStore(VehicleModel(params=self.vehicle_params), params=self.param_store)
+        self.navigator = Navigator(self.commander, self.param_store, self.mission_store)
+        self.param_store.on_change(self._on_param_change)
+        self.params = self.param_store  # VehicleApi: the store the MAVLink parameter protocol serves
         self.clock = MonotonicClock() if cfg.realtime else LockstepClock()
         f = self.gains.rates.vectoring_hz
         div = self.chain.pose_every
@@ -104,6 +115,8 @@ class FlightStack:
                 info={"sys_name": "holonomic-tricopter", "ver_sw": "0.1.0",
                       "clock": "realtime" if cfg.realtime else "lockstep"})
         self._logged_text = 0
+        self._bridge_text = 0
+        self._params_ok = True
         self.meas = Measurement(np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3),
                                 np.stack([np.eye(3)] * 3), np.zeros((3, 3)))
         self.u = np.zeros((3, 3))
@@ -123,6 +136,12 @@ class FlightStack:
         self._track_err: list[float] = []
         self._psi0: list[float] = []
         self._hold_from: float | None = None
+        self._auto_done = False
+        self.bridge = None
+        if cfg.mavlink is not None:
+            from flightstack.mavlink.bridge import Bridge, BridgeConfig
+
+            self.bridge = Bridge(self, BridgeConfig(**cfg.mavlink)).start()
 
     # --- one exchange ---------------------------------------------------------------------------
     def on_bundle(self, b: msg.SensorBundle) -> msg.ActuatorCommand:
@@ -177,45 +196,35 @@ class FlightStack:
         self.u[:] = out.u
 
     def _setpoint(self, t: float):
-        if self.source is None:
-            est = self.est
-            self.source = HoldSource(est.x0.copy(), est.R0.copy())
-        return self.source.setpoint(t)
+        return self.navigator.setpoint(t)
 
     def _task_commander(self, t: float) -> None:
-        c = self.commander
-        est = self.est
+        c, nav, est = self.commander, self.navigator, self.est
         if est is None:
             return
+        nav.observe(t, est.x0, est.v0, est.R0)
+        was_armed = c.armed
         c.update(t, est.x0, est.v0, estimator_ok=self._estimator_ok(),
                  saturated=self.chain.alloc_saturated, plant_ok=not self.plant_lost)
+        nav.update(t)
+        if self.bridge is not None:
+            self.bridge.poll(t)  # MAVLink requests run here, on the stack's thread
+        if c.armed and not self._chain_ready:
+            self._start_chain(t)
         if not c.armed:
             self._chain_ready = False
-            if (self.cfg.hover is not None and self._hold_from is None
+            if was_armed:
+                nav.hold_here()
+            if (self.cfg.hover is not None and not self._auto_done
                     and t - self.started_at >= self.cfg.arm_delay):
-                self._arm_and_take_off(t)
-            return
-        src = self.source
-        if c.nav == msg.NavState.TAKEOFF and isinstance(src, TrajectorySource) and src.done(t):
-            c.set_mode(t, msg.NavState.HOLD)
-            goal = self.source.traj.evaluate(t)
-            self.source = HoldSource(goal.x.copy(), goal.R_d.copy())
+                self._auto_done = True
+                ok, why = self.arm(False)
+                if ok:
+                    ok, why = self.takeoff(self.cfg.hover)
+                if not ok:
+                    log.warning("automatic take-off refused: %s", why)
+        if self._hold_from is None and c.armed and c.nav == msg.NavState.HOLD:
             self._hold_from = t
-
-    def _arm_and_take_off(self, t: float) -> None:
-        est = self.est
-        try:
-            self.commander.arm(t, {"estimator healthy": self._estimator_ok(),
-                                   "plant connected": not self.plant_lost})
-        except ArmingDeniedError as exc:
-            log.warning("%s", exc)
-            return
-        self._start_chain(t)
-        goal = est.x0.copy()
-        goal[2] = self.cfg.hover
-        self.commander.takeoff(t)
-        self.source = TrajectorySource(transition(t + 0.5, est.x0, est.R0, goal, self.cfg.climb_speed,
-                                                  min_time=2.0))
 
     def _start_chain(self, t: float) -> None:
         """Arming: start the chain from the measured TA pointing and spin (no transient)."""
@@ -223,8 +232,9 @@ class FlightStack:
         q = est.R0i[:, :, 2]
         spin = self.meas.w_rel[:, 2] + np.einsum("nji,j->ni", est.R0i, est.w0)[:, 2]
         gyro = self.meas.gyro
+        g_e3 = self.vehicle_params.g * np.array([0.0, 0.0, 1.0])
         self.chain.reset(est.R0, q, np.maximum(spin, 0.0), gyro=gyro,
-                         accel_inertial=est.R0 @ self.meas.accel - self.params.g * np.array([0, 0, 1.0]))
+                         accel_inertial=est.R0 @ self.meas.accel - g_e3)
         self._chain_ready = True
 
     def _task_telemetry(self, t: float) -> None:
@@ -247,8 +257,8 @@ class FlightStack:
             return
         L.log_local_position(t, est.x0, est.v0, est.dv0, est.R0)
         L.log_attitude(t, est.R0, est.w0)
-        if self.commander.armed and self.source is not None:
-            sp = self.source.setpoint(t)
+        if self.commander.armed and self.navigator.last is not None:
+            sp = self.navigator.last
             L.log_setpoint(t, sp.x, sp.v, sp.a, sp.R_d, sp.w_d)
             f0, n0 = self.chain.wrench
             L.log_wrench(t, f0, n0, est.R0)
@@ -282,6 +292,87 @@ class FlightStack:
             log.exception("task %s failed: %s", name, exc)
         if name in ("vectoring", "pose"):
             self.u[:] = 0.0  # failsafe: no torque from a failed law (the motors brake)
+
+    # --- VehicleApi (flightstack.mavlink.vehicle): what the MAVLink bridge calls -----------------------
+    def now(self) -> float:
+        """The stack's clock [s] (simulated time in lockstep)."""
+        return self.clock.now()
+
+    def _arm_checks(self) -> dict[str, bool]:
+        return {"estimator healthy": self._estimator_ok(), "plant connected": not self.plant_lost,
+                "parameters valid": self._params_ok}
+
+    def arm(self, force: bool) -> Result:
+        return self.navigator.arm(force, self._arm_checks())
+
+    def disarm(self, force: bool) -> Result:
+        return self.navigator.disarm(force)
+
+    def takeoff(self, alt_m: float) -> Result:
+        return self.navigator.takeoff(alt_m)
+
+    def land(self) -> Result:
+        return self.navigator.land()
+
+    def rtl(self) -> Result:
+        return self.navigator.rtl()
+
+    def hold(self) -> Result:
+        return self.navigator.hold()
+
+    def set_offboard(self, enabled: bool) -> Result:
+        return self.navigator.set_offboard(enabled)
+
+    def offboard_setpoint(self, sp: OffboardSetpoint) -> None:
+        self.navigator.offboard_setpoint(sp)
+
+    def mission_start(self, first_item: int = 0) -> Result:
+        return self.navigator.mission_start(first_item)
+
+    def set_mission_current(self, seq: int) -> Result:
+        return self.mission_store.set_current(seq)
+
+    def set_failsafe(self, flag: msg.Failsafe, active: bool) -> None:
+        self.navigator.set_failsafe(flag, active)
+
+    def telemetry(self) -> Telemetry:
+        est, c, nav = self.est, self.commander, self.navigator
+        text = list(c.text[self._bridge_text:])
+        self._bridge_text = len(c.text)
+        if est is None:
+            return Telemetry(t=self.now(), text=text)
+        sp = nav.last
+        zero = np.zeros(3)
+        spin = self.meas.w_rel[:, 2] + np.einsum("nji,j->ni", est.R0i, est.w0)[:, 2]
+        return Telemetry(
+            t=self.now(), x=est.x0.copy(), v=est.v0.copy(), R0=est.R0.copy(), w0=est.w0.copy(),
+            armed=c.armed, nav_state=c.nav, landed=c.land == LandState.ON_GROUND,
+            x_d=(sp.x if sp is not None else est.x0).copy(), v_d=(sp.v if sp is not None else zero).copy(),
+            R0_d=(sp.R_d if sp is not None else est.R0).copy(),
+            w_d=(sp.w_d if sp is not None else zero).copy(),
+            ta_u=self.u.copy(), ta_spin=spin, ta_angles=est.gimbal_angles[:, :2].copy(),
+            estimator_ok=self._estimator_ok(), failsafe=c.failsafe, mission_current=int(nav.mission_current),
+            mission_state=nav.mission_status(), mission_reached=nav.drain_reached(), text=text)
+
+    def _on_param_change(self, name: str, value: float) -> None:
+        """A parameter a ground station set takes effect at once (gains) or at the next start (rates)."""
+        try:
+            g = gains_from_store(self.param_store)
+        except ValueError as exc:  # the store's validator should have refused it already
+            log.error("parameters: %s", exc)
+            self._params_ok = False
+            return
+        self._params_ok = True
+        if self.cfg.paper_laws:
+            from dataclasses import replace
+
+            g = replace(g, integral=replace(g.integral, enabled=False))
+        self.gains = g
+        ch = self.chain
+        ch.gains = g
+        ch.pose.gains = g
+        ch._vec_gains = (g.vectoring.k_q, g.vectoring.k_omega, g.vectoring.gamma)
+        self.commander.params = commander_params_from_store(self.param_store, self.commander.params)
 
     # --- process loop ---------------------------------------------------------------------------
     def run(self) -> dict:
@@ -323,6 +414,8 @@ class FlightStack:
         finally:
             sub.close()
             done.set()
+        if self.bridge is not None:
+            self.bridge.close()
         with lock:
             rep = self.report(time.perf_counter() - wall0)
             if self.logger is not None:
@@ -338,9 +431,10 @@ class FlightStack:
             return
         self._att_err2.append(rotation_angle(est.R0.T @ tr.R0) ** 2)
         self._pos_err2.append(float(np.sum((est.x0 - tr.x0) ** 2)))
-        if self._hold_from is not None and isinstance(self.source, HoldSource):
-            self._track_err.append(float(np.linalg.norm(tr.x0 - self.source.x)))
-            self._psi0.append(psi0_fn(tr.R0, self.source.R_d))
+        sp = self.navigator.last
+        if self._hold_from is not None and sp is not None and self.commander.nav == msg.NavState.HOLD:
+            self._track_err.append(float(np.linalg.norm(tr.x0 - sp.x)))
+            self._psi0.append(psi0_fn(tr.R0, sp.R_d))
 
     def report(self, wall: float) -> dict:
         stats = {s.name: {"rate_hz": 1.0 / s.period_s, "runs": s.runs, "exec_p50_s": s.exec_p50_s,
