@@ -167,12 +167,12 @@ def test_watchdog_stops_the_motors_when_commands_stop(escs) -> None:
 
 @pytest.mark.timeout(60)
 def test_hold_keeps_commands_alive(escs) -> None:
-    d = _driver(escs.esc_ports, command_timeout_s=0.1)
+    d = _driver(escs.esc_ports)
     try:
         assert d.arm()
         d.cycle([0.08] * 3)
         t0 = time.monotonic()
-        while time.monotonic() - t0 < 0.6:  # longer than the ESCs' own 0.3 s timeout
+        while time.monotonic() - t0 < 0.8:  # longer than the ESCs' own 0.3 s timeout
             d.hold()
             time.sleep(0.005)
         assert d.armed and not d.faults()
