@@ -347,6 +347,25 @@ def test_wait_subscribed_sees_only_real_subscribers(zpair):
     assert not a.wait_subscribed(SENSORS, timeout=0)  # the undeclaration reached a
 
 
+@pytest.mark.parametrize("other_low_latency", [True, False], ids=["both", "mixed"])
+def test_low_latency_transport(other_low_latency):
+    ep = free_endpoint()
+    a = ZenohBus("test", listen=[ep], low_latency=True)
+    b = ZenohBus("test", connect=[ep], low_latency=other_low_latency)
+    try:
+        assert b.wait_connected(1, WAIT)
+        at_b = b.mailbox(SENSORS)
+        _ready(a, SENSORS)
+        for k in range(50):
+            bnd = sample_bundle(k, truth=True)
+            a.publish(SENSORS, bnd)
+            got = at_b.wait_for(timeout=WAIT)
+            assert got is not None and fm.messages_equal(got, bnd)
+    finally:
+        b.close()
+        a.close()
+
+
 def test_vehicles_are_isolated(zpair):
     a, b = zpair
     other = ZenohBus("other", connect=[a.listen[0]])

@@ -151,7 +151,7 @@ def _zbus(args: argparse.Namespace) -> Any:
     from flightstack.bus.zenoh_bus import ZenohBus
 
     return ZenohBus(args.vehicle, listen=args.listen or (), connect=args.connect or (),
-                    direct_callbacks=not args.indirect)
+                    direct_callbacks=not args.indirect, low_latency=args.low_latency)
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -165,6 +165,7 @@ def main(argv: list[str] | None = None) -> int:
         s.add_argument("--listen", action="append", help="zenoh endpoint to listen on (repeatable)")
         s.add_argument("--connect", action="append", help="zenoh endpoint to connect to (repeatable)")
         s.add_argument("--indirect", action="store_true", help="zenoh callbacks in a separate thread")
+        s.add_argument("--low-latency", action="store_true", help="zenoh's low-latency transport")
         s.add_argument("-n", type=int, default=5000)
         s.add_argument("--warmup", type=int, default=200)
         s.add_argument("--mode", choices=("mailbox", "callback"), default="mailbox", help="pong's answering")
@@ -178,7 +179,8 @@ def main(argv: list[str] | None = None) -> int:
 
         ep = free_endpoint()
         cmd = [sys.executable, "-m", "flightstack.bus.bench", "pong", "--connect", ep,
-               "--vehicle", args.vehicle, "--mode", args.mode, *(["--indirect"] if args.indirect else [])]
+               "--vehicle", args.vehicle, "--mode", args.mode, *(["--indirect"] if args.indirect else []),
+               *(["--low-latency"] if args.low_latency else [])]
         proc = subprocess.Popen(cmd)
         args.listen, args.connect = [ep], []
         try:
@@ -186,7 +188,7 @@ def main(argv: list[str] | None = None) -> int:
                 res = ping(bus, args.n, args.warmup)
         finally:
             proc.wait(timeout=20)
-        res.update(mode=args.mode, direct_callbacks=not args.indirect)
+        res.update(mode=args.mode, direct_callbacks=not args.indirect, low_latency=args.low_latency)
         print(json.dumps(res))
         return 0 if res["lost"] == 0 and res["mismatched"] == 0 else 1
     with _zbus(args) as bus:

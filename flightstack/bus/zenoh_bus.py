@@ -24,11 +24,14 @@ from flightstack.bus.core import DEFAULT_VEHICLE, KEY_PREFIX, Bus, Subscription,
 from flightstack.msg import Message
 from flightstack.msg.topics import TOPICS
 
-__all__ = ["ZenohBus", "zenoh_config"]
+__all__ = ["ZenohBus", "zenoh_config", "LOW_LATENCY"]
 
 log = logging.getLogger("flightstack.bus")
 
 MODES = ("peer", "client", "router")
+
+#: zenoh config of the low-latency unicast transport (it requires QoS off).
+LOW_LATENCY: dict[str, Any] = {"transport/unicast/lowlatency": True, "transport/unicast/qos/enabled": False}
 
 
 def zenoh_config(mode: str = "peer", listen: Sequence[str] = (), connect: Sequence[str] = (),
@@ -64,6 +67,10 @@ class ZenohBus(Bus):
     vehicle: key chunk of this vehicle; mode: "peer" (default) or "client"; listen / connect:
     zenoh endpoints; router: a router endpoint to connect to (added to ``connect``; a client needs
     one); multicast_scouting: off by default; direct_callbacks: run callbacks in zenoh's thread;
+    low_latency: zenoh's low-latency unicast transport (no tx queues, batching or priorities;
+    measured p50 round trip about half of the default's on loopback); a link is low latency only
+    when both ends ask for it (a mixed pair silently uses the default transport); under DROP
+    congestion control (telemetry topics) a large message is then more likely to be dropped;
     extra: more zenoh config insertions. Opening a peer never waits for its connect endpoints
     (zenoh keeps retrying in the background); a client fails at once if no router answers.
     """
@@ -71,7 +78,8 @@ class ZenohBus(Bus):
     def __init__(self, vehicle: str = DEFAULT_VEHICLE, *, mode: str = "peer",
                  listen: Sequence[str] | None = (), connect: Sequence[str] | None = (),
                  router: str | None = None, multicast_scouting: bool = False,
-                 direct_callbacks: bool = True, extra: dict[str, Any] | None = None) -> None:
+                 direct_callbacks: bool = True, low_latency: bool = False,
+                 extra: dict[str, Any] | None = None) -> None:
         super().__init__(vehicle)
         listen, connect = list(listen or ()), list(connect or ())
         if mode not in ("peer", "client"):
@@ -83,6 +91,9 @@ class ZenohBus(Bus):
         self.listen = list(listen)
         self.connect = connect
         self.direct_callbacks = direct_callbacks
+        self.low_latency = low_latency
+        if low_latency:
+            extra = {**LOW_LATENCY, **(extra or {})}
         self._session = zenoh.open(zenoh_config(mode, self.listen, connect, multicast_scouting, extra))
         self._pubs: dict[str, Any] = {}
         self._subs: dict[str, _TopicSub] = {}
