@@ -158,6 +158,27 @@ def test_subscription_close_stops_delivery(pair):
     assert seen == [1]
 
 
+def test_a_callback_may_publish_and_unsubscribe_itself(pair):
+    a, b = pair
+    echoes = b.mailbox(SENSORS) if a is b else a.mailbox(SENSORS)
+    seen: list[int] = []
+    holder = {}
+
+    def once(c):
+        seen.append(c.step)
+        b.publish(SENSORS, sample_bundle(c.step))  # publish from inside the delivery thread
+        holder["sub"].close()                       # and unsubscribe from it
+
+    holder["sub"] = b.subscribe(ACTUATOR_COMMAND, once)
+    _ready(a, ACTUATOR_COMMAND)
+    _ready(b, SENSORS)
+    a.publish(ACTUATOR_COMMAND, fm.ActuatorCommand(step=1))
+    assert echoes.wait_for(timeout=WAIT).step == 1
+    a.publish(ACTUATOR_COMMAND, fm.ActuatorCommand(step=2))
+    assert echoes.wait_for(timeout=0.3) is None
+    assert seen == [1]
+
+
 def test_raw_subscription_with_wildcards(pair):
     a, b = pair
     got: list[tuple[str, bytes]] = []

@@ -176,12 +176,14 @@ class ZenohBus(Bus):
             ts.callbacks = [*ts.callbacks, entry]
 
         def close() -> None:
+            last = False
             with self._zlock:
                 ts.callbacks = [c for c in ts.callbacks if c is not entry]
                 if not ts.callbacks and self._subs.get(topic) is ts:
                     del self._subs[topic]
-                    if not self._closed:
-                        ts.zsub.undeclare()
+                    last = not self._closed
+            if last:  # outside the lock: undeclaring may wait for a callback that needs it
+                ts.zsub.undeclare()
 
         return Subscription(topic, close)
 
@@ -220,10 +222,11 @@ class ZenohBus(Bus):
 
         def close() -> None:
             with self._zlock:
-                if zsub in self._raw_subs:
+                mine = zsub in self._raw_subs and not self._closed
+                if mine:
                     self._raw_subs.remove(zsub)
-                    if not self._closed:
-                        zsub.undeclare()
+            if mine:
+                zsub.undeclare()
 
         return Subscription(pattern, close)
 
