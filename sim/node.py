@@ -182,9 +182,11 @@ class PlantNode:
             while not done.wait(RESEND_S):
                 with lock:
                     silent = time.perf_counter() - state["last"]
+                    # the first answer may wait for the stack's start-up (imports, numba's cache)
+                    limit = cfg.peer_timeout if self.k > 0 else cfg.startup_timeout
                     if self.stop_event.is_set():
                         done.set()
-                    elif silent > cfg.peer_timeout:
+                    elif silent > limit:
                         log.error("flight stack lost: no command for exchange %d within %.1f s", self.k,
                                   cfg.peer_timeout)
                         self.stack_lost = True

@@ -415,7 +415,7 @@ class FlightStack:
             sub.close()
             done.set()
         if self.bridge is not None:
-            self.bridge.close()
+            self.bridge.stop()
         with lock:
             rep = self.report(time.perf_counter() - wall0)
             if self.logger is not None:

@@ -49,6 +49,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--hover", type=float, default=None, help="take off to this height [m] and hold")
     p.add_argument("--paper-laws", action="store_true", help="no integral action")
     p.add_argument("--log-dir", default="logs", help="ULog folder, one file per flight ('' to disable)")
+    _mavlink_args(p)
 
     p = sub.add_parser("sitl", help="plant and flight stack in two processes over zenoh (lockstep)")
     _common(p)
@@ -58,6 +59,31 @@ def add_parsers(sub) -> None:
     p.add_argument("--endpoint", default=None, help="zenoh endpoint between the two (default: a free port)")
     p.add_argument("--vehicle", default="default")
     p.add_argument("--log-dir", default="logs", help="ULog folder, one file per flight ('' to disable)")
+    _mavlink_args(p)
+
+
+def _mavlink_args(p: argparse.ArgumentParser) -> None:
+    g = p.add_argument_group("MAVLink (PX4 SITL's ports by default)")
+    g.add_argument("--no-mavlink", action="store_true", help="no MAVLink bridge")
+    g.add_argument("--gcs-port", type=int, default=14550, help="UDP port ground stations listen on")
+    g.add_argument("--api-port", type=int, default=14540, help="UDP port of the offboard API (MAVSDK)")
+    g.add_argument("--gcs-listen", type=int, default=18570, help="local UDP port of the GCS link (0: free)")
+    g.add_argument("--api-listen", type=int, default=14580, help="local UDP port of the API link (0: free)")
+    g.add_argument("--system-id", type=int, default=1, help="MAVLink system id")
+
+
+def _mavlink_cfg(args) -> dict | None:
+    if args.no_mavlink:
+        return None
+    return {"gcs_port": args.gcs_port or None, "api_port": args.api_port or None,
+            "gcs_listen": args.gcs_listen, "api_listen": args.api_listen, "system_id": args.system_id}
+
+
+def _mavlink_argv(args) -> list[str]:
+    if args.no_mavlink:
+        return ["--no-mavlink"]
+    return ["--gcs-port", str(args.gcs_port), "--api-port", str(args.api_port), "--gcs-listen",
+            str(args.gcs_listen), "--api-listen", str(args.api_listen), "--system-id", str(args.system_id)]
 
 
 def add_passthrough_parsers(sub) -> None:
@@ -106,7 +132,8 @@ def cmd_stack(args) -> int:
 
     logging.basicConfig(level=logging.INFO, format="stack: %(message)s")
     cfg = StackConfig(vehicle=args.vehicle, hover=args.hover, ideal=args.ideal, paper_laws=args.paper_laws,
-                      realtime=args.realtime, duration=args.duration, log_dir=args.log_dir or None)
+                      realtime=args.realtime, duration=args.duration, log_dir=args.log_dir or None,
+                      mavlink=_mavlink_cfg(args))
     with _bus(args) as bus:
         stack = FlightStack(bus, cfg)
         install_signal_handlers(stack.stop_event)
@@ -121,7 +148,7 @@ def cmd_sitl(args) -> int:
     cfg = SitlConfig(speed=args.speed, realtime=args.realtime, seed=args.seed, ideal=args.ideal,
                      hover=args.hover, duration=args.duration, endpoint=args.endpoint, vehicle=args.vehicle,
                      report=args.report, paper_laws=args.paper_laws,
-                     extra_stack_args=["--log-dir", args.log_dir])
+                     extra_stack_args=["--log-dir", args.log_dir, *_mavlink_argv(args)])
     report = run_sitl(cfg)
     if not args.report:
         print(json.dumps({k: v for k, v in report.items() if k not in ("plant", "stack")}, indent=2))
