@@ -1,9 +1,10 @@
 """State estimation for the flight stack (Section 5.1.2; DESIGN.md "Sensors"): pure computation.
 
-- ``Estimator``: the facade (``reset``, ``on_imu``, ``on_encoders``, ``on_mocap``, ``state``,
-  ``health``) over a multiplicative EKF on SO(3) for attitude and gyro bias, a linear KF for
-  position and velocity, the paper's 25 Hz Butterworth signals for the controllers, and the TA
-  relative rates from encoder-angle trackers.
+- ``Estimator``: the facade (``reset``, ``on_imu``, ``on_encoders``, ``on_mocap``, ``on_command``,
+  ``state``, ``health``) over a multiplicative EKF on SO(3) for attitude and gyro bias, a linear
+  KF for position and velocity, the paper's 25 Hz Butterworth signals for the controllers, and the
+  TA relative rates from a model-aided observer on the applied torques (encoder-angle trackers
+  without them).
 - ``EstimatorConfig``, ``EstimatorState``, ``steady_state`` (predicted errors from the covariances).
 - ``Fault``, ``Health``: named fault flags and the health report.
 - ``encoders``: the gimbal-angle rate map and the tracker design.

@@ -558,3 +558,295 @@ def encoder_step(
         for k in range(3):
             w_rel[i, k] = G[i, k, 0] * m0 + G[i, k, 1] * m1 + G[i, k, 2] * m2
     return True
+
+
+# --- model-aided TA observer (b = 0) -----------------------------------------------------------------
+#
+# Per TA i, nominal state: Rr = ^0R_i (3, 3), om = ^i omega_i (3,) (absolute rate, frame i), kap (torque
+# gain J_hat / J: J_true = J_hat / kap) and d3 (torque about ^i e3 that the
+# propeller model misses, [N m]). Error state (8,): [dtheta (Rr = Rr_hat exp(S(dtheta))), dom, dkap, dd3].
+# Dynamics with b = 0 (Eq. (1c); the joint force passes through the TA's CM, wind torque omitted):
+#     J_hat om_dot = kap (u + n_p(om_3) + d3 e3) - om x J_hat om,   n_p = -sgn(om_3) b_m b_T om_3^2 e3
+#     d/dt ^0R_i = ^0R_i S(om) - S(w0) ^0R_i                       (w_rel = om - ^iR_0 w0, Eq. (4))
+# A uniform inertia error (J_hat = 1.33 J, Section 5.1.5) is exactly a torque gain: the gyroscopic
+# term J^-1 (om x J om) does not change when J is scaled.
+
+OBS_N = 8
+
+
+@njit(cache=True, inline="always")
+def _om_dot(om0, om1, om2, u0, u1, u2, kap, d3, J, Ji, bmbt, out):
+    """out (3,) <- J^-1 (kap (u + n_p + d3 e3) - om x J om)."""
+    h0 = J[0, 0] * om0 + J[0, 1] * om1 + J[0, 2] * om2
+    h1 = J[1, 0] * om0 + J[1, 1] * om1 + J[1, 2] * om2
+    h2 = J[2, 0] * om0 + J[2, 1] * om1 + J[2, 2] * om2
+    sg = 1.0 if om2 > 0.0 else (-1.0 if om2 < 0.0 else 0.0)
+    t0 = kap * u0 - (om1 * h2 - om2 * h1)
+    t1 = kap * u1 - (om2 * h0 - om0 * h2)
+    t2 = kap * (u2 - sg * bmbt * om2 * om2 + d3) - (om0 * h1 - om1 * h0)
+    for k in range(3):
+        out[k] = Ji[k, 0] * t0 + Ji[k, 1] * t1 + Ji[k, 2] * t2
+
+
+@njit(cache=True)
+def ta_observer_predict(
+    Rr: np.ndarray, x: np.ndarray, Pt: np.ndarray, u: np.ndarray, w0a: np.ndarray, w0b: np.ndarray,
+    dt: float, J: np.ndarray, Ji: np.ndarray, bmbt: float, q: np.ndarray, nsub: int,
+) -> None:
+    """Propagate the three TA observers over dt [s] with the torques u (3, 3) held in frame i.
+
+    Rr (3, 3, 3) ^0R_i; x (3, 5) [om (3) [rad/s], kap, d3 [N m]]; Pt (3, 8, 8); w0a, w0b (3,) body
+    rate at the start and end [rad/s]; J, Ji (3, 3) J_hat and its inverse; bmbt = b_m_hat b_T_hat;
+    q (3,) [torque noise density^2 [N^2 m^2 s], kap walk density^2 [1/s], d3 walk density^2
+    [N^2 m^2/s]]. Nominal: nsub RK4 substeps for om and exact exponential steps for Rr at the
+    substep's midpoint rates, R <- exp(-S(w0) h) R exp(S(om) h) (exact for constant rates).
+    Covariance: one step Phi = 1 + F dt + (F dt)^2 / 2 with F at the start (|om_3| dt = 0.37 at
+    hover spin: the truncation is ~1 % of a term that only shapes the gains). A non-finite command
+    counts as zero torque.
+    """
+    h = dt / nsub
+    k1 = np.empty(3)
+    k2 = np.empty(3)
+    k3 = np.empty(3)
+    k4 = np.empty(3)
+    E = np.empty((3, 3))
+    T = np.empty((3, 3))
+    M = np.empty((3, 3))
+    F = np.zeros((OBS_N, OBS_N))
+    Phi = np.empty((OBS_N, OBS_N))
+    TP = np.empty((OBS_N, OBS_N))
+    JJ = np.empty((3, 3))
+    for a in range(3):
+        for b in range(3):
+            JJ[a, b] = Ji[a, 0] * Ji[b, 0] + Ji[a, 1] * Ji[b, 1] + Ji[a, 2] * Ji[b, 2]
+    for i in range(3):
+        u0, u1, u2 = u[i, 0], u[i, 1], u[i, 2]
+        if not (math.isfinite(u0) and math.isfinite(u1) and math.isfinite(u2)):
+            u0, u1, u2 = 0.0, 0.0, 0.0
+        om0, om1, om2 = x[i, 0], x[i, 1], x[i, 2]
+        kap, d3 = x[i, 3], x[i, 4]
+        # --- covariance (Jacobians at the start) ---
+        # dtheta_dot = -S(om) dtheta + dom
+        F[0, 1], F[0, 2] = om2, -om1
+        F[1, 0], F[1, 2] = -om2, om0
+        F[2, 0], F[2, 1] = om1, -om0
+        F[0, 3], F[1, 4], F[2, 5] = 1.0, 1.0, 1.0
+        # dom_dot = Ji (S(J om) - S(om) J + kap dn_p/dom) dom + Ji tau dkap + kap Ji e3 dd3
+        h0 = J[0, 0] * om0 + J[0, 1] * om1 + J[0, 2] * om2
+        h1 = J[1, 0] * om0 + J[1, 1] * om1 + J[1, 2] * om2
+        h2 = J[2, 0] * om0 + J[2, 1] * om1 + J[2, 2] * om2
+        Sh = ((0.0, -h2, h1), (h2, 0.0, -h0), (-h1, h0, 0.0))
+        So = ((0.0, -om2, om1), (om2, 0.0, -om0), (-om1, om0, 0.0))
+        for a in range(3):
+            for b in range(3):
+                M[a, b] = Sh[a][b] - (So[a][0] * J[0, b] + So[a][1] * J[1, b] + So[a][2] * J[2, b])
+        M[2, 2] -= kap * 2.0 * bmbt * abs(om2)
+        sg = 1.0 if om2 > 0.0 else (-1.0 if om2 < 0.0 else 0.0)
+        tau2 = u2 - sg * bmbt * om2 * om2 + d3
+        for a in range(3):
+            for b in range(3):
+                F[3 + a, 3 + b] = Ji[a, 0] * M[0, b] + Ji[a, 1] * M[1, b] + Ji[a, 2] * M[2, b]
+            F[3 + a, 6] = Ji[a, 0] * u0 + Ji[a, 1] * u1 + Ji[a, 2] * tau2
+            F[3 + a, 7] = kap * Ji[a, 2]
+        # Phi = 1 + F dt + (F dt)^2 / 2; rows 6, 7 of F are zero (Phi's are identity rows)
+        for a in range(6):
+            for b in range(OBS_N):
+                acc = 0.0
+                for c in range(6):
+                    acc += F[a, c] * F[c, b]
+                Phi[a, b] = F[a, b] * dt + 0.5 * dt * dt * acc
+            Phi[a, a] += 1.0
+        for a in range(6, OBS_N):
+            for b in range(OBS_N):
+                Phi[a, b] = 1.0 if a == b else 0.0
+        for a in range(6):
+            for b in range(OBS_N):
+                acc = 0.0
+                for c in range(OBS_N):
+                    acc += Phi[a, c] * Pt[i, c, b]
+                TP[a, b] = acc
+        for a in range(6, OBS_N):
+            for b in range(OBS_N):
+                TP[a, b] = Pt[i, a, b]
+        for a in range(OBS_N):
+            for b in range(a, OBS_N):
+                if b < 6:
+                    acc = 0.0
+                    for c in range(OBS_N):
+                        acc += TP[a, c] * Phi[b, c]
+                else:
+                    acc = TP[a, b]
+                Pt[i, a, b] = acc
+        # process noise: torque (through J^-1), kap and d3 walks
+        for a in range(3):
+            for b in range(a, 3):
+                Pt[i, 3 + a, 3 + b] += q[0] * dt * JJ[a, b]
+        Pt[i, 6, 6] += q[1] * dt
+        Pt[i, 7, 7] += q[2] * dt
+        for a in range(OBS_N):
+            for b in range(a + 1, OBS_N):
+                Pt[i, b, a] = Pt[i, a, b]
+        # --- nominal: RK4 on om, exponential steps on Rr ---
+        for s in range(nsub):
+            om0, om1, om2 = x[i, 0], x[i, 1], x[i, 2]
+            _om_dot(om0, om1, om2, u0, u1, u2, kap, d3, J, Ji, bmbt, k1)
+            _om_dot(om0 + 0.5 * h * k1[0], om1 + 0.5 * h * k1[1], om2 + 0.5 * h * k1[2],
+                    u0, u1, u2, kap, d3, J, Ji, bmbt, k2)
+            _om_dot(om0 + 0.5 * h * k2[0], om1 + 0.5 * h * k2[1], om2 + 0.5 * h * k2[2],
+                    u0, u1, u2, kap, d3, J, Ji, bmbt, k3)
+            _om_dot(om0 + h * k3[0], om1 + h * k3[1], om2 + h * k3[2], u0, u1, u2, kap, d3, J, Ji, bmbt, k4)
+            n0 = om0 + h / 6.0 * (k1[0] + 2.0 * k2[0] + 2.0 * k3[0] + k4[0])
+            n1 = om1 + h / 6.0 * (k1[1] + 2.0 * k2[1] + 2.0 * k3[1] + k4[1])
+            n2 = om2 + h / 6.0 * (k1[2] + 2.0 * k2[2] + 2.0 * k3[2] + k4[2])
+            # R <- exp(-S(w0) h) R exp(S(om) h), midpoint rates with the coning term
+            fa = (s + 0.5) / nsub
+            c12 = h * h / 12.0
+            p0 = 0.5 * h * (om0 + n0) + c12 * (om1 * n2 - om2 * n1)
+            p1 = 0.5 * h * (om1 + n1) + c12 * (om2 * n0 - om0 * n2)
+            p2 = 0.5 * h * (om2 + n2) + c12 * (om0 * n1 - om1 * n0)
+            _exp_into(p0, p1, p2, E)
+            _mul_into(Rr[i], E, T)
+            w00 = w0a[0] + fa * (w0b[0] - w0a[0])
+            w01 = w0a[1] + fa * (w0b[1] - w0a[1])
+            w02 = w0a[2] + fa * (w0b[2] - w0a[2])
+            _exp_into(-h * w00, -h * w01, -h * w02, E)
+            _mul_into(E, T, Rr[i])
+            x[i, 0], x[i, 1], x[i, 2] = n0, n1, n2
+        _renormalise(Rr[i])
+
+
+@njit(cache=True)
+def ta_observer_update(
+    Rr: np.ndarray, x: np.ndarray, Pt: np.ndarray, R_meas: np.ndarray, angles: np.ndarray,
+    G: np.ndarray, var_q: float, w0: np.ndarray, w_rel: np.ndarray, res: np.ndarray,
+    kap_min: float, kap_max: float,
+) -> None:
+    """Update the three TA observers with the encoders' ^0R_i R_meas (3, 3, 3) and angles (3, 3).
+
+    Residual log(Rr_hat^T R_meas) (frame i); its noise is the quantisation of the three angles
+    mapped to frame i: Sigma = var_q (G Je)(G Je)^T, Je the rate Jacobian at the measured angles
+    (R(ang + da) = R(ang) exp(S(G Je da))). Then w_rel (3, 3) <- om - ^iR_0 w0 (w0 (3,) body rate
+    now). res (3,) <- the NIS per TA. The torque gain is kept in [kap_min, kap_max].
+    """
+    Mm = np.empty((3, 3))
+    S = np.empty((3, 3))
+    Si = np.empty((3, 3))
+    K = np.empty((OBS_N, 3))
+    A = np.empty((OBS_N, OBS_N))
+    T = np.empty((OBS_N, OBS_N))
+    E = np.empty((3, 3))
+    Rn = np.empty((3, 3))
+    GJ = np.empty((3, 3))
+    dx = np.empty(OBS_N)
+    for i in range(3):
+        for a in range(3):
+            for b in range(3):
+                Mm[a, b] = (Rr[i, 0, a] * R_meas[i, 0, b] + Rr[i, 1, a] * R_meas[i, 1, b]
+                            + Rr[i, 2, a] * R_meas[i, 2, b])
+        r = log_so3(Mm)
+        cb, sb = math.cos(angles[i, 1]), math.sin(angles[i, 1])
+        cc, sc = math.cos(angles[i, 2]), math.sin(angles[i, 2])
+        Je = ((cb * cc, sc, 0.0), (-cb * sc, cc, 0.0), (sb, 0.0, 1.0))
+        for a in range(3):
+            for b in range(3):
+                GJ[a, b] = G[i, a, 0] * Je[0][b] + G[i, a, 1] * Je[1][b] + G[i, a, 2] * Je[2][b]
+        for a in range(3):
+            for b in range(3):
+                gg = GJ[a, 0] * GJ[b, 0] + GJ[a, 1] * GJ[b, 1] + GJ[a, 2] * GJ[b, 2]
+                S[a, b] = Pt[i, a, b] + var_q * gg
+        det = _inv3_sym(S, Si)
+        if not (det > 0.0 and math.isfinite(det)):
+            res[i] = np.inf
+            continue
+        nis = 0.0
+        for a in range(3):
+            for b in range(3):
+                nis += r[a] * Si[a, b] * r[b]
+        res[i] = nis
+        for a in range(OBS_N):
+            for b in range(3):
+                K[a, b] = Pt[i, a, 0] * Si[0, b] + Pt[i, a, 1] * Si[1, b] + Pt[i, a, 2] * Si[2, b]
+        for a in range(OBS_N):
+            dx[a] = K[a, 0] * r[0] + K[a, 1] * r[1] + K[a, 2] * r[2]
+        # P <- (1 - K H) P (1 - K H)^T + K Sigma K^T with Sigma = S - P_thth (simple form here:
+        # P <- (1 - K H) P, symmetrised; the gain is optimal, so the two agree)
+        for a in range(OBS_N):
+            for b in range(OBS_N):
+                kp = K[a, 0] * Pt[i, 0, b] + K[a, 1] * Pt[i, 1, b] + K[a, 2] * Pt[i, 2, b]
+                A[a, b] = Pt[i, a, b] - kp
+        for a in range(OBS_N):
+            for b in range(a, OBS_N):
+                v = 0.5 * (A[a, b] + A[b, a])
+                T[a, b] = v
+                T[b, a] = v
+        for a in range(OBS_N):
+            for b in range(OBS_N):
+                Pt[i, a, b] = T[a, b]
+        _exp_into(dx[0], dx[1], dx[2], E)
+        _mul_into(Rr[i], E, Rn)
+        Rr[i] = Rn
+        for k in range(5):
+            x[i, k] += dx[3 + k]
+        x[i, 3] = min(kap_max, max(kap_min, x[i, 3]))
+        # w_rel = om - ^iR_0 w0
+        for k in range(3):
+            w_rel[i, k] = x[i, k] - (Rr[i, 0, k] * w0[0] + Rr[i, 1, k] * w0[1] + Rr[i, 2, k] * w0[2])
+
+
+# --- the per-sample encoder step and the state snapshot ---------------------------------------------
+
+
+@njit(cache=True)
+def encoder_sample(
+    trk: np.ndarray, gains: np.ndarray, G: np.ndarray, R0i: np.ndarray, angles: np.ndarray, dt: float,
+    mode: int, w_rel_kin: np.ndarray, R0i_store: np.ndarray, observe: bool, obs_R: np.ndarray,
+    obs_x: np.ndarray, obs_P: np.ndarray, u: np.ndarray, w0a: np.ndarray, w0b: np.ndarray,
+    J: np.ndarray, Ji: np.ndarray, bmbt: float, q: np.ndarray, nsub: int, var_q: float,
+    w_rel: np.ndarray, res: np.ndarray, kap_min: float, kap_max: float,
+) -> bool:
+    """One encoder sample: the trackers (``encoder_step``), then either the TA observers
+    (``ta_observer_predict`` over dt with u, ``ta_observer_update``; observe = True) or w_rel from
+    the trackers. R0i (3, 3, 3) is stored in R0i_store. Returns False (nothing changed) on a
+    non-finite input."""
+    for i in range(3):
+        for a in range(3):
+            for b in range(3):
+                if not math.isfinite(R0i[i, a, b]):
+                    return False
+    if not encoder_step(trk, gains, G, angles, dt, mode, w_rel_kin):
+        return False
+    R0i_store[:, :, :] = R0i
+    if observe:
+        ta_observer_predict(obs_R, obs_x, obs_P, u, w0a, w0b, dt, J, Ji, bmbt, q, nsub)
+        ta_observer_update(obs_R, obs_x, obs_P, R0i, angles, G, var_q, w0b, w_rel, res, kap_min, kap_max)
+    else:
+        w_rel[:, :] = w_rel_kin
+    return True
+
+
+STATE_SIZE = 87
+
+
+@njit(cache=True)
+def pack_state(
+    R: np.ndarray, b: np.ndarray, nav: np.ndarray, sig: np.ndarray, R0i: np.ndarray, w_rel: np.ndarray,
+    trk: np.ndarray, obs_x: np.ndarray,
+) -> np.ndarray:
+    """A new flat snapshot (87,): x0, v0 (3 each), R0 (9), w0, dw0, dv0, gyro bias (3 each), R0i (27),
+    w_rel (9), acceleration error (3), gimbal angles (9), gimbal rates (9), TA torque gains (3)."""
+    out = np.empty(STATE_SIZE)
+    for k in range(3):
+        out[k] = nav[k, 0]
+        out[3 + k] = nav[k, 1]
+        out[24 + k] = b[k]
+        out[63 + k] = nav[k, 2]
+        out[84 + k] = obs_x[k, 3]
+        for j in range(3):
+            out[6 + 3 * k + j] = R[k, j]
+            out[15 + 3 * k + j] = sig[k, j]
+            out[54 + 3 * k + j] = w_rel[k, j]
+            out[66 + 3 * k + j] = trk[k, j, 0]
+            out[75 + 3 * k + j] = trk[k, j, 1]
+            for m in range(3):
+                out[27 + 9 * k + 3 * j + m] = R0i[k, j, m]
+    return out

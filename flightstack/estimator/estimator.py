@@ -25,8 +25,16 @@ Position and velocity: a linear KF per inertial axis, [p, v, c], driven by the i
 Signals for the controllers (Section 5.1.2): w0 = gyro - b_hat, dw0 = the gyro's first difference
     and dv0 = R_hat f - g E3 - c_hat, each through the paper's 25 Hz 2nd-order Butterworth
     (``flightstack.control.filters.Butterworth2``).
-TAs: ^0 R_i as the encoders report it; ^i omega_{i/0} from per-angle trackers of the encoder
-    angles (``flightstack.estimator.encoders``).
+TAs: ^0 R_i as the encoders report it. ^i omega_{i/0} (w_rel) from a model-aided observer per TA
+    when the applied torques arrive (``on_command``; b = 0): the TA's Euler equations with the
+    stack's J_hat, a torque gain kap = J_hat / J and a spin-axis torque error as states (a uniform
+    inertia error is exactly a torque gain, since J^-1 (w x J w) does not change when J is scaled),
+    integrated between encoder samples and corrected by the encoders' ^0 R_i (quantisation noise
+    mapped through the rate Jacobian). A kinematic rate estimate cannot serve the vectoring loop
+    of Eq. (28a) at 2 kHz: it needs ~0.1 ms or less of lag at the 237 Hz nutation with no gain
+    above 1, while 4096-count angles give > 1.5 rad/s of rate noise at that lag. Without commands
+    (or with b != 0) w_rel comes from per-angle trackers of the encoder angles
+    (``flightstack.estimator.encoders``), good for monitoring.
 Motion-capture latency: a pose stamped earlier than the latest IMU sample is compared with the
     estimate stored at its own instant (history of ``history_s``) and the correction applied now;
     a pose stamped later waits for the IMU sample of its instant.
@@ -101,6 +109,19 @@ class EstimatorConfig:
                                  at the 237 Hz nutation (gain 1.45 there)
         spin_jerk_density        the same for the spin angle; 1e8: 0.35 rad/s, 0.03 ms at 20 Hz,
                                  0.19 ms at 50 Hz (the spin loop's band is ~30 Hz)
+        gimbal_tracker_order, spin_tracker_order   3 (constant acceleration) or 2 (constant rate)
+    Model-aided TA observer (``on_command``; Table 1's b = 0 only)
+        ta_model                 use it for w_rel while commands arrive (else the trackers alone)
+        ta_torque_noise          unmodelled torque on a TA, white [N m/sqrt(Hz)]
+        ta_gain_walk             random walk of the torque gain kap = J_hat / J [1/sqrt(s)]
+        ta_drag_walk             random walk of the spin-axis torque error d3 [N m/sqrt(s)]
+        ta_init_rate_sigma, ta_init_gain_sigma, ta_init_drag_sigma   initial 1-sigma
+                                 [rad/s], [-], [N m]
+        ta_substeps              integration substeps per encoder sample
+        ta_gain_min, ta_gain_max the torque gain is kept in this range (0.5-2: J_hat within a
+                                 factor 2 of J)
+        command_timeout_s        the observer falls back to the trackers when the last command
+                                 is older than this [s]
     Health
         imu_timeout_s, encoder_timeout_s, mocap_timeout_s   stale after this long [s]
         attitude_gate            gate of the attitude NIS (1e-4 false alarms under Eq. (45)'s
@@ -139,6 +160,17 @@ class EstimatorConfig:
     spin_jerk_density: float = 1e8
     gimbal_tracker_order: int = 3
     spin_tracker_order: int = 3
+    ta_model: bool = True
+    ta_torque_noise: float = 1e-4
+    ta_gain_walk: float = 1e-2
+    ta_drag_walk: float = 1e-2
+    ta_init_rate_sigma: float = 2.0
+    ta_init_gain_sigma: float = 0.3
+    ta_init_drag_sigma: float = 0.05
+    ta_substeps: int = 2
+    ta_gain_min: float = 0.5
+    ta_gain_max: float = 2.0
+    command_timeout_s: float = 0.005
     imu_timeout_s: float = 0.005
     encoder_timeout_s: float = 0.005
     mocap_timeout_s: float = 0.1
@@ -160,14 +192,19 @@ class EstimatorConfig:
             "mocap_attitude_std_deg", "mocap_position_std",
             "init_attitude_sigma_deg", "init_gyro_bias_sigma_deg_s", "init_position_sigma",
             "init_velocity_sigma", "init_accel_error_sigma", "filter_fc", "gimbal_jerk_density",
-            "spin_jerk_density", "imu_timeout_s", "encoder_timeout_s", "mocap_timeout_s",
+            "spin_jerk_density", "ta_torque_noise", "ta_gain_walk", "ta_drag_walk", "ta_init_rate_sigma",
+            "ta_init_gain_sigma", "ta_init_drag_sigma", "ta_gain_min", "ta_gain_max", "command_timeout_s",
+            "imu_timeout_s",
+            "encoder_timeout_s", "mocap_timeout_s",
             "attitude_gate", "position_gate", "nis_average_updates", "nis_average_limit",
             "attitude_sigma_max_deg", "position_sigma_max", "latency_tolerance_s", "history_s",
         ):
             v = getattr(self, name)
             if not (isinstance(v, int | float) and math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name}: must be a positive finite number, got {v!r}")
-        if self.counts_per_rev < 1 or self.innovation_reject_limit < 1:
+        if not self.ta_gain_min < 1.0 < self.ta_gain_max:
+            raise ValueError("ta_gain_min, ta_gain_max: must bracket 1")
+        if self.counts_per_rev < 1 or self.innovation_reject_limit < 1 or self.ta_substeps < 1:
             raise ValueError("counts_per_rev, innovation_reject_limit: must be at least 1")
         if not self.filter_fc < 0.5 * self.imu_rate:
             raise ValueError(f"filter_fc: {self.filter_fc} Hz must be below imu_rate / 2")
@@ -217,6 +254,9 @@ class EstimatorState:
     gimbal_rates (3, 3) [rad/s]   their rates
     attitude_sigma_deg            sqrt(trace P_theta) [deg], predicted RMS total attitude error
     position_sigma_m              sqrt(3 P_pp) [m], predicted RMS position error (norm)
+    ta_torque_gain (3,)           the TA observer's torque gain kap = J_hat / J per TA (1.33 under
+                                  Section 5.1.5's errors)
+    w_rel_source                  "model" (TA observer with the commands) or "trackers"
     """
 
     t: float
@@ -235,6 +275,8 @@ class EstimatorState:
     gimbal_rates: np.ndarray = field(default_factory=lambda: np.zeros((3, 3)))
     attitude_sigma_deg: float = math.nan
     position_sigma_m: float = math.nan
+    ta_torque_gain: np.ndarray = field(default_factory=lambda: np.ones(3))
+    w_rel_source: str = "trackers"
 
 
 def _is_rotation(R: np.ndarray) -> bool:
@@ -272,6 +314,14 @@ class Estimator:
         kg = tracker_gain(self.dt_nominal, c.gimbal_jerk_density, self.encoder_r, c.gimbal_tracker_order)
         ks = tracker_gain(self.dt_nominal, c.spin_jerk_density, self.encoder_r, c.spin_tracker_order)
         self._enc_gains = np.ascontiguousarray(np.stack([kg, kg, ks]))
+        # model-aided TA observer (b = 0): J_hat, its inverse, b_m b_T, noise densities^2
+        self.ta_model_available = bool(c.ta_model and self.params.b == 0.0)
+        self._J = np.ascontiguousarray(np.array(self.params.J, dtype=float))
+        self._Ji = np.ascontiguousarray(np.linalg.inv(self._J))
+        self._bmbt = float(self.params.b_m * self.params.b_T)
+        self._q_ta = np.array([c.ta_torque_noise**2, c.ta_gain_walk**2, c.ta_drag_walk**2])
+        self._ta_substeps = int(c.ta_substeps)
+        self._kap_lim = (float(c.ta_gain_min), float(c.ta_gain_max))
         n_hist = int(math.ceil(c.history_s * c.imu_rate)) + 2
         self._hist_R = np.zeros((n_hist, 3, 3))
         self._hist_x = np.zeros((n_hist, 3))
@@ -319,6 +369,16 @@ class Estimator:
         self._bw_seeded = False
         self._trk = np.zeros((3, 3, 3))
         self._w_rel = np.zeros((3, 3))
+        self._w_rel_kin = np.zeros((3, 3))  # from the trackers alone
+        self._obs_R = np.stack([np.eye(3)] * 3)
+        self._obs_x = np.zeros((3, 5))
+        self._obs_P = np.zeros((3, 8, 8))
+        self._obs_res = np.zeros(3)
+        self._obs_on = False
+        self._obs_w0 = np.zeros(3)  # body rate at the observer's time
+        self._u = np.zeros((3, 3))
+        self._t_u = -math.inf
+        self._w0 = self._out[:3]  # view: gyro - b_hat at the latest IMU sample
         self._R0i = np.stack([np.eye(3)] * 3)
         self._enc_mode = 0
         if gimbal_rates is not None:
@@ -464,21 +524,57 @@ class Estimator:
         if t > self._now:
             self._now = t
         dt = t - self._t_enc
-        angles = np.asarray(angles, dtype=float)
-        R0i = np.asarray(R0i, dtype=float)
         mode = self._enc_mode
-        if (mode > 0 and not dt > 0.0) or not np.all(np.isfinite(R0i)):
+        R0i = np.asarray(R0i, dtype=float)
+        angles = np.asarray(angles, dtype=float)
+        if mode > 0 and not dt > 0.0:
             self.counters["encoder_refused"] += 1
             self._raise(_ENCODER_INVALID)
             return
-        if not kn.encoder_step(self._trk, self._enc_gains, self._G, angles, dt, mode, self._w_rel):
+        w0 = self._w0  # gyro - b_hat at the latest IMU sample (unfiltered)
+        observe = (self.ta_model_available and mode == 2 and self._initialised
+                   and t - self._t_u <= self.config.command_timeout_s)
+        if observe and not self._obs_on:
+            observe = False
+            start = True
+        else:
+            start = False
+            self._obs_on = observe
+        if not kn.encoder_sample(self._trk, self._enc_gains, self._G, R0i, angles, dt, mode, self._w_rel_kin,
+                                 self._R0i, observe, self._obs_R, self._obs_x, self._obs_P, self._u,
+                                 self._obs_w0, w0, self._J, self._Ji, self._bmbt, self._q_ta,
+                                 self._ta_substeps, self.encoder_r, self._w_rel, self._obs_res,
+                                 self._kap_lim[0], self._kap_lim[1]):
             self.counters["encoder_refused"] += 1
             self._raise(_ENCODER_INVALID)
             return
         self._enc_mode = 2 if mode < 0 else min(mode + 1, 2)
-        self._R0i = R0i.copy()
+        if start:
+            self._start_observer(w0)
+        self._obs_w0[:] = w0
         self._t_enc = t
         self._flags &= ~_ENCODER_INVALID
+
+    def on_command(self, t: float, u: np.ndarray) -> None:
+        """The torque command u (3, 3) (row i = ^i u_i [N m], after the stack's saturation) applied
+        from t [s] until the next one: the model-aided TA observer integrates the TA dynamics with it
+        between encoder samples."""
+        self._u[:] = u  # (a non-finite component acts as zero torque in the observer)
+        self._t_u = float(t)
+
+    def _start_observer(self, w0: np.ndarray) -> None:
+        """Start the TA observers from the encoders and the trackers' rates."""
+        c = self.config
+        self._obs_R[:] = self._R0i
+        for i in range(3):
+            self._obs_x[i, :3] = self._w_rel_kin[i] + self._R0i[i].T @ w0  # om = w_rel + ^iR_0 w0
+        self._obs_x[:, 3] = 1.0
+        self._obs_x[:, 4] = 0.0
+        d = np.array([self.encoder_r] * 3 + [c.ta_init_rate_sigma**2] * 3
+                     + [c.ta_init_gain_sigma**2, c.ta_init_drag_sigma**2])
+        self._obs_P[:] = np.diag(d)
+        self._w_rel[:] = self._w_rel_kin
+        self._obs_on = True
 
     def on_mocap(self, t: float, x: np.ndarray, R: np.ndarray) -> None:
         """Motion-capture pose at t [s]: x (3,) [m] inertial, R (3, 3) ^I R_0."""
@@ -607,15 +703,16 @@ class Estimator:
         return out
 
     def state(self, t: float | None = None) -> EstimatorState:
-        """The current estimate (copies); faults evaluated at t (default: latest input time)."""
-        nav = self._nav.T.copy()  # rows: x0, v0, c
-        sig = self._sig.copy()  # rows: w0, dw0, dv0 (filtered)
-        trk = self._trk[:, :, :2].copy()
+        """The current estimate (a fresh snapshot); faults evaluated at t (default: latest input time)."""
+        v = kn.pack_state(self._R, self._b, self._nav, self._sig, self._R0i, self._w_rel, self._trk,
+                          self._obs_x)
         out = self._out
         return EstimatorState(
-            self._t, nav[0], nav[1], self._R.copy(), sig[0], sig[1], sig[2], self._b.copy(),
-            self._R0i.copy(), self._w_rel.copy(), self.faults(t), nav[2], trk[:, :, 0], trk[:, :, 1],
+            self._t, v[0:3], v[3:6], v[6:15].reshape(3, 3), v[15:18], v[18:21], v[21:24], v[24:27],
+            v[27:54].reshape(3, 3, 3), v[54:63].reshape(3, 3), self.faults(t), v[63:66],
+            v[66:75].reshape(3, 3), v[75:84].reshape(3, 3),
             math.sqrt(max(0.0, out[9])) / DEG, math.sqrt(max(0.0, 3.0 * out[10])),
+            v[84:87], "model" if self._obs_on else "trackers",
         )
 
     @property
