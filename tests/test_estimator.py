@@ -72,18 +72,25 @@ def _moment(kind: str, t: float, R0i: np.ndarray) -> np.ndarray:
     return n
 
 
+def _spinning(R: np.ndarray, angle: float) -> np.ndarray:
+    """R (3, 3, 3) ^I R_i turned by ``angle`` [rad] about each TA's own e3 (a steady spin)."""
+    c, s = math.cos(angle), math.sin(angle)
+    Rz = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+    return R @ Rz
+
+
 def _ground_alignment(sensors: SensorSuite, est: Estimator, seconds: float) -> None:
     """The vehicle at rest on its gear for ``seconds`` before t = 0 (TAs spinning, not flying):
     the estimator runs on the same sensor streams (the bias is learned there, as on a real pad)."""
     x0 = np.array([0.0, 0.0, 0.0965])
     R0 = np.eye(3)
-    R = np.stack([np.eye(3)] * 3)
     w = np.zeros((3, 3))
     w[:, 2] = INITIAL_SPIN
     z3 = np.zeros(3)
     n = int(round(seconds * RATE))
     for k in range(-n, 0):
         t = k * DT
+        R = _spinning(np.stack([np.eye(3)] * 3), INITIAL_SPIN * t)
         s = sensors.sample(t, x0, z3, R0, z3, R, w, z3)
         if k == -n:
             est.reset(t, s.mocap[1], s.mocap[0], z3, attitude_sigma_deg=1.0)
@@ -377,27 +384,126 @@ def test_late_and_early_poses_are_used_at_their_own_instant() -> None:
 
 
 def test_cost_per_2khz_step() -> None:
-    rec_est = Estimator(P)
+    """IMU + encoders (with the TA observers running on the commands) + state, the 100 Hz pose
+    amortised: CPU time of this process per sample (robust to other processes on the machine),
+    best of five blocks of 400 consecutive samples."""
+    est = Estimator(P)
     sensors = SensorSuite(seed=0, params=P)
     plant = Plant(P, initial_state(), dt=1e-4, ground=False, wind=None, sensors=sensors)
     samples = []
-    for _ in range(400):
+    nw = np.zeros((4, 3))
+    nw[0, 2] = 3.0 * U3  # cancel the spin motors' yaw reaction: a steady hover
+    for _ in range(2400):
         samples.append(plant.sample)
-        plant.step(_U, steps=5)
+        plant.step(_U, steps=5, n_wind=nw)
     s0 = samples[0]
-    rec_est.reset(s0.t, s0.mocap[1], s0.mocap[0])
+    gr = np.zeros((3, 3))
+    gr[:, 2] = INITIAL_SPIN
+    est.reset(s0.t, s0.mocap[1], s0.mocap[0], gimbal_rates=gr)
     best = math.inf
-    for rep in range(5):
-        t0 = time.perf_counter()
-        for s in samples:
-            t = s.t + rep * 0.2 + DT
-            rec_est.on_imu(t, s.gyro, s.accel)
-            rec_est.on_encoders(t, s.encoders, s.encoder_angles)
+    for block in range(6):
+        t0 = time.process_time()
+        for s in samples[400 * block: 400 * (block + 1)]:
+            est.on_imu(s.t, s.gyro, s.accel)
+            est.on_encoders(s.t, s.encoders, s.encoder_angles)
             if s.mocap is not None:
-                rec_est.on_mocap(t, *s.mocap)
-            rec_est.state()
-        best = min(best, (time.perf_counter() - t0) / len(samples))
-    assert best < 40e-6  # IMU + encoders + state (+ the 100 Hz pose, amortised)
+                est.on_mocap(s.t, *s.mocap)
+            est.state()
+            est.on_command(s.t, _U)
+        if block > 0:  # the first block loads the compiled kernels
+            best = min(best, (time.process_time() - t0) / 400)
+    assert est.state().w_rel_source == "model"
+    assert est.health().counters["attitude_gated"] == 0
+    assert best < 40e-6
+
+
+# --- closed loop: the control chain flies on the estimator --------------------------------------
+
+
+def test_closed_loop_30_deg_step_flies_on_the_estimates() -> None:
+    """The 30 deg roll step of Section 5.3 (position held) with the control chain fed only by the
+    estimator (attitude, position, velocity, bias-corrected gyro, encoders' ^0R_i and the TA
+    observer's w_rel on the applied commands), the paper's parameter errors, DESIGN.md's wind."""
+    from types import SimpleNamespace
+
+    from flightstack.control.chain import ControlChain, Measurement
+    from flightstack.control.gains import load_gains
+    from flightstack.geometry import rot_x
+    from flightstack.model import PAPER_ERRORS
+    from sim.dynamics import PlantState
+    from sim.wind import DefaultGust
+
+    hat = P.with_errors(PAPER_ERRORS)
+    chain = ControlChain(hat, load_gains())
+    s0 = PlantState()
+    s0.x0[:] = [0.0, 0.0, 1.0]
+    q_h, _ = chain.hover_allocation(s0.R0)
+    e3 = np.array([0.0, 0.0, 1.0])
+    for i in range(3):  # TAs aligned with the hover allocation (Eq. (48), DESIGN.md)
+        ax = np.cross(e3, q_h[i])
+        s0.R[i] = exp_so3(ax / np.linalg.norm(ax) * math.acos(q_h[i] @ e3))
+    s0.w[:, 2] = INITIAL_SPIN
+    sensors = SensorSuite(seed=8, params=P, imu=ImuConfig(random_initial_bias=True))
+    est = Estimator(hat)
+    # 3 s on a stand at the start pose: the estimator aligns (bias) before the run starts
+    z3 = np.zeros(3)
+    for k in range(-6000, 0):
+        s = sensors.sample(k * DT, s0.x0, z3, s0.R0, z3, _spinning(s0.R, INITIAL_SPIN * k * DT), s0.w, z3)
+        if k == -6000:
+            gr = np.zeros((3, 3))
+            gr[:, 2] = INITIAL_SPIN
+            est.reset(s.t, s.mocap[1], s.mocap[0], z3, gimbal_rates=gr, attitude_sigma_deg=1.0)
+        est.on_imu(s.t, s.gyro, s.accel)
+        est.on_encoders(s.t, s.encoders, s.encoder_angles)
+        est.on_command(s.t, np.array([[0.0, 0.0, hat.b_m * hat.b_T * INITIAL_SPIN**2]] * 3))
+        if s.mocap is not None:
+            est.on_mocap(s.t, *s.mocap)
+    plant = Plant(P, s0, dt=1e-4, ground=False, wind=DefaultGust(), sensors=sensors)
+    smp = plant.sample
+    st = est.state()
+    chain.reset(st.R0, q_h, np.full(3, INITIAL_SPIN), gyro=smp.gyro - st.gyro_bias,
+                accel_inertial=st.dv0)
+    R_d = rot_x(-30.0 * DEG)  # the paper's step: R_d = [[1, 0, 0], [0, .866, .5], [0, -.5, .866]]
+    sp = SimpleNamespace(x=s0.x0.copy(), v=z3, a=z3, j=z3, R_d=R_d, w_d=z3, dw_d=z3)
+    meas = Measurement(z3, z3, np.eye(3), z3, z3, np.stack([np.eye(3)] * 3), np.zeros((3, 3)))
+    n = 4000
+    err = np.empty((n, 3, 3))
+    truth = np.empty((n, 3, 3))
+    att = np.empty(n)
+    sat = 0
+    u_g = np.empty((n, 3, 2))
+    for k in range(n):
+        smp = plant.sample
+        y = plant.y
+        est.on_imu(smp.t, smp.gyro, smp.accel)
+        est.on_encoders(smp.t, smp.encoders, smp.encoder_angles)
+        if smp.mocap is not None:
+            est.on_mocap(smp.t, *smp.mocap)
+        st = est.state()
+        meas.x0, meas.v0, meas.R0 = st.x0, st.v0, st.R0
+        meas.gyro, meas.accel = smp.gyro - st.gyro_bias, smp.accel
+        meas.R0i, meas.w_rel = st.R0i, st.w_rel
+        out = chain.step(meas, sp)
+        est.on_command(smp.t, out.u)
+        truth[k] = _rel_rates(y)
+        err[k] = st.w_rel - truth[k]
+        att[k] = rotation_angle(st.R0.T @ y[6:15].reshape(3, 3))
+        sat += int(out.saturated[:, :2].any())
+        u_g[k] = out.u[:, :2]
+        plant.step(out.u, steps=5)
+    R0 = plant.y[6:15].reshape(3, 3)
+    assert rotation_angle(R_d.T @ R0) < 2.0 * DEG  # the step was flown (30 deg away at the start)
+    assert np.linalg.norm(plant.y[0:3] - s0.x0) < 0.05
+    assert sat == 0 and np.percentile(np.abs(u_g), 99) < 0.3  # no gimbal saturation
+    assert st.w_rel_source == "model"
+    m = slice(200, n)
+    rms = np.sqrt(np.mean(err[m] ** 2, axis=(0, 1)))
+    assert rms[0] < 0.3 and rms[1] < 0.4 and rms[2] < 0.15  # [rad/s]; truth std ~0.6 transverse
+    d = np.gradient(truth, DT, axis=0)[m][:, :, :2]
+    tau = -np.sum(err[m][:, :, :2] * d) / np.sum(d * d)
+    assert abs(tau) < 0.1e-3  # transverse lag under 0.1 ms (DESIGN.md: 0.2 ms of delay flew)
+    assert np.all((1.15 < st.ta_torque_gain) & (st.ta_torque_gain < 1.7))  # J_hat = 1.33 J
+    assert np.sqrt(np.mean(att**2)) / DEG < SIGMA_R0_DEG
 
 
 # --- health ------------------------------------------------------------------------------------------
