@@ -68,6 +68,7 @@ class StackConfig:
     duration: float | None = None
     log_dir: str | None = "logs"
     mavlink: dict | None = None  # BridgeConfig fields; None: no MAVLink bridge
+    w_rel_source: str = "estimator"  # or "bundle": the ESC/servo velocity feedback
 
 
 class FlightStack:
@@ -173,9 +174,11 @@ class FlightStack:
         m.x0, m.v0, m.R0 = est.x0, est.v0, est.R0
         m.gyro = b.imu.gyro - est.gyro_bias
         m.accel = b.imu.accel
-        # TA rates: the ESC and servo velocity feedback of the bundle (the encoder-derived estimate
-        # est.w_rel is kept for monitoring); TA attitudes from the estimator (the encoders)
-        m.R0i, m.w_rel = est.R0i, b.w_rel
+        # TA attitudes and rates from the estimator: the encoders, with the model-aided TA observer
+        # that also integrates the torque commands (flightstack.estimator); ``w_rel_source`` = "bundle"
+        # flies on the bundle's ESC/servo velocity feedback instead
+        m.R0i = est.R0i
+        m.w_rel = b.w_rel if self.cfg.w_rel_source == "bundle" else est.w_rel
 
     def _estimator_ok(self) -> bool:
         return self.est is not None and int(self.est.faults) == 0
@@ -189,11 +192,13 @@ class FlightStack:
     def _task_vectoring(self, t: float) -> None:
         if not (self.commander.armed and self._chain_ready):
             self.u[:] = 0.0
+            self.estimator.on_command(self.bundle.t, self.u)
             return
         if self.chain.pose_due:  # the pose group did not run this tick (first tick after arming)
             self.chain.pose_group(self.meas, self._setpoint(t))
         out = self.chain.vectoring_group(self.meas)
         self.u[:] = out.u
+        self.estimator.on_command(self.bundle.t, out.u)
 
     def _setpoint(self, t: float):
         return self.navigator.setpoint(t)

@@ -36,6 +36,9 @@ def _common(p: argparse.ArgumentParser) -> None:
 
 def add_parsers(sub) -> None:
     add_passthrough_parsers(sub)
+    from sim.harness import demo
+
+    demo.add_parser(sub)
     p = sub.add_parser("sim", help="the plant process alone (publishes sensors, applies commands)")
     _zenoh_args(p)
     _common(p)
@@ -194,8 +197,14 @@ def cmd_status(args) -> int:
     return 0
 
 
-COMMANDS = {"sim": cmd_sim, "stack": cmd_stack, "sitl": cmd_sitl, "log": cmd_log, "devices": cmd_devices,
-            "status": cmd_status}
+def cmd_demo(args) -> int:
+    from sim.harness.demo import main
+
+    return main(args)
+
+
+COMMANDS = {"demo": cmd_demo, "sim": cmd_sim, "stack": cmd_stack, "sitl": cmd_sitl, "log": cmd_log,
+            "devices": cmd_devices, "status": cmd_status}
 
 
 if __name__ == "__main__":  # pragma: no cover
