@@ -67,6 +67,14 @@ PX4_MODES: dict[str, tuple[int, int, int]] = {
     "RETURN": (29, 4, 5),
     "LAND": (29, 4, 6),
 }
+_THEN = {
+    (3, 0): ((4, 3),),
+    (4, 3): ((3, 0),),
+    (4, 2): ((4, 3),),
+    (4, 4): ((4, 3), (4, 6)),
+    (4, 6): ((3, 0),),
+    (4, 5): ((4, 6), (3, 0)),
+}
 RESULT_NAMES = {
     0: "ACCEPTED",
     1: "TEMPORARILY_REJECTED",
@@ -473,12 +481,14 @@ class Vehicle:
         base, main, sub = PX4_MODES[key]
         self.command(mavlink.MAV_CMD_DO_SET_MODE, [base, main, sub])
         if wait > 0:
-            want = main << 16 | sub << 24
+            # modes a vehicle may report right after the switch (position control in the air is
+            # PX4's hold; a takeoff or mission may already have ended in hold; a landing in POSCTL)
+            want = {main << 16 | sub << 24} | {(m2 << 16 | s2 << 24) for m2, s2 in _THEN.get((main, sub), ())}
             try:
                 self.wait_message(
                     "HEARTBEAT",
                     wait,
-                    lambda m: m.custom_mode == want and m.get_srcSystem() == self.target_system,
+                    lambda m: m.custom_mode in want and m.get_srcSystem() == self.target_system,
                 )
             except GcsTimeoutError:
                 raise GcsTimeoutError(f"mode {key} accepted but not reported within {wait:g} s") from None
