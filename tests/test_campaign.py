@@ -189,7 +189,7 @@ def test_resume_after_an_interrupt_runs_only_the_missing_runs(client, tmp_path) 
     s = run_campaign("hover", 4, tmp_path, seed=3, duration=0.5, client=client, progress=False,
                      on_result=lambda row: again.append(row["run"]), plots=False)
     assert sorted(again) == sorted(set(range(4)) - set(seen))
-    assert (s["completed"], s["skipped_already_done"]) == (4, 2)
+    assert (s["completed"], s["skipped_already_done"], s["sessions"]) == (4, 2, 2)
     assert (tmp_path / "runs.csv").read_text().startswith(first)  # the earlier rows untouched
     assert sorted(r["run"] for r in read_runs(tmp_path / "runs.csv")[1]) == [0, 1, 2, 3]
     # nothing left: a third call runs nothing; another seed in the same directory is refused

@@ -28,7 +28,9 @@ duration in the same DIR is refused. A run whose task is lost (its worker died) 
 once by the campaign itself, whatever Dask's own retry settings; a run failing twice is recorded as
 failed with its error. At the end ``DIR/summary.json`` (counts, success rates against the paper's and
 the beyond-the-paper targets, per-metric percentiles, timing) and the plots ``DIR/envelope.png``
-(success rate against each varied quantity) and ``DIR/distributions.png`` are written.
+(success rate against each varied quantity) and ``DIR/distributions.png`` are written; each session's
+timing (runs per minute, worker start-up, scheduling and in-task overheads) is appended to
+``DIR/sessions.jsonl``.
 """
 
 from __future__ import annotations
@@ -106,12 +108,12 @@ TARGETS: dict[str, dict[str, list[tuple[str, float]]]] = {
 
 # runs.csv: the bookkeeping columns, then the conditions (spec order), then the metrics
 BOOK_COLUMNS = ["run", "scenario", "seed", "noise_seed", "duration_s", "status", "attempts", "error",
-                "success", "success_beyond", "worker", "task_seconds"]
+                "success", "success_beyond", "worker", "task_seconds", "task_cpu_seconds"]
 STRING_COLUMNS = {"scenario", "status", "error", "worker", "wind.profile"}
 # metrics that echo the run's configuration (already in the conditions) are not repeated
 _ECHO_KEYS = {"scenario", "seed", "ideal", "paper_laws", "actuators"}
 # metrics that time the run: not part of what a replay reproduces
-TIMING_COLUMNS = {"wall_seconds", "real_time_factor", "task_seconds"}
+TIMING_COLUMNS = {"wall_seconds", "real_time_factor", "task_seconds", "task_cpu_seconds"}
 
 
 class SpecError(ValueError):
@@ -463,14 +465,14 @@ def run_task(task: dict[str, Any]) -> dict[str, Any]:
 
     Returns ``{"ok": True, "metrics": {...}}`` or ``{"ok": False, "error": "..."}`` (an exception in the
     run is a result, not a task failure), with ``task_seconds`` and the ``worker`` that ran it."""
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     worker = f"{os.uname().nodename}:{os.getpid()}"
     try:
         from sim.harness.scenario import run_scenario
 
         metrics = run_scenario(task["scenario"], config_from_row(task["row"]), out_dir=task.get("out_dir"))
         return {"ok": True, "metrics": _flatten_metrics(metrics), "task_seconds": time.perf_counter() - t0,
-                "worker": worker}
+                "task_cpu_seconds": time.process_time() - c0, "worker": worker}
     except Exception as exc:  # recorded with the run, not raised
         import traceback
 
@@ -484,18 +486,20 @@ def _noop(x: int) -> int:
     return x
 
 
-def warm_here(scenario: str) -> float:
+def warm_here(scenario: str) -> dict[str, float]:
     """Load every kernel the scenario uses in this process (numba's cache): a 10 ms hover and the
-    scenario's setpoint at t = 0. Returns the seconds it took (imports included)."""
+    scenario's setpoint at t = 0. Returns the seconds spent importing (``import_s``) and loading or
+    compiling the kernels (``kernels_s``)."""
     t0 = time.perf_counter()
     from sim.harness.scenario import RunConfig, make_scenario, run_scenario
 
+    t1 = time.perf_counter()
     run_scenario("hover", RunConfig(seed=0, duration=0.01))
     make_scenario(scenario).setpoint(0.0)
-    return time.perf_counter() - t0
+    return {"import_s": t1 - t0, "kernels_s": time.perf_counter() - t1}
 
 
-def _worker_warm_seconds(dask_worker=None) -> float | None:
+def _worker_warm_seconds(dask_worker=None) -> dict[str, float] | None:
     return getattr(dask_worker, "_tricopter_warm_s", None)
 
 
@@ -816,12 +820,28 @@ def run_campaign(
     if todo:
         _execute(scenario, todo, conditions, out, duration, keep_runs, progress, log, runs, spec, scheduler,
                  workers, client, on_result, timing)
-    summary = summarize(scenario, log.rows, runs, spec, timing or None)
+    sessions = _read_sessions(out)
+    summary = summarize(scenario, log.rows, runs, spec, timing or (sessions[-1] if sessions else None))
+    summary["sessions"] = len(sessions)
     summary["seed"] = seed
     summary["duration_s"] = duration
     summary["skipped_already_done"] = runs - len(todo)
     _write_summary(out, summary, log.rows, spec, scenario, plots)
     return summary
+
+
+def _read_sessions(out: Path) -> list[dict[str, Any]]:
+    """The timing of every session that ran something (DIR/sessions.jsonl, one JSON line each)."""
+    path = out / "sessions.jsonl"
+    if not path.exists():
+        return []
+    out_: list[dict[str, Any]] = []
+    for line in path.read_text().splitlines():
+        try:
+            out_.append(json.loads(line))
+        except json.JSONDecodeError:
+            continue
+    return out_
 
 
 def _write_summary(out: Path, summary: dict[str, Any], rows: list[dict[str, Any]], spec: CampaignSpec,
@@ -830,7 +850,10 @@ def _write_summary(out: Path, summary: dict[str, Any], rows: list[dict[str, Any]
     if plots and rows:
         from sim.harness.campaign_plots import plot_campaign
 
-        plot_campaign(scenario, [r for r in rows if int(r["run"]) < summary["runs"]], spec.varied, out)
+        try:
+            plot_campaign(scenario, [r for r in rows if int(r["run"]) < summary["runs"]], spec.varied, out)
+        except Exception as exc:  # the results are safe in runs.csv and summary.json either way
+            print(f"tricopter campaign: plotting failed: {type(exc).__name__}: {exc}", file=sys.stderr)
 
 
 def _execute(scenario, todo, conditions, out, duration, keep_runs, progress, log, runs, spec, scheduler,
@@ -853,8 +876,9 @@ def _execute(scenario, todo, conditions, out, duration, keep_runs, progress, log
         n_workers = len(client.scheduler_info()["workers"])
         timing["workers"] = n_workers
         timing["cluster_start_and_warm_s"] = time.perf_counter() - t0
-        timing["worker_warm_s"] = sorted(
-            v for v in client.run(_worker_warm_seconds).values() if v is not None)
+        warm_s = [v for v in client.run(_worker_warm_seconds).values() if v is not None]
+        timing["worker_import_s"] = sorted(v["import_s"] for v in warm_s)
+        timing["worker_numba_load_s"] = sorted(v["kernels_s"] for v in warm_s)
         timing.update(_measure_scheduling(client))
 
         token = uuid.uuid4().hex[:8]
@@ -881,6 +905,7 @@ def _execute(scenario, todo, conditions, out, duration, keep_runs, progress, log
             submit(k, 1)
         n_done = n_failed = 0
         task_s: list[float] = []
+        cpu_s: list[float] = []
         loop_s: list[float] = []
         try:
             for fut in ac:
@@ -897,12 +922,14 @@ def _execute(scenario, todo, conditions, out, duration, keep_runs, progress, log
                 row = {"run": k, "scenario": scenario, "duration_s": duration, **conditions[k],
                        "status": "ok" if res["ok"] else "failed", "attempts": attempt,
                        "error": res.get("error"), "worker": res.get("worker"),
-                       "task_seconds": res.get("task_seconds")}
+                       "task_seconds": res.get("task_seconds"),
+                       "task_cpu_seconds": res.get("task_cpu_seconds")}
                 if res["ok"]:
                     m = res["metrics"]
                     row["success"], row["success_beyond"], _ = evaluate_targets(scenario, m)
                     row.update(m)
                     task_s.append(res["task_seconds"])
+                    cpu_s.append(res["task_cpu_seconds"])
                     loop_s.append(float(m.get("wall_seconds", math.nan)))
                 else:
                     row["success"] = row["success_beyond"] = False
@@ -932,6 +959,13 @@ def _execute(scenario, todo, conditions, out, duration, keep_runs, progress, log
                 timing["sim_loop_seconds_mean"] = ml
                 timing["in_task_setup_seconds_mean"] = mt - ml
                 timing["overhead_per_task_s"] = elapsed * n_workers / n_done - mt
+                # CPU seconds per run: what an unshared core would take; cpu / wall < 1 means contention
+                timing["task_cpu_seconds_mean"] = float(np.mean(cpu_s))
+                timing["cpu_over_wall"] = float(np.mean(cpu_s)) / mt
+                timing["load_average_1min"] = os.getloadavg()[0]
+            timing["finished_at"] = time.strftime("%Y-%m-%dT%H:%M:%S%z")
+            with open(out / "sessions.jsonl", "a") as fh:
+                fh.write(json.dumps(timing) + "\n")
             if n_done < len(todo):
                 summary = summarize(scenario, log.rows, runs, spec, timing)
                 _write_summary(out, summary, log.rows, spec, scenario, plots=False)

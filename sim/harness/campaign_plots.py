@@ -90,6 +90,7 @@ def plot_campaign(scenario: str, rows: list[dict[str, Any]], varied: list[str], 
             x = [e["x"] for e in b]
             rate = np.array([e["rate"] for e in b])
             err = np.array([[e["rate"] - e["lo"] for e in b], [e["hi"] - e["rate"] for e in b]])
+            err = np.clip(np.nan_to_num(err), 0.0, None)  # rounding at rate 0 or 1; empty bins
             ax.errorbar(x, rate, yerr=err, fmt=style, capsize=3, label=label)
         if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in values):
             ax.set_xticks(range(len(b)), [e["label"] for e in b])
@@ -140,7 +141,8 @@ def plot_campaign(scenario: str, rows: list[dict[str, Any]], varied: list[str], 
             if c in bounds:
                 ax.legend(fontsize=7)
             nan = a.size - fin.size
-            ax.set_title(c + (f" ({nan} NaN)" if nan else ""), fontsize=9)
+            med = f"median {np.median(fin):.3g}" if fin.size else "all NaN"
+            ax.set_title(f"{c} ({med}" + (f", {nan} NaN)" if nan else ")"), fontsize=9)
             ax.tick_params(labelsize=7)
             ax.locator_params(axis="x", nbins=4)
         fig.suptitle(f"campaign {scenario}: metric distributions over {len(ok)} completed runs "
