@@ -7,6 +7,7 @@ from __future__ import annotations
 import json
 import logging
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -33,6 +34,8 @@ from sim.harness.campaign import (
 
 REPO = Path(__file__).resolve().parent.parent
 DASK = Path(sys.executable).parent / "dask"
+if not DASK.exists():
+    DASK = Path(shutil.which("dask") or DASK)
 
 
 @pytest.fixture(scope="module")
@@ -272,6 +275,8 @@ def real_cluster(tmp_path):
     """``dask scheduler`` and one ``dask worker`` on loopback; both process groups killed at teardown."""
     from distributed import Client
 
+    if not DASK.exists():
+        pytest.skip("no dask command line (dask scheduler / dask worker) next to this Python")
     port = _free_port()
     addr = f"tcp://127.0.0.1:{port}"
     log = open(tmp_path / "dask.log", "w")
