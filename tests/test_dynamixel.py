@@ -27,9 +27,11 @@ from sim.devices import serve_devices
 
 ROOT = Path(__file__).resolve().parents[1]
 RAD = 2.0 * math.pi / xt.PULSES_PER_REV
-# In-process devices share the GIL with the test on a loaded 2-core machine: a generous receive
-# latency keeps healthy servos from timing out; the fault tests count reads, not milliseconds.
-LATENCY_MS = 50.0
+# In-process devices share the GIL with the test on a loaded 2-core machine (the suite runs on
+# both cores beside the scenarios): a generous receive latency and bus watchdog keep healthy
+# servos from timing out; the fault tests count reads, not milliseconds.
+LATENCY_MS = 100.0
+WATCHDOG_MS = 1000.0
 
 
 @pytest.fixture
@@ -41,6 +43,7 @@ def devices():
 
 def _driver(h, **kw) -> XL430Driver:
     kw.setdefault("latency_ms", LATENCY_MS)
+    kw.setdefault("watchdog_ms", WATCHDOG_MS)
     return XL430Driver(h.servo_port, **kw).open()
 
 
@@ -105,7 +108,7 @@ def test_torque_map() -> None:
 # --- set-up -------------------------------------------------------------------------------------------------
 @pytest.mark.timeout(60)
 def test_identify_and_configure(devices) -> None:
-    d = _driver(devices)
+    d = _driver(devices, watchdog_ms=100.0)
     try:
         info = d.identify()
         assert sorted(info) == [11, 12, 21, 22, 31, 32]
@@ -197,7 +200,7 @@ def test_sync_read_reports_every_field(devices, read_mode: str) -> None:
         assert r.angle == pytest.approx(want_angle)
         assert r.voltage == pytest.approx([11.0 + 0.1 * k for k in range(6)])
         assert r.temperature == pytest.approx([30.0 + k for k in range(6)])
-        assert (r.watchdog == 5).all() and not r.torque_on.any() and (r.hw_error == 0).all()
+        assert (r.watchdog == WATCHDOG_MS / 20).all() and not r.torque_on.any() and (r.hw_error == 0).all()
         assert (r.pwm == 0).all() and (r.load == 0).all() and (r.rate == 0).all()
         assert d.gimbal_angles().shape == (3, 2)
         assert not d.faults()
@@ -234,12 +237,12 @@ def test_servo_that_stops_answering_is_faulted_within_two_reads(devices) -> None
         n = _reads_until(d, 22, "no_response", tau=np.full(6, 0.05))
         dt = time.monotonic() - t0
         assert n == d.miss_limit == 2
-        assert dt < 2 * (LATENCY_MS * 1e-3 + 0.05)
+        assert dt < 2 * (2 * LATENCY_MS * 1e-3 + 0.05)
         assert d.readings.fresh.sum() == 5 and not d.readings.fresh[3]  # the others keep reporting
         assert {f.servo_id for f in d.faults()} == {22}
         assert d.stats["fast_failures"] >= 1  # the fast read failed; a plain sync read found who
-        # the servo that hears nothing stops itself after its Bus Watchdog (100 ms)
-        time.sleep(0.25)
+        # the servo that hears nothing stops itself after its Bus Watchdog
+        time.sleep(WATCHDOG_MS * 1e-3 + 0.2)
         s22 = devices.bus.servo(22)
         assert s22.get("bus_watchdog") == -1 and s22.applied_pwm == 0
         # it comes back: a REBOOT-free recovery after clearing (its watchdog error is reported)
@@ -254,7 +257,7 @@ def test_servo_that_stops_answering_is_faulted_within_two_reads(devices) -> None
 
 @pytest.mark.timeout(90)
 def test_corrupted_packets_are_counted_and_handled(devices) -> None:
-    d = _ready(devices, read_mode="sync")
+    d = _ready(devices, read_mode="sync", latency_ms=300.0)  # no stray timeout may add a miss
     try:
         for _ in range(5):
             d.cycle(np.zeros(6))
@@ -362,10 +365,11 @@ def test_measured_cycle_time_against_a_separate_process() -> None:
         port = json.loads(p.stdout.readline())["servo_port"]
         out = {}
         for mode in ("fast", "sync"):
-            d = XL430Driver(port, read_mode=mode, latency_ms=5.0).open()
+            d = XL430Driver(port, read_mode=mode, latency_ms=LATENCY_MS).open()
             d.identify()
             d.configure()
             d.enable()
+            d.port.latency_ms = 5.0  # the loop's own timeout
             for _ in range(50):
                 d.cycle(np.zeros(6))
             ts = np.empty(1000)

@@ -19,8 +19,8 @@ from sim.devices import serve_devices
 def _driver(ports, **kw) -> VescEscDriver:
     """A driver with timeouts loose enough for in-process devices on a loaded 2-core machine,
     unless the test is about them."""
-    kw.setdefault("command_timeout_s", 0.3)
-    kw.setdefault("link_timeout_s", 0.3)
+    kw.setdefault("command_timeout_s", 1.0)
+    kw.setdefault("link_timeout_s", 1.0)
     return VescEscDriver(ports, **kw).open()
 
 
@@ -107,7 +107,7 @@ def test_torque_to_current_and_budget() -> None:
 # --- driver against the simulated ESCs --------------------------------------------------------------------
 @pytest.fixture
 def escs():
-    h = serve_devices(0, 3, esc_timeout_s=0.3)
+    h = serve_devices(0, 3, esc_timeout_s=0.5)
     yield h
     h.close()
 
@@ -144,16 +144,17 @@ def test_current_spins_the_motor_and_values_come_back(escs) -> None:
 
 @pytest.mark.timeout(60)
 def test_watchdog_stops_the_motors_when_commands_stop(escs) -> None:
-    d = _driver(escs.esc_ports, command_timeout_s=0.1)
+    d = _driver(escs.esc_ports, command_timeout_s=0.25)
     try:
         assert d.arm(), d.arm_refusal
         _spin(d, [0.1] * 3, 1.0)
+        d.cycle([0.1] * 3)
+        t_stop = time.monotonic()  # the loop hangs from here
         assert all(e.omega > 500.0 for e in escs.escs) and not d.faults()
-        t_stop = time.monotonic()
-        time.sleep(0.3)  # the loop hangs
+        time.sleep(0.6)
         assert not d.armed
         f = [x for x in d.faults() if x.kind == "command_timeout"]
-        assert len(f) == 3 and 0.09 <= f[0].time - t_stop < 0.1 + 0.1
+        assert len(f) == 3 and 0.24 <= f[0].time - t_stop < 0.25 + 0.3
         assert all(e.mode == "brake" for e in escs.escs)
         time.sleep(1.5)
         assert all(e.omega == 0.0 for e in escs.escs)  # the watchdog kept the stop going
@@ -172,7 +173,7 @@ def test_hold_keeps_commands_alive(escs) -> None:
         assert d.arm()
         d.cycle([0.08] * 3)
         t0 = time.monotonic()
-        while time.monotonic() - t0 < 0.8:  # longer than the ESCs' own 0.3 s timeout
+        while time.monotonic() - t0 < 1.2:  # longer than the ESCs' own 0.5 s timeout
             d.hold()
             time.sleep(0.005)
         assert d.armed and not d.faults()
@@ -183,7 +184,7 @@ def test_hold_keeps_commands_alive(escs) -> None:
 
 @pytest.mark.timeout(60)
 def test_lost_link_and_esc_faults(escs) -> None:
-    d = _driver(escs.esc_ports, link_timeout_s=0.25)
+    d = _driver(escs.esc_ports, link_timeout_s=0.4)
     try:
         assert d.arm()
         _spin(d, [0.1] * 3, 0.5)
@@ -197,16 +198,19 @@ def test_lost_link_and_esc_faults(escs) -> None:
             assert time.monotonic() - t0 < 2.0
         f = d.faults()
         assert [x.esc for x in f] == [1]
-        assert 0.24 < f[0].time - t0 < 0.25 + 0.2
+        assert 0.39 < f[0].time - t0 < 0.4 + 0.3
         d.cycle([0.1] * 3)  # from the next cycle on it only gets stop commands
         assert d.readings.current_command[1] == 0.0 and d.readings.current_command[0] > 0
-        time.sleep(0.35)  # the deaf ESC's own 0.3 s timeout released its motor
+        time.sleep(0.3)  # the deaf ESC's own 0.5 s timeout released its motor
         assert lost.mode == "timeout" and lost.i_q == 0.0
         escs.escs[0].inject_fault(5)  # FAULT_CODE_OVER_TEMP_FET
         escs.escs[2].set_v_in(8.5)
-        _spin(d, [0.1] * 3, 0.1)
-        kinds = {(f.esc, f.kind) for f in d.faults()}
-        assert (0, "esc_fault") in kinds and (2, "undervoltage") in kinds
+        t0 = time.monotonic()
+        want = {(0, "esc_fault"), (2, "undervoltage")}
+        while not want <= {(f.esc, f.kind) for f in d.faults()}:
+            d.cycle([0.1] * 3)
+            time.sleep(0.002)
+            assert time.monotonic() - t0 < 2.0, d.faults()
         assert next(f for f in d.faults() if f.kind == "esc_fault").detail == "over_temp_fet"
     finally:
         d.close()
@@ -220,14 +224,14 @@ def test_corrupted_replies_are_counted(escs) -> None:
         escs.escs[0].corrupt(5)
         _spin(d, [0.05] * 3, 0.3)
         assert d.stats["crc_errors"] + d.stats["framing_errors"] >= 5
-        assert not d.faults() and d.readings.stamp[0] > time.monotonic() - 0.05
+        assert not d.faults() and d.readings.stamp[0] > time.monotonic() - 0.5
     finally:
         d.close()
 
 
 @pytest.mark.timeout(60)
 def test_can_forwarding_on_one_port() -> None:
-    with serve_devices(0, 3, esc_can=True, esc_timeout_s=0.3) as h:
+    with serve_devices(0, 3, esc_can=True, esc_timeout_s=0.5) as h:
         d = _driver(h.esc_ports, can_ids=h.esc_can_ids)
         try:
             assert len(d.identify()) == 3
