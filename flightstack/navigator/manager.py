@@ -108,14 +108,23 @@ class Navigator:
             self.fly_to(x1, float(self.params["MPC_TKO_SPEED"]), "hold")
             return True, ""
 
+    def level(self) -> np.ndarray:
+        """The present heading with zero pitch and roll (the attitude to land and return in): the
+        rotation about E3 that keeps body 0's right axis ^0e1 where it points horizontally."""
+        e1 = self.R0[:, 0]
+        psi = math.atan2(e1[1], e1[0]) if math.hypot(e1[0], e1[1]) > 1e-6 else 0.0
+        c, s = math.cos(psi), math.sin(psi)
+        return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
+
     def land(self) -> Result:
         with self.lock:
             if not self.armed:
                 return False, "Land denied: not armed"
             self.commander.set_mode(self.t, NavState.LAND)
-            # aim a little below the gear so the land detector sees the touchdown
+            # level out on the way down; aim a little below the gear so the land detector sees the
+            # touchdown
             x1 = np.array([self.x[0], self.x[1], self.ground_height - 0.05])
-            self.fly_to(x1, float(self.params["MPC_LAND_SPEED"]), "landed")
+            self.fly_to(x1, float(self.params["MPC_LAND_SPEED"]), "landed", R1=self.level())
             self.progress = None
             return True, ""
 
@@ -126,7 +135,7 @@ class Navigator:
             home = self.mission_store.geo.home_enu
             self.commander.set_mode(self.t, NavState.RTL)
             x1 = np.array([home[0], home[1], max(self.x[2], home[2] + 1.0)])
-            self.fly_to(x1, float(self.params["MPC_XY_VEL_MAX"]), "land")
+            self.fly_to(x1, float(self.params["MPC_XY_VEL_MAX"]), "land", R1=self.level())
             self.progress = None
             return True, ""
 

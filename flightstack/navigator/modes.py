@@ -26,16 +26,19 @@ def _h_deg(R0: np.ndarray) -> np.ndarray:
 
 
 def transition(t0: float, x0: np.ndarray, R0: np.ndarray, x1: np.ndarray, speed: float,
-               min_time: float = 1.0, R1: np.ndarray | None = None) -> PoseTrajectory:
+               min_time: float = 1.0, R1: np.ndarray | None = None,
+               rate_deg_s: float = 30.0) -> PoseTrajectory:
     """A rest-to-rest minimum-snap transition from the pose (x0, R0) at t0 to (x1, R1 or R0),
-    lasting distance / speed (at least ``min_time``) [s]."""
+    lasting distance / speed and angle / rate_deg_s, at least ``min_time`` [s] (the rest-to-rest
+    minimum-snap peak rate is 1.875 times the mean)."""
     dist = float(np.linalg.norm(np.asarray(x1) - np.asarray(x0)))
-    T = max(min_time, 1.875 * dist / max(speed, 1e-3))  # min-snap rest-to-rest peak speed 1.875 d/T
     h0 = _h_deg(R0)
     h1 = h0 if R1 is None else _h_deg(R1)
     # keep the yaw continuous: take the shortest turn (the numbers decide the direction)
     h1 = h1.copy()
     h1[0] = h0[0] + ((h1[0] - h0[0] + 180.0) % 360.0 - 180.0)
+    turn = float(np.max(np.abs(h1 - h0)))
+    T = max(min_time, 1.875 * dist / max(speed, 1e-3), 1.875 * turn / max(rate_deg_s, 1e-3))
     return PoseTrajectory.from_waypoints([PoseWaypoint(t0, np.asarray(x0, float), h0),
                                           PoseWaypoint(t0 + T, np.asarray(x1, float), h1)])
 
