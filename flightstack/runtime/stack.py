@@ -47,7 +47,7 @@ from flightstack.scheduler import LockstepClock, MonotonicClock, Scheduler, Task
 
 log = logging.getLogger("flightstack.runtime")
 
-__all__ = ["StackConfig", "FlightStack"]
+__all__ = ["StackConfig", "FlightStack", "BusActuators"]
 
 
 @dataclass
@@ -71,13 +71,29 @@ class StackConfig:
     w_rel_source: str = "estimator"  # or "bundle": the ESC/servo velocity feedback
 
 
+class BusActuators:
+    """The "sim" HAL's actuator side: the command goes to the plant process on the bus."""
+
+    def __init__(self, bus) -> None:
+        self.bus = bus
+
+    def actuate(self, cmd: msg.ActuatorCommand) -> None:
+        self.bus.publish(ACTUATOR_COMMAND, cmd)
+
+    def close(self) -> None:
+        pass
+
+
 class FlightStack:
     """The flight-stack process' modules and their rate groups (see module doc)."""
 
     def __init__(self, bus, cfg: StackConfig, params_hat: VehicleParams | None = None,
-                 gains: Gains | None = None) -> None:
+                 gains: Gains | None = None, hal=None) -> None:
         self.bus = bus
         self.cfg = cfg
+        # the actuator side of the HAL: ``actuate(cmd)`` for every ActuatorCommand (default: the
+        # "sim" HAL, which publishes it for the plant process)
+        self.hal = hal if hal is not None else BusActuators(bus)
         truth_table = VehicleParams()
         if params_hat is None:
             params_hat = truth_table if cfg.ideal else truth_table.with_errors(PAPER_ERRORS)
@@ -397,7 +413,7 @@ class FlightStack:
                 if done.is_set():
                     return
                 cmd = self.on_bundle(b)
-                self.bus.publish(ACTUATOR_COMMAND, cmd)
+                self.hal.actuate(cmd)
                 state["last"] = time.perf_counter()
                 if last_t is not None and b.t >= last_t - 1e-9:
                     done.set()  # the plant's last exchange of its duration
@@ -421,6 +437,7 @@ class FlightStack:
             done.set()
         if self.bridge is not None:
             self.bridge.stop()
+        self.hal.close()
         with lock:
             rep = self.report(time.perf_counter() - wall0)
             if self.logger is not None:
