@@ -25,6 +25,13 @@ Threads (see also flightstack.mavlink.vehicle):
   timers and sends the telemetry that is due. So every VehicleApi call except ``now()`` happens on the
   stack's thread; shared bridge state is guarded by one lock, each socket's sends by another.
 
+Telemetry: ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ODOMETRY (pose in local NED, velocity in
+body FRD, as PX4), GLOBAL_POSITION_INT, VFR_HUD, SYS_STATUS, EXTENDED_SYS_STATE, HOME_POSITION,
+GPS_GLOBAL_ORIGIN, ATTITUDE_TARGET, POSITION_TARGET_LOCAL_NED, MISSION_CURRENT, MISSION_ITEM_REACHED,
+STATUSTEXT (chunked above 50 characters) and ACTUATOR_OUTPUT_STATUS with actuator[0:9] the nine TA torques
+^i u_ij [N m] (TA-major: u_11, u_12, u_13, u_21, ...), actuator[9:15] the gimbal angles [rad] (TA-major,
+2 per TA) and actuator[15:18] the rotor spins [rad/s].
+
 Parameters: INT32 values travel bytewise in PARAM_VALUE's float (PX4's
 MAV_PROTOCOL_CAPABILITY_PARAM_ENCODE_BYTEWISE); a PARAM_SET typed REAL32 for an INT32 parameter is
 read as a plain number.
@@ -38,6 +45,7 @@ import select
 import socket
 import struct
 import threading
+import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
@@ -343,9 +351,7 @@ class Bridge:
             buf = msg.pack(link.mav)
             link.mav.seq = (link.mav.seq + 1) % 256
         if addr is None:
-            import time as _t
-
-            targets = link.targets(_t.monotonic(), self.cfg.peer_timeout)
+            targets = link.targets(time.monotonic(), self.cfg.peer_timeout)
         else:
             targets = [addr]
         for a in targets:
@@ -420,10 +426,8 @@ class Bridge:
             self.counters[f"exceptions_{where}"] = self.counters.get(f"exceptions_{where}", 0) + 1
 
     def _datagram(self, link: _Link, data: bytes, addr: tuple[str, int]) -> None:
-        import time as _t
-
         with self._lock:
-            link.peers[addr] = _t.monotonic()
+            link.peers[addr] = time.monotonic()  # wall time only to expire silent peers, not a protocol timer
             parser = link.parsers.get(addr)
             if parser is None:
                 parser = MAV.MAVLink(None)

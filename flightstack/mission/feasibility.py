@@ -35,13 +35,14 @@ import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from numba import njit
 
 from flightstack.control.allocation import allocate, allocation_matrix
 from flightstack.mission.geo import GeoFrame
 from flightstack.mission.plan import MissionLimits, MissionPlan
 from flightstack.model import XL430, ActuatorLimits, VehicleParams
 
-__all__ = ["VehicleModel", "FeasibilityReport", "check_plan", "MAX_SAMPLES"]
+__all__ = ["VehicleModel", "FeasibilityReport", "check_plan", "MAX_SAMPLES", "warm"]
 
 #: at most this many samples (long missions are sampled more coarsely than ``dt``)
 MAX_SAMPLES = 3000
@@ -92,6 +93,58 @@ class FeasibilityReport:
     max_envelope_use: float = 0.0
     min_thrust: float = math.inf
     samples: int = 0
+
+
+@njit(cache=True)
+def _allocate_batch(R, f0, n_rigid, w, signs, r_leg, p_hat, b_m, b_T, J33):
+    """Eqs. (39)-(40) at every sample: (F (M, 3, 3) inertial thrusts [N], q (M, 3, 3) body pointings,
+    spin (M, 3) [rad/s]); a first pass gives the rotors' momentum, the second adds w x H to the torque."""
+    M = R.shape[0]
+    F = np.empty((M, 3, 3))
+    Q0 = np.empty((M, 3, 3))
+    spin = np.empty((M, 3))
+    R0i = np.zeros((3, 3, 3))
+    q_prev = np.zeros((3, 3))
+    for i in range(3):
+        for a in range(3):
+            R0i[i, a, a] = 1.0
+        q_prev[i, 2] = 1.0
+    for k in range(M):
+        Rk = R[k]
+        A = allocation_matrix(Rk, R0i, signs, r_leg, p_hat, b_m)
+        Fk, qk, sk = allocate(f0[k], n_rigid[k], A, Rk, q_prev, b_T)
+        H = np.zeros(3)
+        for i in range(3):
+            for a in range(3):
+                H[a] += J33 * sk[i] * signs[i] * qk[i, a]
+        wk = w[k]
+        n = n_rigid[k].copy()
+        n[0] += wk[1] * H[2] - wk[2] * H[1]
+        n[1] += wk[2] * H[0] - wk[0] * H[2]
+        n[2] += wk[0] * H[1] - wk[1] * H[0]
+        Fk, qk, sk = allocate(f0[k], n, A, Rk, q_prev, b_T)
+        F[k] = Fk
+        Q0[k] = qk
+        spin[k] = sk
+        q_prev = qk
+    return F, Q0, spin
+
+
+_WARM = False
+
+
+def warm() -> None:
+    """Compile (or load from numba's cache) the batch allocation once per process, so the first
+    validation (inside a mission upload, before its MISSION_ACK) does not pay for it."""
+    global _WARM
+    if _WARM:
+        return
+    P = VehicleParams()
+    R = np.eye(3)[None].copy()
+    f0 = np.array([[0.0, 0.0, P.mass_total * P.g]])
+    z = np.zeros((1, 3))
+    _allocate_batch(R, f0, z, z, np.ones(3), np.ascontiguousarray(P.r), np.zeros(3), P.b_m, P.b_T, 5.77e-5)
+    _WARM = True
 
 
 def _sample_times(plan: MissionPlan, dt: float) -> np.ndarray:
@@ -162,22 +215,19 @@ def check_plan(
     J33 = float(P.J[2, 2])
     J_max = float(np.linalg.eigvalsh(P.J).max())
     r_leg = np.ascontiguousarray(P.r)
-    p_hat = P.p
     signs = np.array(model.spin_sign, dtype=float)
-    R0i = np.repeat(np.eye(3)[None], 3, axis=0)
-    q_prev = np.repeat(np.array([[0.0, 0.0, 1.0]]), 3, axis=0)
-    F = np.empty((M, 3, 3))
-    Q0 = np.empty((M, 3, 3))
-    spin = np.empty((M, 3))
-    for k in range(M):
-        Rk = np.ascontiguousarray(R[k])
-        A = allocation_matrix(Rk, R0i, signs, r_leg, p_hat, P.b_m)
-        # first pass without the rotors' gyroscopic torque, then with it
-        Fk, qk, sk = allocate(f0[k], n_rigid[k], A, Rk, q_prev, P.b_T)
-        H = (J33 * sk * signs) @ qk  # body 0
-        Fk, qk, sk = allocate(f0[k], n_rigid[k] + np.cross(w[k], H), A, Rk, q_prev, P.b_T)
-        F[k], Q0[k], spin[k] = Fk, qk, sk
-        q_prev = qk
+    F, Q0, spin = _allocate_batch(
+        np.ascontiguousarray(R),
+        np.ascontiguousarray(f0),
+        np.ascontiguousarray(n_rigid),
+        np.ascontiguousarray(w),
+        signs,
+        r_leg,
+        np.ascontiguousarray(P.p),
+        float(P.b_m),
+        float(P.b_T),
+        J33,
+    )
     fn = np.linalg.norm(F, axis=2)  # (M, 3)
     margin = limits.margin
     hover = m_tot * P.g / 3.0
