@@ -32,15 +32,19 @@ def bench_plant(seconds: float = 5.0, dt: float = 1e-4, steps: int = 5, b: float
     # a fresh command each period (small random gimbal torques around hover)
     us = hover + rng.normal(scale=1e-4, size=(n_calls, 3, 3)) * np.array([1.0, 1.0, 0.0])
     plant.step(us[0], steps=steps)  # compile / load numba's cache outside the timing
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     for k in range(n_calls):
         plant.step(us[k], steps=steps)
     wall = time.perf_counter() - t0
+    cpu = time.process_time() - c0
     sim_s = n_calls * steps * dt
     return {
         "bench": "plant",
         "steps_per_second": round(n_calls * steps / wall),
         "real_time_factor": round(sim_s / wall, 2),
+        # on a shared machine the CPU time this process got is the fairer clock
+        "cpu_real_time_factor": round(sim_s / cpu, 2) if cpu > 0 else None,
+        "load_average_1min": round(os.getloadavg()[0], 2),
         "dt": dt,
         "steps_per_call": steps,
         "us_per_call": round(wall / n_calls * 1e6, 2),
