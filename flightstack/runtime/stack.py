@@ -412,6 +412,12 @@ class FlightStack:
             with lock:
                 if done.is_set():
                     return
+                if self.cfg.realtime and self.scheduler.realtime_config is None:
+                    # the rate groups run in this (the bus' delivery) thread: give it SCHED_FIFO and a CPU
+                    from flightstack.scheduler import configure_realtime
+
+                    self.scheduler.realtime_config = configure_realtime(priority=50)
+                    log.info("real time: %s", self.scheduler.realtime_config)
                 cmd = self.on_bundle(b)
                 self.hal.actuate(cmd)
                 state["last"] = time.perf_counter()
@@ -484,4 +490,5 @@ class FlightStack:
             "messages": list(self.commander.text),
             "bus": self.bus.stats.snapshot(),
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
+            "realtime": self.scheduler.realtime_config,
         }
