@@ -582,3 +582,68 @@ def test_gcs_link_loss_failsafe(manual) -> None:
     c.mav.heartbeat_send(mavlink.MAV_TYPE_GCS, mavlink.MAV_AUTOPILOT_INVALID, 0, 0, 0)
     settle(tick)
     assert c.text_matching("regained")
+
+
+# ----------------------------------------------------------------------------------- pure pieces
+def test_px4_custom_mode_encoding_decodes_with_pymavlinks_px4_map() -> None:
+    from flightstack.mavlink import px4
+
+    cases = {
+        (NavState.IDLE, True): "POSCTL",
+        (NavState.HOLD, True): "POSCTL",
+        (NavState.HOLD, False): "LOITER",
+        (NavState.TAKEOFF, False): "TAKEOFF",
+        (NavState.MISSION, False): "MISSION",
+        (NavState.LAND, False): "LAND",
+        (NavState.RTL, False): "RTL",
+        (NavState.OFFBOARD, False): "OFFBOARD",
+        (NavState.EMERGENCY, False): "LAND",
+    }
+    for (nav, landed), name in cases.items():
+        for armed in (False, True):
+            base, cm = px4.heartbeat_mode(nav, landed, armed)
+            assert mavutil.interpret_px4_mode(base, cm) == name
+            assert bool(base & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == armed
+            assert base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
+            # the same numbers pymavlink uses to command the mode
+            if name in mavutil.px4_map and nav != NavState.EMERGENCY:
+                b, main, sub = mavutil.px4_map[name]
+                assert px4.decode_custom_mode(cm) == (main, sub) and base & ~128 == b
+    assert px4.custom_mode(4, 4) == 4 << 16 | 4 << 24 == 67371008
+
+
+def test_the_stand_in_satisfies_the_vehicle_api_protocol() -> None:
+    from flightstack.mavlink.standin import KinematicStandIn
+    from flightstack.mavlink.vehicle import VehicleApi
+
+    assert isinstance(KinematicStandIn(), VehicleApi)
+
+
+def test_do_set_home_moves_home_and_relative_altitudes(rig) -> None:
+    h, c = rig
+    lat, lon = 47.39780, 8.54570  # ~6.5 m north, ~8 m east of the origin
+    # COMMAND_INT carries lat / lon exactly (COMMAND_LONG's float32 params lose ~0.5 m)
+    c.mav.command_int_send(
+        1,
+        1,
+        mavlink.MAV_FRAME_GLOBAL,
+        mavlink.MAV_CMD_DO_SET_HOME,
+        0,
+        0,
+        0,
+        0,
+        0,
+        0,
+        int(lat * 1e7),
+        int(lon * 1e7),
+        489.0,
+    )
+    assert c.recv("COMMAND_ACK", lambda m: m.command == mavlink.MAV_CMD_DO_SET_HOME).result == 0
+    assert c.command(mavlink.MAV_CMD_REQUEST_MESSAGE, mavlink.MAVLINK_MSG_ID_HOME_POSITION).result == 0
+    hp = c.recv("HOME_POSITION", lambda m: abs(m.latitude - 473978000) <= 1)
+    assert hp.longitude == 85457000 and hp.altitude == 489000 and hp.z == pytest.approx(-1.0, abs=1e-3)
+    # GLOBAL_POSITION_INT's relative altitude now counts from the new home (1 m higher)
+    time.sleep(0.3)
+    c.drain()
+    g = c.recv("GLOBAL_POSITION_INT")
+    assert g.relative_alt == pytest.approx(g.alt - 489000, abs=2)
