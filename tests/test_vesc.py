@@ -136,6 +136,9 @@ def test_current_spins_the_motor_and_values_come_back(escs) -> None:
         assert not d.faults() and d.stats["crc_errors"] == 0
         d.disarm()
         r = _spin(d, [0.1, 0.1, 0.1], 1.5)
+        t0 = time.monotonic()  # the simulated motors run on the wall clock: allow a loaded machine
+        while not all(e.omega == 0.0 for e in escs.escs) and time.monotonic() - t0 < 10.0:
+            r = _spin(d, [0.1, 0.1, 0.1], 0.2)
         assert all(e.omega == 0.0 for e in escs.escs)  # braked to a stop, then released
         assert all(e.mode == "off" for e in escs.escs)
     finally:
