@@ -445,11 +445,53 @@ class Vehicle:
             raise CommandDeniedError(command, ack.result, self._recent_reason(since))
         return int(ack.result)
 
-    def arm(self, force: bool = False) -> None:
-        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1, 21196 if force else 0])
+    def _wait_armed(self, armed: bool, timeout: float) -> None:
+        def ok(m: object) -> bool:
+            return (
+                m.get_srcSystem() == self.target_system
+                and bool(m.base_mode & mavlink.MAV_MODE_FLAG_SAFETY_ARMED) == armed
+            )
 
-    def disarm(self, force: bool = False) -> None:
+        try:
+            self.wait_message("HEARTBEAT", timeout, ok)
+        except GcsTimeoutError:
+            raise GcsTimeoutError(
+                f"{'arming' if armed else 'disarming'} accepted but not reported within {timeout:g} s"
+            ) from None
+
+    def arm(self, force: bool = False, wait: float = 3.0) -> None:
+        """Arm (``force``: MAVLink's 21196) and wait for a heartbeat that says so (``wait`` s, 0: no)."""
+        self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [1, 21196 if force else 0])
+        if wait > 0:
+            self._wait_armed(True, wait)
+
+    def disarm(self, force: bool = False, wait: float = 3.0) -> None:
         self.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, [0, 21196 if force else 0])
+        if wait > 0:
+            self._wait_armed(False, wait)
+
+    def wait_mode(self, name: str, timeout: float = 10.0) -> None:
+        """Wait until the vehicle reports the PX4 mode ``name`` (e.g. "LOITER" after a takeoff)."""
+        key = name.upper()
+        try:
+            self.wait_message(
+                "HEARTBEAT",
+                timeout,
+                lambda m: m.get_srcSystem() == self.target_system and mavutil.mode_string_v10(m) == key,
+            )
+        except GcsTimeoutError:
+            raise GcsTimeoutError(f"mode {key} not reached within {timeout:g} s (mode {self.mode})") from None
+
+    def wait_landed(self, timeout: float = 60.0, disarmed: bool = True) -> None:
+        """Wait until EXTENDED_SYS_STATE says on the ground (and, with ``disarmed``, the auto-disarm)."""
+        try:
+            self.wait_message(
+                "EXTENDED_SYS_STATE", timeout, lambda m: m.landed_state == mavlink.MAV_LANDED_STATE_ON_GROUND
+            )
+            if disarmed:
+                self._wait_armed(False, timeout)
+        except GcsTimeoutError:
+            raise GcsTimeoutError(f"not landed within {timeout:g} s") from None
 
     def home(self, timeout: float = 2.0) -> object:
         """HOME_POSITION (requested if not seen yet)."""
@@ -795,6 +837,45 @@ class Vehicle:
     def start_mission(self, first: int = 0) -> None:
         """MAV_CMD_MISSION_START from item ``first``."""
         self.command(mavlink.MAV_CMD_MISSION_START, [first, 0])
+
+    def fly_mission(
+        self,
+        count: int,
+        timeout: float,
+        first: int = 0,
+        progress: bool | None = None,
+        on_reached: Callable[[int], None] | None = None,
+    ) -> list[int]:
+        """Start the mission and wait until item ``count - 1`` is reached (MISSION_ITEM_REACHED), with a
+        progress bar; returns the items reached in order. GcsTimeoutError after ``timeout`` s, with the
+        vehicle's last messages."""
+        progress = self.progress if progress is None else progress
+        reached: list[int] = []
+        bar = _bar(count - first, "mission", progress)
+        try:
+            with self.expect(["MISSION_ITEM_REACHED"]) as w:
+                self.start_mission(first)
+                end = time.monotonic() + timeout
+                while not reached or reached[-1] < count - 1:
+                    left = end - time.monotonic()
+                    if left <= 0:
+                        last = "; ".join(txt for _, _, txt in list(self.texts)[-3:])
+                        raise GcsTimeoutError(
+                            f"mission: reached {reached} of {count} items in {timeout:g} s"
+                            + (f" ({last})" if last else "")
+                        )
+                    m = w.get(min(left, 0.5))
+                    if m is None or m.seq in reached:
+                        continue
+                    reached.append(int(m.seq))
+                    if bar is not None:
+                        bar.update(1)
+                    if on_reached is not None:
+                        on_reached(int(m.seq))
+        finally:
+            if bar is not None:
+                bar.close()
+        return reached
 
     # ------------------------------------------------------------------------------- parameters
     @staticmethod

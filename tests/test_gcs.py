@@ -134,19 +134,16 @@ def test_mission_upload_download_start_and_reached(rig) -> None:
     with pytest.raises(gcs.CommandDeniedError, match="not armed"):
         v.start_mission()
     v.arm()
-    reached = []
-    with v.expect(["MISSION_ITEM_REACHED"]) as w:
-        v.start_mission()
-        assert v.wait_message("HEARTBEAT", 2, lambda m: v.mode == "MISSION")
-        end = time.monotonic() + 15
-        while len(reached) < 3 and time.monotonic() < end:
-            m = w.get(0.5)
-            if m is not None:
-                reached.append(m.seq)
-    assert reached == [0, 1, 2]
-    v.wait_message("HEARTBEAT", 3, lambda m: v.mode == "LOITER")
+    assert v.armed
+    modes = []
+    assert v.fly_mission(3, timeout=15, on_reached=lambda seq: modes.append(v.mode)) == [0, 1, 2]
+    assert "MISSION" in modes
+    v.wait_mode("LOITER", 3)
     p = v.latest["LOCAL_POSITION_NED"]
     assert (p.x, p.y, p.z) == pytest.approx((0.0, 1.0, -1.0), abs=0.05)
+    v.land()
+    v.wait_landed(timeout=20)  # on the ground and auto-disarmed (COM_DISARM_LAND)
+    assert not v.armed
 
 
 def test_twenty_items_through_a_lossy_link() -> None:
