@@ -168,6 +168,11 @@ def load_mission(path: str | Path) -> list[MissionItem]:
     return pose_items(doc, str(p))
 
 
+def _r(v: float) -> float:
+    """6 decimals: float32 wire values (z, params) back to the numbers a person wrote."""
+    return round(float(v), 6) + 0.0
+
+
 def save_mission(path: str | Path, items: list[MissionItem]) -> None:
     """Write a QGC WPL file, or (``.yaml`` / ``.json``) a pose mission when every item is a full-pose
     waypoint in LOCAL_NED (written back in ENU)."""
@@ -182,13 +187,13 @@ def save_mission(path: str | Path, items: list[MissionItem]) -> None:
             "frame": "ENU",
             "waypoints": [
                 {
-                    "t": it.param1,
-                    "x": it.y,
-                    "y": it.x,
-                    "z": -it.z,
-                    "yaw": it.param4,
-                    "pitch": it.param3,
-                    "roll": it.param2,
+                    "t": _r(it.param1),
+                    "x": _r(it.y),
+                    "y": _r(it.x),
+                    "z": _r(-it.z),
+                    "yaw": _r(it.param4),
+                    "pitch": _r(it.param3),
+                    "roll": _r(it.param2),
                 }
                 for it in items
             ],

@@ -203,7 +203,7 @@ def _cli(port: int, *args: str, timeout: float = 60) -> subprocess.CompletedProc
     )
 
 
-def test_cli() -> None:
+def test_cli(tmp_path: Path) -> None:
     with StandInHarness() as h:
         r = _cli(h.gcs_port, "status")
         assert r.returncode == 0, r.stderr
@@ -214,6 +214,11 @@ def test_cli() -> None:
         assert r.returncode == 1 and "outside" in r.stderr and h.vehicle.params["TRI_KX"] == 106.97
         r = _cli(h.gcs_port, "mission", "download")
         assert r.returncode == 0 and r.stdout.startswith("QGC WPL 110") and len(r.stdout.splitlines()) == 8
+        out = tmp_path / "fig_r.yaml"
+        r = _cli(h.gcs_port, "mission", "download", str(out))
+        assert r.returncode == 0 and load_mission(out) == load_mission(FIG_R), r.stderr
+        r = _cli(h.gcs_port, "watch", "--duration", "1.5", "--rate", "4")
+        assert r.returncode == 0 and "POSCTL" in r.stdout and "NED [" in r.stdout, r.stderr
         r = _cli(h.gcs_port, "mode", "OFFBOARD")
         assert r.returncode == 1 and "no setpoint stream" in r.stderr
     r = _cli(free_udp_port(), "status")
