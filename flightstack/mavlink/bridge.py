@@ -667,10 +667,12 @@ class Bridge:
         if getattr(m, "mission_type", 0) != MissionType.MISSION:
             return
         if m.seq != up.next:
-            if m.seq < up.next or m.seq >= up.count:
-                return  # a duplicate: the request for the expected item is already out
+            if m.seq >= up.count or m.seq < up.next - 1:
+                return  # stale
+            # the previous item again (our request was lost and the GCS repeated itself), or one out of
+            # sequence: ask again for the expected item at once
             up.last = now
-            self._request_item(up)  # out of sequence: ask again for the expected one
+            self._request_item(up)
             return
         item = self._item_from_msg(m)
         try:
