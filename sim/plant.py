@@ -99,6 +99,10 @@ class Plant:
         self._view_of: np.ndarray | None = None
         self._view_cache: tuple[np.ndarray, ...] = ()
         self._wind_now = np.zeros(3)
+        # the kernel's trailing arguments, fixed for the plant's life (arrays updated in place)
+        self._kernel_tail = (self._wind_now, self._cda, self._arm, self._rho, self.wind is not None,
+                             self._feet, self._gp, self._anchors, self.ground, self.acc, self.u_applied,
+                             self.stats)
         self.step(np.zeros((3, 3)), steps=0)  # accelerations and applied torque at t = 0
         if sensors is not None:
             self._take_sample()
@@ -151,24 +155,20 @@ class Plant:
         f_user = self._zero43 if f_wind is None else np.ascontiguousarray(f_wind, dtype=float).reshape(4, 3)
         n_user = self._zero43 if n_wind is None else np.ascontiguousarray(n_wind, dtype=float).reshape(4, 3)
         act = self.actuators
-        hold = act.hold
-        if not command_hold(self._mp, self.y, u, act.mode, act.lim, act.act, hold, self.stats):
+        mp, y, hold, mode, a = self._mp, self.y, act.hold, act.mode, act.act
+        if not command_hold(mp, y, u, mode, act.lim, a, hold, self.stats):
             raise ValueError(f"actuator command is not finite: {u.tolist()}")
+        wind, every, tail = self.wind, self._sample_every, self._kernel_tail
         first = True
         while steps > 0 or first:
             first = False
-            chunk = steps
-            if self._sample_every:
-                chunk = min(chunk, self._next_sample_n - self.n)
-            if self.wind is not None:
-                self._wind_now[:] = self.wind.velocity(self.t)
-            rkmk4_steps(self._mp, self.y, hold, act.mode, act.act, chunk, self.dt, f_user, n_user,
-                        self._wind_now, self._cda, self._arm, self._rho, self.wind is not None,
-                        self._feet, self._gp, self._anchors, self.ground, self.acc, self.u_applied,
-                        self.stats)
+            chunk = min(steps, self._next_sample_n - self.n) if every else steps
+            if wind is not None:
+                self._wind_now[:] = wind.velocity(self.n * self.dt)
+            rkmk4_steps(mp, y, hold, mode, a, chunk, self.dt, f_user, n_user, *tail)
             self.n += chunk
             steps -= chunk
-            if self._sample_every and self.n >= self._next_sample_n:
+            if every and self.n >= self._next_sample_n:
                 self._take_sample()
 
     def _views(self) -> tuple[np.ndarray, ...]:
