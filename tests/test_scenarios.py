@@ -43,7 +43,8 @@ def test_same_seed_same_flight_and_seeds_differ() -> None:
 def test_cli_writes_metrics_timeseries_and_plots(tmp_path) -> None:
     out = tmp_path / "run"
     proc = subprocess.run(
-        [sys.executable, "-m", "sim.harness.cli", "scenario", "step30", "--duration", "1.0", "--out", str(out)],
+        [sys.executable, "-m", "sim.harness.cli", "scenario", "step30", "--duration", "1.0", "--out",
+         str(out)],
         capture_output=True, text=True, timeout=300,
     )
     assert proc.returncode == 0, proc.stderr
