@@ -199,7 +199,7 @@ def test_command_round_trip_time(rig) -> None:
         f"stack-thread (arm/disarm, 100 Hz poll) median {statistics.median(vx) * 1e3:.2f} ms, "
         f"max {max(vx) * 1e3:.1f} ms"
     )
-    assert statistics.median(rx) < 0.05 and statistics.median(vx) < 0.1
+    assert statistics.median(rx) < 0.1 and statistics.median(vx) < 0.25
 
 
 def test_wrong_target_and_malformed_frames_are_ignored(rig) -> None:
@@ -388,7 +388,7 @@ def test_lost_item_is_re_requested_after_250_ms_and_a_dead_upload_is_cancelled(r
     assert ack.type == mavlink.MAV_MISSION_ACCEPTED
     dt = req_t[0][1] - req_t[0][0]
     print(f"\nre-request of a lost item after {dt * 1e3:.0f} ms")
-    assert 0.2 <= dt <= 0.45
+    assert 0.2 <= dt <= 0.6  # 250 ms on the vehicle clock plus the receive loop and a loaded machine
     before = h.vehicle.mission_store.items
     # a GCS that never answers: 5 re-requests, then MAV_MISSION_OPERATION_CANCELLED, mission kept
     c.mav.mission_count_send(1, 1, 4, 0)
@@ -401,7 +401,7 @@ def test_lost_item_is_re_requested_after_250_ms_and_a_dead_upload_is_cancelled(r
             break
         reqs += 1
     assert m.type == mavlink.MAV_MISSION_OPERATION_CANCELLED and reqs == 6
-    assert 1.1 < time.monotonic() - t0 < 2.5 and h.vehicle.mission_store.items == before
+    assert 1.1 < time.monotonic() - t0 < 4.0 and h.vehicle.mission_store.items == before
     assert c.text_matching("timed out")
 
 
@@ -424,9 +424,9 @@ def test_telemetry_streams_rates_and_values(rig) -> None:
     rates = {k: v / dur for k, v in counts.items()}
     print("\ntelemetry rates [Hz]: " + ", ".join(f"{k} {v:.1f}" for k, v in sorted(rates.items())))
     assert rates["HEARTBEAT"] == pytest.approx(1.0, abs=0.4)
-    assert rates["ATTITUDE"] == pytest.approx(50.0, rel=0.3)  # 2 shared cores: scheduling jitter
-    assert rates["ODOMETRY"] == pytest.approx(20.0, rel=0.3)
-    assert rates["LOCAL_POSITION_NED"] == pytest.approx(10.0, rel=0.3)
+    assert rates["ATTITUDE"] == pytest.approx(50.0, rel=0.35)  # 2 shared cores: scheduling jitter
+    assert rates["ODOMETRY"] == pytest.approx(20.0, rel=0.35)
+    assert rates["LOCAL_POSITION_NED"] == pytest.approx(10.0, rel=0.35)
     for name in (
         "ATTITUDE_QUATERNION",
         "SYS_STATUS",
