@@ -53,6 +53,9 @@ def add_parsers(sub) -> None:
     p.add_argument("--paper-laws", action="store_true", help="no integral action")
     p.add_argument("--log-dir", default="logs", help="ULog folder, one file per flight ('' to disable)")
     _mavlink_args(p)
+    from sim.harness.hil import add_hal_args
+
+    add_hal_args(p)
 
     p = sub.add_parser("sitl", help="plant and flight stack in two processes over zenoh (lockstep)")
     _common(p)
@@ -103,7 +106,9 @@ def add_passthrough_parsers(sub) -> None:
 def _bus(args):
     from flightstack.bus import ZenohBus
 
-    return ZenohBus(args.vehicle, listen=args.listen, connect=args.connect, router=args.router)
+    # zenoh's low-latency transport on both ends of the lockstep exchange (small messages only)
+    return ZenohBus(args.vehicle, listen=args.listen, connect=args.connect, router=args.router,
+                    low_latency=True)
 
 
 def _write(report: dict, path: str | None) -> None:
@@ -137,10 +142,17 @@ def cmd_stack(args) -> int:
     cfg = StackConfig(vehicle=args.vehicle, hover=args.hover, ideal=args.ideal, paper_laws=args.paper_laws,
                       realtime=args.realtime, duration=args.duration, log_dir=args.log_dir or None,
                       mavlink=_mavlink_cfg(args))
+    from sim.harness.hil import make_hal
+
+    hal = make_hal(args)  # None: the "sim" HAL (commands on the bus)
     with _bus(args) as bus:
-        stack = FlightStack(bus, cfg)
+        stack = FlightStack(bus, cfg, hal=hal)
+        if hal is not None:
+            hal.attach(stack)
         install_signal_handlers(stack.stop_event)
         report = stack.run()
+        if hal is not None:
+            report["hal"] = hal.report()
     _write(report, args.report)
     return 1 if report["plant_lost"] else 0
 
