@@ -53,6 +53,12 @@ def build_parser() -> argparse.ArgumentParser:
     m = sub.add_parser("mission").add_subparsers(dest="mcmd", required=True)
     p = m.add_parser("upload", help="QGC WPL 110 file or pose-mission YAML/JSON")
     p.add_argument("file")
+    p.add_argument(
+        "--global",
+        dest="as_global",
+        action="store_true",
+        help="send local items as GLOBAL_RELATIVE_ALT_INT about the vehicle's origin (for QGC maps)",
+    )
     p = m.add_parser("download")
     p.add_argument("file", nargs="?")
     p = m.add_parser("start")
@@ -111,6 +117,10 @@ def _run(a: argparse.Namespace, v: Vehicle) -> int:
     elif a.cmd == "mission":
         if a.mcmd == "upload":
             items = load_mission(a.file)
+            if a.as_global:
+                from gcs.missionfile import to_global
+
+                items = to_global(items, v.global_origin(), v.home().altitude / 1000.0)
             dt = v.upload_mission(items)
             print(f"uploaded {len(items)} items in {dt:.2f} s")
         elif a.mcmd == "download":

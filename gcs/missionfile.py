@@ -24,8 +24,10 @@ from __future__ import annotations
 
 import json
 import math
+from dataclasses import replace
 from pathlib import Path
 
+import pymap3d
 import yaml
 
 from gcs.vehicle import MissionItem
@@ -203,3 +205,25 @@ def save_mission(path: str | Path, items: list[MissionItem]) -> None:
         )
     else:
         p.write_text(format_wpl(items))
+
+
+def to_global(
+    items: list[MissionItem], origin: tuple[float, float, float], home_alt: float
+) -> list[MissionItem]:
+    """Local (LOCAL_NED / LOCAL_ENU) items as MAV_FRAME_GLOBAL_RELATIVE_ALT_INT about the vehicle's
+    global origin (lat [deg], lon [deg], alt AMSL [m], its GPS_GLOBAL_ORIGIN) with altitudes above home
+    (``home_alt`` AMSL [m], its HOME_POSITION), via pymap3d; QGroundControl draws global missions on
+    its map. Other items are returned unchanged."""
+    lat0, lon0, alt0 = origin
+    out = []
+    for it in items:
+        if it.frame == _NED:
+            e, n, u = it.y, it.x, -it.z
+        elif it.frame == _ENU:
+            e, n, u = it.x, it.y, it.z
+        else:
+            out.append(it)
+            continue
+        lat, lon, alt = pymap3d.enu2geodetic(e, n, u, lat0, lon0, alt0)
+        out.append(replace(it, frame=_GREL, x=float(lat), y=float(lon), z=float(alt) - home_alt))
+    return out

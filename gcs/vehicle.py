@@ -504,6 +504,17 @@ class Vehicle:
                 raise GcsTimeoutError("no HOME_POSITION")
         return hp
 
+    def global_origin(self, timeout: float = 2.0) -> tuple[float, float, float]:
+        """(lat [deg], lon [deg], alt AMSL [m]) of the vehicle's GPS_GLOBAL_ORIGIN (requested if not seen)."""
+        o = self.latest.get("GPS_GLOBAL_ORIGIN")
+        if o is None:
+            with self.expect(["GPS_GLOBAL_ORIGIN"]) as w:
+                self.command(mavlink.MAV_CMD_REQUEST_MESSAGE, [mavlink.MAVLINK_MSG_ID_GPS_GLOBAL_ORIGIN])
+                o = w.get(timeout)
+            if o is None:
+                raise GcsTimeoutError("no GPS_GLOBAL_ORIGIN")
+        return o.latitude / 1e7, o.longitude / 1e7, o.altitude / 1000.0
+
     def takeoff(self, alt: float | None = None) -> None:
         """Take off to ``alt`` m above home (None: the vehicle's MIS_TAKEOFF_ALT). PX4's param7 is AMSL."""
         p7 = math.nan if alt is None else self.home().altitude / 1000.0 + float(alt)

@@ -146,6 +146,28 @@ def test_mission_upload_download_start_and_reached(rig) -> None:
     assert not v.armed
 
 
+def test_a_local_pose_mission_sent_as_global_items_plans_the_same_trajectory(rig) -> None:
+    import numpy as np
+
+    from flightstack.mission import StartPose
+    from gcs.missionfile import to_global
+
+    h, v = rig
+    local = load_mission(FIG_R)
+    glob = to_global(local, v.global_origin(), v.home().altitude / 1000.0)
+    assert all(it.frame == 6 for it in glob) and glob[1].x == pytest.approx(47.397751, abs=1e-6)
+    store = h.vehicle.mission_store
+    start = StartPose(np.array([0.0, 0.0, 0.0965]), np.eye(3))
+    v.upload_mission(local)
+    tl = store.start(start, 0.0).trajectory
+    v.upload_mission(glob)
+    assert store.items[3].frame == 6
+    tg = store.start(start, 0.0).trajectory
+    t = np.linspace(0, 60, 121)
+    # MISSION_ITEM_INT carries 1e-7 deg: about 1.1 cm north, 0.75 cm east
+    assert np.abs(tl.evaluate_many(t).x - tg.evaluate_many(t).x).max() < 1.2e-2
+
+
 def test_twenty_items_through_a_lossy_link() -> None:
     client_port = free_udp_port()
     proxy = LossyUdpProxy(client_port, loss=0.10, seed=5)
