@@ -94,3 +94,10 @@ def test_figure_r_tracks_within_the_paper_and_beats_its_altitude_error() -> None
     assert m["psi0_max_pct"] < 1.5
     assert m["altitude_error_max_m"] < 0.03  # the paper: 0.0975
     assert m["psi_ta2_max_pct"] < 0.04
+
+
+def test_gimbal_option_flies_the_step_with_axis_torques_held_in_the_gimbal_frame() -> None:
+    m = run_scenario("step30", RunConfig(seed=4, duration=3.0, gimbal=True))
+    assert m["actuators"] == "gimbal"
+    assert m["position_error_final_m"] < 0.3 and m["attitude_error_final_deg"] < 5.0
+    assert m["psi_ta_max_pct"] < 0.02
