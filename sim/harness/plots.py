@@ -22,9 +22,8 @@ def plot_scenario(name: str, a: dict[str, np.ndarray], metrics: dict, out: Path)
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from flightstack.geometry import psi0 as psi0_fn
     from flightstack.model import XL430, ActuatorLimits
-    from sim.harness.scenario import nutation_rate, nutation_spectrum, psi_true
+    from sim.harness.scenario import nutation_rate, nutation_spectrum, psi0_many, psi_true
 
     t = a["t"]
     paths = []
@@ -49,7 +48,7 @@ def plot_scenario(name: str, a: dict[str, np.ndarray], metrics: dict, out: Path)
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
     # Psi_0 % and Psi_i % (Figs. 6c, 7b)
-    psi0 = np.array([psi0_fn(a["R0"][k], a["R0_d"][k]) for k in range(len(t))])
+    psi0 = psi0_many(a["R0"], a["R0_d"])
     psi = psi_true(a["R0"], a["R"], a["q_d"])
     fig, ax = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     ax[0].plot(t, 50 * psi0)

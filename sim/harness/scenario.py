@@ -22,7 +22,6 @@ import numpy as np
 from flightstack.control.chain import ControlChain, Measurement
 from flightstack.control.gains import Gains, GainsError, gains_from_dict, load_gains
 from flightstack.frames import R0_from_h_deg
-from flightstack.geometry import psi0 as psi0_fn
 from flightstack.model import PAPER_ERRORS, VehicleParams
 from flightstack.navigator import PoseSetpoint, PoseTrajectory, PoseWaypoint, figure_r_waypoints
 from flightstack.navigator.modes import hold_setpoint
@@ -341,6 +340,12 @@ class _Recorder:
         np.savez_compressed(path, **a)
 
 
+def psi0_many(R0: np.ndarray, R0_d: np.ndarray) -> np.ndarray:
+    """Psi_0 (N,) of Eq. (35) for (N,3,3) attitudes and desired attitudes."""
+    tr = np.einsum("nij,nij->n", R0_d, R0)  # tr(R_d^T R0)
+    return 2.0 - np.sqrt(np.maximum(0.0, 1.0 + tr))
+
+
 def psi_true(R0: np.ndarray, R: np.ndarray, q_d: np.ndarray) -> np.ndarray:
     """Psi_i (N,3) = 1 - q_i . q_d,i with the true ^0 q_i = R0^T R_i e3, Eq. (23)."""
     q = np.einsum("nji,nkj->nki", R0, R[..., :, 2])
@@ -375,7 +380,7 @@ def compute_metrics(name: str, rec: _Recorder, chain: ControlChain, plant: Plant
     after = t >= min(0.5, t[-1])
     e_x = a.x0 - a.x0_d
     e_norm = np.linalg.norm(e_x, axis=1)
-    psi0 = np.array([psi0_fn(a.R0[k], a.R0_d[k]) for k in range(a.n)])
+    psi0 = psi0_many(a.R0, a.R0_d)
     psi = psi_true(a.R0, a.R, a.q_d)
     ug = np.abs(a.u[:, :, :2])
     # attitude error: total rotation angle between R0 and R0_d
