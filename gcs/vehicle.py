@@ -11,6 +11,9 @@ not answer, :class:`CommandDeniedError` (with the vehicle's STATUSTEXT reason) w
 retried up to ``retries`` (3) times, as ground stations do; inside a transfer each request is repeated
 after a short timeout (MAVLink mission protocol). Progress bars (tqdm, on stderr) when ``progress``.
 
+Importing this module sets MAVLINK20=1 (unless set) and selects pymavlink's "common" dialect for
+mavutil, process-wide: MAVLink 2 is what PX4 (and the tricopter) speak.
+
 A reader thread receives and dispatches messages; a heartbeat thread sends HEARTBEAT (MAV_TYPE_GCS)
 at 1 Hz so the vehicle sees a ground station (COM_DL_LOSS_T).
 """
