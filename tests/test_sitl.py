@@ -17,11 +17,13 @@ from sim.harness.sitl import SitlConfig, run_sitl
 pytestmark = pytest.mark.timeout(300)
 
 CLI = [sys.executable, "-m", "sim.harness.cli"]
+QUIET = ["--no-mavlink", "--log-dir", ""]  # no fixed MAVLink ports (tests run in parallel), no log folder
 
 
 @pytest.mark.slow
 def test_lockstep_hover_across_two_processes(tmp_path) -> None:
-    rep = run_sitl(SitlConfig(speed=None, hover=1.0, duration=12.0, seed=3, report=str(tmp_path / "r.json")))
+    rep = run_sitl(SitlConfig(speed=None, hover=1.0, duration=12.0, seed=3, report=str(tmp_path / "r.json"),
+                              extra_stack_args=QUIET))
     assert rep["exit_codes"] == {"plant": 0, "stack": 0}
     stack, plant = rep["stack"], rep["plant"]
     assert stack["nav_state"] == "HOLD" and stack["hold_seconds"] > 5.0
@@ -36,10 +38,10 @@ def test_lockstep_hover_across_two_processes(tmp_path) -> None:
 
 @pytest.mark.slow
 def test_same_seed_same_flight() -> None:
-    a = run_sitl(SitlConfig(speed=None, hover=0.5, duration=4.0, seed=11))
-    b = run_sitl(SitlConfig(speed=None, hover=0.5, duration=4.0, seed=11))
+    a = run_sitl(SitlConfig(speed=None, hover=0.5, duration=4.0, seed=11, extra_stack_args=QUIET))
+    b = run_sitl(SitlConfig(speed=None, hover=0.5, duration=4.0, seed=11, extra_stack_args=QUIET))
     assert a["plant"]["final_position_m"] == b["plant"]["final_position_m"]
-    c = run_sitl(SitlConfig(speed=None, hover=0.5, duration=4.0, seed=12))
+    c = run_sitl(SitlConfig(speed=None, hover=0.5, duration=4.0, seed=12, extra_stack_args=QUIET))
     assert a["plant"]["final_position_m"] != c["plant"]["final_position_m"]
 
 
@@ -51,7 +53,8 @@ def _start(args: list[str], tmp_path, name: str) -> tuple[subprocess.Popen, str]
 def test_killed_plant_is_detected_and_the_stack_fails_safe(tmp_path) -> None:
     ep = free_endpoint()
     plant, _ = _start(["sim", "--listen", ep, "--speed", "max"], tmp_path, "plant")
-    stack, stack_rep = _start(["stack", "--connect", ep, "--hover", "1.0"], tmp_path, "stack")
+    stack, stack_rep = _start(["stack", "--connect", ep, "--hover", "1.0", "--no-mavlink", "--log-dir", ""],
+                              tmp_path, "stack")
     try:
         time.sleep(8.0)  # started, exchanging
         assert plant.poll() is None and stack.poll() is None
@@ -73,15 +76,20 @@ def test_malformed_message_on_a_topic_is_counted_and_dropped(tmp_path) -> None:
     from flightstack.bus import ZenohBus
 
     ep, ep_stack = free_endpoint(), free_endpoint()
-    plant, _ = _start(["sim", "--listen", ep, "--speed", "max", "--duration", "3"], tmp_path, "plant")
-    stack, stack_rep = _start(["stack", "--connect", ep, "--listen", ep_stack, "--duration", "3"], tmp_path,
-                              "stack")
+    plant, _ = _start(["sim", "--listen", ep, "--speed", "1", "--duration", "6"], tmp_path, "plant")
+    stack, stack_rep = _start(["stack", "--connect", ep, "--listen", ep_stack, "--duration", "6",
+                               "--no-mavlink", "--log-dir", ""], tmp_path, "stack")
     try:
         with ZenohBus(connect=[ep_stack]) as bus:  # a third peer, talking to the stack directly
             assert bus.wait_connected(1, timeout=20)
             for _ in range(20):
                 bus.publish_raw("sensors", b"\x00garbage that is no SensorBundle")
                 time.sleep(0.05)
+        # tricopter status reads the running stack's scheduler and commander status topics
+        st = subprocess.run([*CLI, "status", "--connect", ep_stack, "--timeout", "30"], capture_output=True,
+                            text=True, timeout=60)
+        assert st.returncode == 0, st.stderr
+        assert "vectoring" in st.stdout and "2000.0" in st.stdout and "DISARMED" in st.stdout
         assert stack.wait(timeout=120) == 0 and plant.wait(timeout=60) == 0
     finally:
         for p in (plant, stack):
@@ -89,4 +97,4 @@ def test_malformed_message_on_a_topic_is_counted_and_dropped(tmp_path) -> None:
                 p.kill()
     rep = json.loads(open(stack_rep).read())
     assert rep["bus"]["sensors"]["decode_errors"] >= 1
-    assert rep["exchanges"] == 6000 and not rep["plant_lost"]
+    assert rep["exchanges"] == 12000 and not rep["plant_lost"]
