@@ -19,7 +19,7 @@ from pathlib import Path
 
 __all__ = ["run_demo", "main"]
 
-MISSION = Path(__file__).resolve().parents[2] / "gcs" / "missions" / "figure_r.yaml"
+MISSION = Path(__import__("gcs").__file__).resolve().parent / "missions" / "figure_r.yaml"
 
 
 def _free_udp() -> int:
