@@ -524,13 +524,13 @@ def test_offboard_pairing_and_loss_fallback_on_the_vehicle_clock(manual) -> None
     _send_pose(c, pos=(1.0, 2.0, -3.0), yaw=math.pi / 2)
     _send_pose(c, q=q)
     settle(tick)
-    sp = V._of
+    sp = V.nav.offboard
     assert sp.source == "both" and np.allclose(sp.x, [2.0, 1.0, 3.0])  # ENU
     assert np.allclose(frames.quat_ned_frd_from_R0(sp.R_d), q)  # the attitude target's yaw wins
     # only the position stream goes on: the attitude half holds its last value
     _send_pose(c, pos=(0.0, 0.0, -2.0), yaw=0.0)
     settle(tick)
-    assert np.allclose(V._of.x, [0.0, 0.0, 2.0]) and np.allclose(frames.quat_ned_frd_from_R0(V._of.R_d), q)
+    assert np.allclose(V.nav.offboard.x, [0.0, 0.0, 2.0]) and np.allclose(frames.quat_ned_frd_from_R0(V.nav.offboard.R_d), q)
     # enter offboard (COMMAND_LONG DO_SET_MODE 6)
     c.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
     settle(tick)
@@ -556,12 +556,12 @@ def test_nan_setpoints_are_ignored_and_the_setpoint_kept(manual) -> None:
     h, c, clk, tick = manual
     _send_pose(c, pos=(1.0, 0.0, -2.0), yaw=0.0)
     settle(tick)
-    kept = h.vehicle._of.x.copy()
+    kept = h.vehicle.nav.offboard.x.copy()
     for _ in range(3):
         _send_pose(c, pos=(math.nan, 0.0, -2.0), yaw=0.0)
         c.mav.set_attitude_target_send(0, 1, 1, 1 | 2 | 4 | 64, [math.inf, 0, 0, 0], 0, 0, 0, 0.5)
     settle(tick)
-    assert np.allclose(h.vehicle._of.x, kept) and h.bridge.stats()["bad_setpoints"] == 6
+    assert np.allclose(h.vehicle.nav.offboard.x, kept) and h.bridge.stats()["bad_setpoints"] == 6
     assert c.text_matching("setpoint ignored")
     assert len([t for t in c.texts if "ignored" in t]) == 1  # announced once
 

@@ -25,20 +25,23 @@ from collections.abc import Callable
 
 import numpy as np
 
-from flightstack.commander import ArmingDeniedError, Commander, LandState
+from flightstack.commander import Commander, LandState
 from flightstack.geometry import exp_so3, log_so3
 from flightstack.mavlink.vehicle import OffboardSetpoint, Result, Telemetry
-from flightstack.mission import MissionError, MissionProgress, MissionStore, StartPose
-from flightstack.msg.messages import ArmingState, Failsafe, NavState
-from flightstack.navigator.modes import transition
-from flightstack.navigator.trajectory import PoseTrajectory
+from flightstack.mission import MissionStore
+from flightstack.msg.messages import ArmingState, Failsafe
+from flightstack.navigator.manager import Navigator
 from flightstack.params import ParamStore, build_param_store, commander_params_from_store
 
 __all__ = ["KinematicStandIn", "StandInRunner", "main"]
 
 
 class KinematicStandIn:
-    """Kinematic stand-in implementing VehicleApi (see module doc). Frames: ENU / body RFU, SI units."""
+    """Kinematic stand-in implementing VehicleApi (see module doc). Frames: ENU / body RFU, SI units.
+
+    The mode logic is the flight stack's own :class:`~flightstack.navigator.manager.Navigator`; only
+    the "physics" (a first-order lag of the pose towards the setpoint) stands in for the vehicle.
+    """
 
     def __init__(
         self,
@@ -53,6 +56,7 @@ class KinematicStandIn:
         self.params = build_param_store() if params is None else params
         self.mission_store = MissionStore(params=self.params) if mission_store is None else mission_store
         self.commander = Commander(params=commander_params_from_store(self.params))
+        self.nav = Navigator(self.commander, self.params, self.mission_store, ground_z)
         self.tau = float(tau)
         self.ground_z = float(ground_z)
         home = self.mission_store.geo.home_enu
@@ -61,15 +65,9 @@ class KinematicStandIn:
         self.R0 = np.eye(3)
         self.w0 = np.zeros(3)
         self.t = self._clock()
-        self._lock = threading.RLock()
-        self._traj: PoseTrajectory | None = None
-        self._after: str = "hold"  # what follows the trajectory: hold / land / landed
-        self._hold_x = self.x.copy()
-        self._hold_R = np.eye(3)
-        self._of: OffboardSetpoint | None = None
-        self._progress: MissionProgress | None = None
-        self._reached: list[int] = []
-        self._mission_state = 0
+        self._lock = self.nav.lock
+        self.nav.observe(self.t, self.x, self.v, self.R0)
+        self.nav.hold_here()
         self.x_d = self.x.copy()
         self.v_d = np.zeros(3)
         self.R_d = np.eye(3)
@@ -83,135 +81,64 @@ class KinematicStandIn:
     def _armed(self) -> bool:
         return self.commander.arming == ArmingState.ARMED
 
+    def _sync(self) -> None:
+        self.nav.observe(self.now(), self.x, self.v, self.R0)
+
     def arm(self, force: bool) -> Result:
         with self._lock:
-            checks = {"estimator healthy": True, "plant connected": True, "preflight": self.preflight_ok}
-            try:
-                self.commander.arm(self.now(), checks, force)
-            except ArmingDeniedError as exc:
-                return False, str(exc)
-            self._hold_here()
-            return True, ""
+            self._sync()
+            return self.nav.arm(force, {"estimator healthy": True, "plant connected": True,
+                                        "preflight": self.preflight_ok})
 
     def disarm(self, force: bool) -> Result:
         with self._lock:
-            try:
-                self.commander.disarm(self.now(), force)
-            except ArmingDeniedError as exc:
-                return False, str(exc)
-            self._traj = None
-            return True, ""
-
-    def _hold_here(self) -> None:
-        self._hold_x = self.x.copy()
-        self._hold_R = self.R0.copy()
-        self._traj = None
-
-    def _fly_to(self, x1: np.ndarray, speed: float, after: str) -> None:
-        t = self.now()
-        self._traj = transition(t, self.x, self.R0, x1, speed)
-        self._after = after
+            self._sync()
+            return self.nav.disarm(force)
 
     def takeoff(self, alt_m: float) -> Result:
         with self._lock:
-            if not self._armed():
-                return False, "Takeoff denied: not armed"
-            if not math.isfinite(alt_m) or alt_m <= 0.0:
-                return False, f"Takeoff denied: altitude {alt_m}"
-            home = self.mission_store.geo.home_enu
-            x1 = np.array([self.x[0], self.x[1], home[2] + alt_m])
-            self.commander.takeoff(self.now())
-            self._fly_to(x1, float(self.params["MPC_TKO_SPEED"]), "hold")
-            return True, ""
+            self._sync()
+            return self.nav.takeoff(alt_m)
 
     def land(self) -> Result:
         with self._lock:
-            if not self._armed():
-                return False, "Land denied: not armed"
-            self.commander.set_mode(self.now(), NavState.LAND)
-            x1 = np.array([self.x[0], self.x[1], self.mission_store.geo.home_enu[2] + self.ground_z])
-            self._fly_to(x1, float(self.params["MPC_LAND_SPEED"]), "landed")
-            self._progress = None
-            return True, ""
+            self._sync()
+            return self.nav.land()
 
     def rtl(self) -> Result:
         with self._lock:
-            if not self._armed():
-                return False, "Return denied: not armed"
-            home = self.mission_store.geo.home_enu
-            self.commander.set_mode(self.now(), NavState.RTL)
-            x1 = np.array([home[0], home[1], max(self.x[2], home[2] + 1.0)])
-            self._fly_to(x1, float(self.params["MPC_XY_VEL_MAX"]), "land")
-            self._progress = None
-            return True, ""
+            self._sync()
+            return self.nav.rtl()
 
     def hold(self) -> Result:
         with self._lock:
-            if self._armed():
-                self.commander.set_mode(self.now(), NavState.HOLD)
-            else:
-                self.commander.set_mode(self.now(), NavState.IDLE)
-            self._hold_here()
-            self._progress = None
-            if self._mission_state == 3:
-                self._mission_state = 4  # paused
-            return True, ""
+            self._sync()
+            return self.nav.hold()
 
     def set_offboard(self, enabled: bool) -> Result:
         with self._lock:
-            if not enabled:
-                return self.hold()
-            if self._of is None:
-                return False, "Offboard denied: no setpoint"
-            self.commander.set_mode(self.now(), NavState.OFFBOARD)
-            self._hold_here()
-            self._progress = None
-            return True, ""
+            self._sync()
+            return self.nav.set_offboard(enabled)
 
     def offboard_setpoint(self, sp: OffboardSetpoint) -> None:
-        with self._lock:
-            self._of = sp
+        self.nav.offboard_setpoint(sp)
 
     def mission_start(self, first_item: int = 0) -> Result:
         with self._lock:
-            if not self._armed():
-                return False, "Mission start denied: not armed"
-            try:
-                plan = self.mission_store.start(
-                    StartPose(self.x.copy(), self.R0.copy()), self.now(), first_item
-                )
-            except MissionError as exc:
-                return False, f"Mission start denied: {exc.text}"
-            self.commander.set_mode(self.now(), NavState.MISSION)
-            self._traj = plan.trajectory
-            self._after = "land" if plan.final_action == "land" else "hold"
-            self._progress = MissionProgress(plan, float(self.params["NAV_ACC_RAD"]))
-            self._mission_state = 3
-            return True, ""
+            self._sync()
+            return self.nav.mission_start(first_item)
 
     def set_mission_current(self, seq: int) -> Result:
         return self.mission_store.set_current(seq)
 
     def set_failsafe(self, flag: Failsafe, active: bool) -> None:
-        with self._lock:
-            if active:
-                self.commander.failsafe |= flag
-            else:
-                self.commander.failsafe &= ~flag
+        self.nav.set_failsafe(flag, active)
 
     def telemetry(self) -> Telemetry:
         with self._lock:
             c = self.commander
             text = list(c.text)
             c.text.clear()
-            reached = tuple(self._reached)
-            self._reached.clear()
-            n = self.mission_store.count
-            if n == 0:
-                ms = 1
-            else:
-                ms = self._mission_state or 2
-            cur = self._progress.current if self._progress is not None else self.mission_store.current
             hover = math.sqrt(1.715 * 9.8 / (3 * 1.0122e-5))
             spin = np.full(3, hover if self._armed() else 0.0)
             return Telemetry(
@@ -233,44 +160,24 @@ class KinematicStandIn:
                 battery_v=12.2,
                 estimator_ok=True,
                 failsafe=c.failsafe,
-                mission_current=int(cur),
-                mission_state=ms,
-                mission_reached=reached,
+                mission_current=int(self.nav.mission_current),
+                mission_state=self.nav.mission_status(),
+                mission_reached=self.nav.drain_reached(),
                 text=text,
             )
 
     # --------------------------------------------------------------------------------- physics
-    def _setpoint(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        nav = self.commander.nav
-        if nav == NavState.OFFBOARD and self._of is not None:
-            sp = self._of
-            x = np.where(np.isfinite(sp.x), sp.x, np.nan)
-            v = np.where(np.isfinite(sp.v), sp.v, 0.0)
-            base = self._hold_x
-            # velocity-only axes integrate from the held position
-            x = np.where(np.isnan(x), base + 0.0, x)
-            if np.any(~np.isfinite(sp.x)) and np.any(np.isfinite(sp.v)):
-                dt = max(t - self.t, 0.0)
-                self._hold_x = np.where(np.isfinite(sp.x), self._hold_x, self._hold_x + v * dt)
-                x = np.where(np.isfinite(sp.x), sp.x, self._hold_x)
-            R = sp.R_d if sp.R_d is not None else self._hold_R
-            return x, v, R
-        if self._traj is not None:
-            s = self._traj.evaluate(t)
-            return np.array(s.x), np.array(s.v), np.array(s.R_d)
-        if not self._armed():
-            return self.x.copy(), np.zeros(3), self.R0.copy()
-        return self._hold_x, np.zeros(3), self._hold_R
-
     def step(self, now: float | None = None) -> None:
-        """Advance the kinematics to ``now`` (default: the clock) and run the commander."""
+        """Advance the kinematics to ``now`` (default: the clock), then the commander and navigator."""
         with self._lock:
             t = self.now() if now is None else float(now)
             dt = t - self.t
             if dt <= 0.0:
                 return
-            x_sp, v_sp, R_sp = self._setpoint(t)
+            sp = self.nav.setpoint(t)
+            x_sp, v_sp, R_sp = np.array(sp.x), np.array(sp.v), np.array(sp.R_d)
             self.x_d, self.v_d, self.R_d = x_sp.copy(), v_sp.copy(), R_sp.copy()
+            ground = self.mission_store.geo.home_enu[2] + self.ground_z
             if self._armed():
                 a = 1.0 - math.exp(-dt / self.tau)
                 x_new = x_sp + (self.x - x_sp) * (1.0 - a)
@@ -279,32 +186,15 @@ class KinematicStandIn:
                 self.w0 = phi * a / dt
             else:
                 x_new = self.x.copy()
-                x_new[2] = max(self.mission_store.geo.home_enu[2] + self.ground_z, x_new[2] - 1.0 * dt)
+                x_new[2] = max(ground, x_new[2] - 1.0 * dt)
                 R_new = self.R0
                 self.w0 = np.zeros(3)
-            ground = self.mission_store.geo.home_enu[2] + self.ground_z
             x_new[2] = max(x_new[2], ground)
             self.v = (x_new - self.x) / dt
             self.x, self.R0, self.t = x_new, R_new, t
-            c = self.commander
-            c.update(t, self.x, self.v)
-            if self._progress is not None:
-                self._reached.extend(self._progress.update(t, self.x))
-            if self._traj is not None and t >= self._traj.t_end:
-                after = self._after
-                self._hold_here()
-                if c.nav == NavState.MISSION and self._progress is not None:
-                    self._reached.extend(self._progress.update(t + 10.0, self.x))
-                    self._mission_state = 5
-                    self._progress = None
-                if after == "land":
-                    self.land()
-                elif after == "landed":
-                    pass  # sits on the ground until the commander's auto-disarm
-                elif c.nav in (NavState.TAKEOFF, NavState.MISSION, NavState.RTL):
-                    c.set_mode(t, NavState.HOLD)
-            if not self._armed():
-                self._traj = None
+            self.nav.observe(t, self.x, self.v, self.R0)
+            self.commander.update(t, self.x, self.v)
+            self.nav.update(t)
 
 
 class StandInRunner:

@@ -10,6 +10,7 @@ on the stack's clock. Frames: ENU, body RFU.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import threading
 
@@ -197,8 +198,7 @@ class Navigator:
                 # velocity-only axes integrate from the held position
                 self.hold_x = np.where(np.isfinite(sp.x), sp.x, self.hold_x + v * dt)
                 R = sp.R_d if sp.R_d is not None else self.hold_R
-                out = hold_setpoint(t, self.hold_x, R)
-                out.v = v
+                out = dataclasses.replace(hold_setpoint(t, self.hold_x, R), v=v)
             elif self.traj is not None:
                 out = self.traj.evaluate(t)
             else:
