@@ -530,7 +530,8 @@ def test_offboard_pairing_and_loss_fallback_on_the_vehicle_clock(manual) -> None
     # only the position stream goes on: the attitude half holds its last value
     _send_pose(c, pos=(0.0, 0.0, -2.0), yaw=0.0)
     settle(tick)
-    assert np.allclose(V.nav.offboard.x, [0.0, 0.0, 2.0]) and np.allclose(frames.quat_ned_frd_from_R0(V.nav.offboard.R_d), q)
+    sp = V.nav.offboard
+    assert np.allclose(sp.x, [0.0, 0.0, 2.0]) and np.allclose(frames.quat_ned_frd_from_R0(sp.R_d), q)
     # enter offboard (COMMAND_LONG DO_SET_MODE 6)
     c.mav.command_long_send(1, 1, mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 6, 0, 0, 0, 0, 0)
     settle(tick)
