@@ -134,6 +134,7 @@ class FlightStack:
         self._logged_text = 0
         self._bridge_text = 0
         self._params_ok = True
+        self._hal_faults = msg.ActuatorFault(0)  # latched HAL faults the commander has acted on
         self.meas = Measurement(np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3),
                                 np.stack([np.eye(3)] * 3), np.zeros((3, 3)))
         self.u = np.zeros((3, 3))
@@ -227,6 +228,8 @@ class FlightStack:
         was_armed = c.armed
         c.update(t, est.x0, est.v0, estimator_ok=self._estimator_ok(),
                  saturated=self.chain.alloc_saturated, plant_ok=not self.plant_lost)
+        self._actuator_faults()
+        self._failsafe_actions(t)
         nav.update(t)
         if self.bridge is not None:
             self.bridge.poll(t)  # MAVLink requests run here, on the stack's thread
@@ -246,6 +249,45 @@ class FlightStack:
                     log.warning("automatic take-off refused: %s", why)
         if self._hold_from is None and c.armed and c.nav == msg.NavState.HOLD:
             self._hold_from = t
+
+    def _failsafe_actions(self, t: float) -> None:
+        """Geofence (GF_MAX_HOR_DIST, GF_MAX_VER_DIST about home: return to launch), and a landing the
+        commander decided itself (estimator fault, saturation held too long) flown by the navigator."""
+        c, nav, est = self.commander, self.navigator, self.est
+        if not c.armed:
+            return
+        d = est.x0 - self.mission_store.geo.home_enu
+        P = c.params
+        out = math.hypot(d[0], d[1]) > P.GF_MAX_HOR_DIST or d[2] > P.GF_MAX_VER_DIST
+        if out and c.land == LandState.IN_AIR and not c.failsafe & msg.Failsafe.GEOFENCE:
+            c.failsafe |= msg.Failsafe.GEOFENCE
+            c.say("Failsafe: geofence breached, returning")
+            nav.rtl()
+        if c.nav == msg.NavState.LAND and nav.after != "landed":
+            nav.land()
+
+    def _actuator_faults(self) -> None:
+        """The HAL's actuator faults (``hal.faults() -> (ActuatorFault, text)``, the hardware HAL's
+        servo and ESC drivers): any fault holds Failsafe.ACTUATOR; a new one lands the vehicle in
+        the air and disarms it on the ground. Polled at the commander rate (<= 20 ms)."""
+        poll = getattr(self.hal, "faults", None)
+        if poll is None:
+            return
+        bits, text = poll()
+        if not bits:
+            return
+        c = self.commander
+        c.failsafe |= msg.Failsafe.ACTUATOR
+        new = bits & ~self._hal_faults
+        self._hal_faults |= bits
+        if not new:
+            return
+        c.say(f"Failsafe: actuator fault ({text})")
+        if c.armed and c.land == LandState.IN_AIR:
+            if c.nav != msg.NavState.LAND:
+                self.navigator.land()
+        elif c.armed:
+            self.navigator.disarm(True)
 
     def _start_chain(self, t: float) -> None:
         """Arming: start the chain from the measured TA pointing and spin (no transient)."""
@@ -321,7 +363,7 @@ class FlightStack:
 
     def _arm_checks(self) -> dict[str, bool]:
         return {"estimator healthy": self._estimator_ok(), "plant connected": not self.plant_lost,
-                "parameters valid": self._params_ok}
+                "parameters valid": self._params_ok, "actuators healthy": not self._hal_faults}
 
     def arm(self, force: bool) -> Result:
         return self.navigator.arm(force, self._arm_checks())
@@ -375,7 +417,7 @@ class FlightStack:
             estimator_ok=self._estimator_ok(), failsafe=c.failsafe, mission_current=int(nav.mission_current),
             mission_state=nav.mission_status(), mission_reached=nav.drain_reached(), text=text)
 
-    def _on_param_change(self, name: str, value: float) -> None:
+    def _on_param_change(self, name: str, old: float, value: float) -> None:
         """A parameter a ground station set takes effect at once (gains) or at the next start (rates)."""
         try:
             g = gains_from_store(self.param_store)

@@ -1,0 +1,60 @@
+"""The flight-stack process' modules together, driven in one process through the in-process bus
+(the plant answers each exchange synchronously): take-off, hold, parameters, geofence failsafe."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from flightstack.bus import InProcessBus
+from flightstack.msg.messages import Failsafe, NavState
+from flightstack.runtime import FlightStack, StackConfig
+from sim.node import PlantNode, PlantNodeConfig
+
+
+def _fly(stack: FlightStack, node: PlantNode, seconds: float, each=None) -> None:
+    for _ in range(round(seconds * 2000)):
+        cmd = stack.on_bundle(node.bundle())
+        node._apply(cmd)
+        node.plant.step(node._u, node.steps)
+        node.k += 1
+        if each is not None:
+            each()
+
+
+def _pair(seed: int = 1) -> tuple[FlightStack, PlantNode]:
+    bus = InProcessBus()
+    node = PlantNode(bus, PlantNodeConfig(seed=seed))
+    return FlightStack(bus, StackConfig(hover=1.0, log_dir=None)), node
+
+
+def test_takes_off_from_the_ground_and_holds_on_its_own_estimates() -> None:
+    stack, node = _pair()
+    _fly(stack, node, 8.0)
+    c = stack.commander
+    assert c.armed and c.nav == NavState.HOLD
+    assert abs(node.plant.y[2] - 1.0) < 0.05 and np.linalg.norm(node.plant.y[0:2]) < 0.05
+    rep = stack.report(1.0)
+    assert rep["attitude_estimate_error_rms_deg"] < 0.1582 and rep["position_error_max_m"] < 0.05
+    assert rep["task_errors"] == {}
+
+
+def test_a_parameter_set_takes_effect_and_an_out_of_range_one_is_refused() -> None:
+    stack, _ = _pair()
+    ok, _ = stack.param_store.set("TRI_KR", 45.0)
+    assert ok and stack.chain.pose.gains.pose.K_R == 45.0
+    ok, why = stack.param_store.set("TRI_KR", -1.0)
+    assert not ok and why and stack.chain.pose.gains.pose.K_R == 45.0
+    ok, _ = stack.param_store.set("TRI_GAMMA", 800.0)
+    assert ok and stack.chain._vec_gains[2] == 800.0
+
+
+def test_geofence_breach_returns_lands_and_disarms() -> None:
+    stack, node = _pair()
+    assert stack.param_store.set("GF_MAX_VER_DIST", 1.5)[0]
+    _fly(stack, node, 6.0)
+    stack.navigator.fly_to(np.array([0.0, 0.0, 2.5]), 0.5, "hold")  # climb through the fence
+    _fly(stack, node, 16.0)
+    c = stack.commander
+    assert c.failsafe & Failsafe.GEOFENCE
+    assert "Failsafe: geofence breached, returning" in c.text and "Landing detected" in c.text
+    assert not c.armed and node.plant.y[2] < 0.1
