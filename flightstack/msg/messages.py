@@ -113,7 +113,7 @@ class EstimatorHealth(enum.IntFlag):
 
 
 class ActuatorFault(enum.IntFlag):
-    """Faults of the actuator layer."""
+    """Faults of the actuator layer; 128 and up are the hardware HAL's drivers (flightstack.hal)."""
 
     VECTORING_TA1 = 1
     VECTORING_TA2 = 2
@@ -122,6 +122,14 @@ class ActuatorFault(enum.IntFlag):
     ALLOCATION_SATURATED = 16
     NONFINITE_COMMAND = 32
     COMMAND_TIMEOUT = 64
+    SERVO_TIMEOUT = 128     # a gimbal servo stopped answering (or its bus watchdog stopped it)
+    SERVO_HARDWARE = 256    # a servo reports a hardware error or shut its torque off
+    SERVO_OVERHEAT = 512    # a servo at or above the overheat threshold
+    SERVO_VOLTAGE = 1024    # a servo's input voltage outside its window (brown-out, over-voltage)
+    ESC_LINK = 2048         # an ESC sends no telemetry (or its command watchdog stopped it)
+    ESC_FAULT = 4096        # an ESC reports a fault code or under-voltage
+    SERIAL_ERROR = 8192     # a serial port failed
+    ARMING = 16384          # the drivers refused to arm (torque enable or ESC arm failed)
 
 
 # --- plant -> stack ------------------------------------------------------------------------------
@@ -268,7 +276,7 @@ class ActuatorCommand(Message):
     armed: bool = scalar("?", "bool", "-", "False: the plant applies no torque and brakes the motors")
 
 
-@message(id=31, version=1)
+@message(id=31, version=2)
 class ActuatorStatus(Message):
     """The stack's own command saturation (Eq. 46) and the XL430 envelope check."""
 
