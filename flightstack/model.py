@@ -420,3 +420,66 @@ __all__ += [
     "gimbal_angles_in_frame",
     "gimbal_rotation_in_frame",
 ]
+
+
+# --- gimbal-axis maps of all three TAs (the hardware HAL and the bench's simulated devices) ---------
+@njit(cache=True)
+def _gimbal_inverse_rows(r_leg: np.ndarray, R0i: np.ndarray, s_min: float) -> tuple[np.ndarray, np.ndarray]:
+    """(B (3, 3), rows of B^-1 (3, 3)) of one TA; |det B| = |a_outer x q| held at >= ``s_min``."""
+    q = np.empty(3)
+    q[0], q[1], q[2] = R0i[0, 2], R0i[1, 2], R0i[2, 2]
+    B = gimbal_basis(r_leg, q)
+    a, b, c = B[:, 0], B[:, 1], B[:, 2]
+    rows = np.empty((3, 3))
+    rows[0] = np.cross(b, c)
+    rows[1] = np.cross(c, a)
+    rows[2] = np.cross(a, b)
+    det = a[0] * rows[0, 0] + a[1] * rows[0, 1] + a[2] * rows[0, 2]
+    if abs(det) < s_min:
+        det = s_min if det >= 0.0 else -s_min
+    return B, rows / det
+
+
+@njit(cache=True)
+def gimbal_axis_torques(legs: np.ndarray, R0i: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """(3, 3) row i = [outer, inner, spin] axis torques [N m] of TA i for ^i u_i = ``u[i]`` [N m]:
+    tau_i = B_i^T ^0R_i ^i u_i (``gimbal_basis``; legs (3, 3) rows ^0 r_i, R0i (3, 3, 3) ^0 R_i)."""
+    out = np.empty((3, 3))
+    for i in range(3):
+        q = np.empty(3)
+        q[0], q[1], q[2] = R0i[i, 0, 2], R0i[i, 1, 2], R0i[i, 2, 2]
+        B = gimbal_basis(legs[i], q)
+        n = R0i[i] @ u[i]
+        out[i] = B.T @ n
+    return out
+
+
+@njit(cache=True)
+def gimbal_ta_torques(legs: np.ndarray, R0i: np.ndarray, tau: np.ndarray, s_min: float = 1e-3) -> np.ndarray:
+    """Inverse of ``gimbal_axis_torques``: ^i u_i (3, 3) [N m] = ^0R_i^T B_i^-T tau_i."""
+    out = np.empty((3, 3))
+    for i in range(3):
+        _, Binv = _gimbal_inverse_rows(legs[i], R0i[i], s_min)
+        n = Binv.T @ tau[i]
+        out[i] = R0i[i].T @ n
+    return out
+
+
+@njit(cache=True)
+def gimbal_axis_rates(legs: np.ndarray, R0i: np.ndarray, w_rel: np.ndarray,
+                      s_min: float = 0.05) -> np.ndarray:
+    """(3, 3) row i = [outer, inner, spin] coordinate rates [rad/s] of TA i from ^i w_{i/0} =
+    ``w_rel[i]`` [rad/s]: B_i^-1 ^0R_i ^i w_{i/0}, |det B_i| held at >= ``s_min`` near the lock."""
+    out = np.empty((3, 3))
+    for i in range(3):
+        _, Binv = _gimbal_inverse_rows(legs[i], R0i[i], s_min)
+        w = np.zeros(3)
+        for a in range(3):
+            for b in range(3):
+                w[a] += R0i[i, a, b] * w_rel[i, b]
+        for a in range(3):
+            out[i, a] = Binv[a, 0] * w[0] + Binv[a, 1] * w[1] + Binv[a, 2] * w[2]
+    return out
+
+
+__all__ += ["gimbal_axis_torques", "gimbal_ta_torques", "gimbal_axis_rates"]
