@@ -8,6 +8,11 @@ torque-speed envelope is only evaluated (and counted) on (|u_ij|, |omega_i/0,j|)
 it and to the propeller axis). A command u_i (frame i) is turned into gimbal-axis torques with the
 current gimbal geometry and held as axis torques; each axis is limited by the XL430 envelope at
 its own speed, inside the integrator (``sim.integrator.gimbal_torque``).
+
+``servo``: the gimbal geometry with PWM-mode XL430s (the hardware-in-the-loop bench): the command,
+decomposed the same way, gives each axis' drive tau_stall d (d the duty the simulated servo
+applies) and the integrator applies tau_stall d - (tau_stall / omega_0) rate continuously, so
+the servos' back-EMF damping acts at every stage instead of being held over an exchange.
 """
 
 from __future__ import annotations
@@ -17,9 +22,9 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from flightstack.model import XL430, ActuatorLimits
-from sim.integrator import MODE_GIMBAL, MODE_PAPER
+from sim.integrator import MODE_GIMBAL, MODE_PAPER, MODE_SERVO
 
-ACTUATOR_MODELS = ("paper", "gimbal")
+ACTUATOR_MODELS = ("paper", "gimbal", "servo")
 
 
 @dataclass
@@ -33,7 +38,7 @@ class PhysicalActuators:
     def __post_init__(self) -> None:
         if self.model not in ACTUATOR_MODELS:
             raise ValueError(f"actuators: expected one of {ACTUATOR_MODELS}, got {self.model!r}")
-        self.mode = MODE_PAPER if self.model == "paper" else MODE_GIMBAL
+        self.mode = {"paper": MODE_PAPER, "gimbal": MODE_GIMBAL, "servo": MODE_SERVO}[self.model]
         self.lim = self.limits.as_array()
         self.act = np.array([self.servo.stall_torque, self.servo.no_load_speed,
                              self.limits.u_spin_min, self.limits.u_spin_max])

@@ -20,6 +20,7 @@ from sim.tuple3 import dexp_inv, m_exp, m_mul, m_vec, mt_mul, mt_vec, v_cross, v
 
 MODE_PAPER = 0
 MODE_GIMBAL = 1
+MODE_SERVO = 2  # gimbal geometry; the held axis values are PWM servo drives (see gimbal_torque)
 GIMBAL_S_MIN = 0.05  # sine of the smallest propeller-to-outer-axis angle the gimbal map divides by
 
 # stats slots
@@ -31,11 +32,16 @@ N_STATS = 4
 
 
 @njit(cache=True)
-def gimbal_torque(mp, ys, tau, act, u_out, stats):
+def gimbal_torque(mp, ys, tau, act, u_out, stats, pwm=False):
     """Torque on each TA (frame i) produced by gimbal-axis torques tau (3,3), XL430-limited.
 
     tau[i] = [outer, inner, spin] axis torques; act (4,) = [stall torque, no-load speed,
     spin min, spin max]. The outer axis is ^0 r_i / |r_i|, the inner one a_in = q x a_o / |q x a_o|.
+
+    ``pwm`` (MODE_SERVO): tau[i, 0:2] are the drives tau_stall d of PWM-mode servos (d the applied
+    duty) and each axis gives tau_stall d - (tau_stall / omega_0) rate at its present rate, the
+    XL430's torque-speed line evaluated continuously (the back-EMF damping is too stiff for the
+    gimbal's inertia to be held over a 0.5 ms exchange); no further clipping.
     """
     R0 = _mat3(ys, I_R0)
     w0 = _vec3(ys, I_W0)
@@ -65,14 +71,18 @@ def gimbal_torque(mp, ys, tau, act, u_out, stats):
         t = (tau[i, 0], tau[i, 1], tau[i, 2])
         rate_o = v_dot(b0, wrel) / s
         rate_i = v_dot(b1, wrel) / s
-        lim_o = act[0] * max(0.0, 1.0 - abs(rate_o) / act[1])
-        lim_i = act[0] * max(0.0, 1.0 - abs(rate_i) / act[1])
-        t0 = min(lim_o, max(-lim_o, t[0]))
-        t1 = min(lim_i, max(-lim_i, t[1]))
+        if pwm:
+            t0 = t[0] - act[0] * rate_o / act[1]
+            t1 = t[1] - act[0] * rate_i / act[1]
+        else:
+            lim_o = act[0] * max(0.0, 1.0 - abs(rate_o) / act[1])
+            lim_i = act[0] * max(0.0, 1.0 - abs(rate_i) / act[1])
+            t0 = min(lim_o, max(-lim_o, t[0]))
+            t1 = min(lim_i, max(-lim_i, t[1]))
         t2 = min(act[3], max(act[2], t[2]))
-        if t0 != t[0]:
+        if t0 != t[0] and not pwm:
             stats[ST_GIMBAL_CLIP] += 1.0
-        if t1 != t[1]:
+        if t1 != t[1] and not pwm:
             stats[ST_GIMBAL_CLIP] += 1.0
         n = ((t0 * b0[0] + t1 * b1[0] + t2 * b2[0]) / s,
              (t0 * b0[1] + t1 * b1[1] + t2 * b2[1]) / s,
@@ -93,8 +103,8 @@ def _derivative(mp, ys, hold, mode, act, f_user, n_user, wind, cda, arm, rho, ai
         drag_kernel(mp, ys, wind, cda, arm, rho, f_buf, n_buf)
     if ground:
         ground_kernel(ys, feet, gp, anchors, f_buf, n_buf)
-    if mode == MODE_GIMBAL:
-        gimbal_torque(mp, ys, hold, act, u_buf, stats)
+    if mode == MODE_GIMBAL or mode == MODE_SERVO:
+        gimbal_torque(mp, ys, hold, act, u_buf, stats, mode == MODE_SERVO)
     else:
         for i in range(3):
             for a in range(3):

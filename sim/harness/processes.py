@@ -45,6 +45,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--speed", type=_speed, default=1.0, help="lockstep pacing, sim s per wall s, or max")
     p.add_argument("--no-truth", action="store_true", help="do not publish the true state")
     p.add_argument("--gimbal", action="store_true", help="two-axis gimbal actuator option")
+    p.add_argument("--actuators", choices=("paper", "gimbal", "servo"), default=None,
+                   help="actuator model (servo: PWM-mode XL430s, for the hardware bench)")
 
     p = sub.add_parser("stack", help="the flight-stack process alone")
     _zenoh_args(p)
@@ -125,7 +127,7 @@ def cmd_sim(args) -> int:
     logging.basicConfig(level=logging.INFO, format="sim: %(message)s")
     cfg = PlantNodeConfig(seed=args.seed, ideal=args.ideal, speed=args.speed, realtime=args.realtime,
                           duration=args.duration, publish_truth=not args.no_truth,
-                          actuators="gimbal" if args.gimbal else "paper")
+                          actuators=args.actuators or ("gimbal" if args.gimbal else "paper"))
     with _bus(args) as bus:
         node = PlantNode(bus, cfg)
         install_signal_handlers(node.stop_event)
