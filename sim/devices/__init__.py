@@ -95,7 +95,11 @@ def serve_devices(n_servos: int = 6, n_escs: int = 3, *, servo_ids: Sequence[int
 
 def main(argv: Sequence[str] | None = None) -> int:
     """``tricopter devices``: serve simulated devices, print their pty paths as one JSON line
-    ({"servo_port": ..., "esc_ports": [...], "esc_can_ids": [...]}), run until SIGINT/SIGTERM."""
+    ({"servo_port": ..., "esc_ports": [...], "esc_can_ids": [...]}), run until SIGINT/SIGTERM.
+
+    With a zenoh endpoint (``--connect``/``--listen``/``--router``) the devices also bridge the
+    plant and a stack on its hardware HAL (``sim.devices.bridge``): driven by the plant's
+    ``sensors`` bundles, they answer each with the torque they produce as its ActuatorCommand."""
     ap = argparse.ArgumentParser(prog="tricopter devices", description=main.__doc__)
     ap.add_argument("--servos", type=int, default=6, help="number of XL430 servos (default 6)")
     ap.add_argument("--servo-ids", type=lambda s: [int(x) for x in s.split(",")], default=None,
@@ -103,10 +107,39 @@ def main(argv: Sequence[str] | None = None) -> int:
     ap.add_argument("--escs", type=int, default=3, help="number of VESC ESCs (default 3)")
     ap.add_argument("--esc-can", action="store_true", help="one ESC port, the others by CAN forwarding")
     ap.add_argument("--esc-timeout", type=float, default=1.0, help="ESC command timeout [s]")
+    g = ap.add_argument_group("bench: bridge the plant over zenoh (hardware in the loop)")
+    g.add_argument("--vehicle", default="default", help="vehicle name (key tricopter/<vehicle>/...)")
+    g.add_argument("--listen", action="append", default=[], help="zenoh endpoint to listen on")
+    g.add_argument("--connect", action="append", default=[], help="zenoh endpoint to connect to")
+    g.add_argument("--router", default=None, help="a zenoh router endpoint")
+    g.add_argument("--realtime", action="store_true",
+                   help="devices on the wall clock, answer at once (the plant and stack with --realtime)")
+    g.add_argument("--lockstep-timeout", type=float, default=0.1,
+                   help="lockstep: wall seconds to wait for the stack's serial writes of an exchange")
+    g.add_argument("--servo-every", type=int, default=1,
+                   help="servo writes expected every n-th exchange (the stack's --servo-every)")
+    g.add_argument("--duration", type=float, default=None, help="simulated seconds, then finish")
+    g.add_argument("--linger", type=float, default=3.0,
+                   help="wall seconds to keep serving after the last bundle (the stack's motor stop)")
+    g.add_argument("--idle-exit", type=float, default=None,
+                   help="finish when no bundle came for this many wall seconds")
+    g.add_argument("--inject", action="append", default=[], metavar="KIND:TARGET[:VALUE]@T",
+                   help="fault at simulated time T: silent:ID, overheat:ID[:C], brownout:ID[:V], "
+                        "hwerror:ID[:BITS], esc-silent:N, esc-fault:N[:CODE], esc-undervoltage:N[:V]")
+    g.add_argument("--report", default=None, help="write the bench's JSON report here")
     args = ap.parse_args(list(argv) if argv is not None else None)
+    bench = bool(args.connect or args.listen or args.router)
+    injections = []
+    if bench:
+        from sim.devices.bridge import parse_injection
+
+        try:
+            injections = [parse_injection(x) for x in args.inject]
+        except ValueError as exc:
+            ap.error(str(exc))
     n_servos = len(args.servo_ids) if args.servo_ids else args.servos
     handle = serve_devices(n_servos, args.escs, servo_ids=args.servo_ids, esc_can=args.esc_can,
-                           esc_timeout_s=args.esc_timeout)
+                           esc_timeout_s=args.esc_timeout, realtime=not bench or args.realtime)
     done = threading.Event()
 
     def _stop(signum: int, frame: object) -> None:
@@ -117,6 +150,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     print(json.dumps({"servo_port": handle.servo_port, "esc_ports": handle.esc_ports,
                       "esc_can_ids": handle.esc_can_ids}), flush=True)
     try:
+        if bench:
+            return _bench(args, handle, injections, done)
         while not done.wait(0.5):
             if handle.errors():
                 print(f"device thread failed: {handle.errors()[0]!r}", file=sys.stderr)
@@ -124,3 +159,28 @@ def main(argv: Sequence[str] | None = None) -> int:
     finally:
         handle.close()
     return 0
+
+
+def _bench(args: argparse.Namespace, handle: DevicesHandle, injections: list, done: threading.Event) -> int:
+    import logging
+
+    from flightstack.bus import ZenohBus
+    from sim.devices.bridge import BridgeConfig, DevicesBridge
+
+    logging.basicConfig(level=logging.INFO, format="devices: %(message)s")
+    cfg = BridgeConfig(realtime=args.realtime, lockstep_timeout_s=args.lockstep_timeout,
+                       servo_every=args.servo_every, duration=args.duration, linger_s=args.linger,
+                       idle_exit_s=args.idle_exit, injections=injections)
+    with ZenohBus(args.vehicle, listen=args.listen, connect=args.connect, router=args.router,
+                  low_latency=True) as bus:  # as the plant and the stack (small lockstep messages)
+        bridge = DevicesBridge(bus, handle, cfg)
+        watcher = threading.Thread(target=lambda: (done.wait(), bridge.stop_event.set()), daemon=True)
+        watcher.start()
+        report = bridge.run()
+    text = json.dumps(report, indent=2)
+    if args.report:
+        with open(args.report, "w") as f:
+            f.write(text + "\n")
+    else:
+        print(text, flush=True)
+    return 1 if report["errors"] else 0

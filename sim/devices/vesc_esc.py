@@ -34,7 +34,7 @@ import binascii
 import math
 import struct
 import threading
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from sim.devices.pty import DeviceThread, PtyEndpoint
 
@@ -115,6 +115,7 @@ class SimVesc:
         self._corrupt = 0
         self._injected_fault = 0
         self.external = False
+        self.commands = 0  # motor commands received (current, brake, rpm, duty)
         self._reset()
 
     def _reset(self) -> None:
@@ -187,6 +188,7 @@ class SimVesc:
         if cmd in (_SET_CURRENT, _SET_CURRENT_BRAKE, _SET_RPM, _SET_DUTY) and len(body) >= 4:
             (raw,) = struct.unpack_from(">i", body)
             self.last_command = clock
+            self.commands += 1
             if cmd == _SET_CURRENT:
                 # mc_interface_set_current: below cc_min_current (0.05 A) the motor is released
                 amps = raw / 1000.0
@@ -337,6 +339,8 @@ class SimVescPort:
         self._clock = 0.0
         self._last_wall: float | None = None
         self.stats = {"rx_bytes": 0, "frames": 0, "bad_bytes": 0, "replies": 0}
+        #: called (serving thread, ``lock`` held) after a motor command reached one of the ESCs
+        self.on_command: Callable[[], None] | None = None
         self._thread: DeviceThread | None = None
 
     def start(self) -> SimVescPort:
@@ -414,7 +418,10 @@ class SimVescPort:
             payload = payload[2:]
             if target is None or target.silent:
                 return
+        before = target.commands
         reply = target.handle(payload, self._clock)
+        if target.commands != before and self.on_command is not None:
+            self.on_command()
         if reply is not None:
             frame = _frame(reply)
             if target._corrupt > 0:

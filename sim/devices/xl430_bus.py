@@ -39,7 +39,7 @@ import math
 import struct
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 
 from dynamixel_sdk import Protocol2PacketHandler
 
@@ -395,7 +395,10 @@ class SimXL430Bus:
         self._clock = 0.0
         self._last_wall: float | None = None
         self.stats = {"rx_bytes": 0, "packets": 0, "crc_errors": 0, "discarded_bytes": 0,
-                      "status_packets": 0}
+                      "status_packets": 0, "sync_writes": 0}
+        #: called (serving thread, ``lock`` held) after every SYNC WRITE: a lockstep bridge pairs
+        #: the driver's writes with the exchanges they answer (``sim.devices.bridge``)
+        self.on_sync_write: Callable[[], None] | None = None
         self._thread: DeviceThread | None = None
 
     # --- life -----------------------------------------------------------------------------------------
@@ -561,6 +564,9 @@ class SimXL430Bus:
                 s = self._listening(body[o])
                 if s is not None:
                     s.write(addr, body[o + 1:o + step], clk)
+            self.stats["sync_writes"] += 1
+            if self.on_sync_write is not None:
+                self.on_sync_write()
         elif inst == _INST_REBOOT:
             for s in targets if sid != _BROADCAST else []:
                 self._reply(s, 0, b"")
