@@ -45,7 +45,17 @@ def build_parser() -> argparse.ArgumentParser:
     return parser
 
 
+PASSTHROUGH = ("devices", "log")  # commands whose own modules parse the rest of the line
+
+
 def main(argv: list[str] | None = None) -> int:
+    argv = list(sys.argv[1:] if argv is None else argv)
+    if argv and argv[0] in PASSTHROUGH:
+        # argparse.REMAINDER in a subparser refuses a rest that starts with an option
+        # ("tricopter devices --escs 0"), so these bypass the top-level parser
+        from sim.harness.processes import COMMANDS
+
+        return COMMANDS[argv[0]](argparse.Namespace(command=argv[0], rest=argv[1:]))
     args = build_parser().parse_args(argv)
     if args.command == "bench" and args.target == "plant":
         from sim.harness.bench import main as bench_main
