@@ -15,7 +15,7 @@ from sim.dynamics import I_R, I_R0, I_V0, I_W, I_W0, P_P, P_R, _mat3, _vec3
 from sim.tuple3 import m_vec, mt_vec, v_add, v_cross, v_sub
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def drag_kernel(mp, y, wind, cda, arm, rho, f_out, n_out):
     """Add the drag wrench of state y (54,) in wind (3,) [m/s, inertial] to f_out, n_out (4,3).
 

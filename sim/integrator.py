@@ -91,7 +91,7 @@ def gimbal_torque(mp, ys, tau, act, u_out, stats, pwm=False):
         u_out[i, 0], u_out[i, 1], u_out[i, 2] = ui[0], ui[1], ui[2]
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _derivative(mp, ys, hold, mode, act, f_user, n_user, wind, cda, arm, rho, air, feet, gp, anchors,
                 ground, f_buf, n_buf, u_buf, acc, M6, b6, tw, stats):
     """Accelerations at stage state ys into acc (15,)."""
@@ -112,17 +112,17 @@ def _derivative(mp, ys, hold, mode, act, f_user, n_user, wind, cda, arm, rho, ai
     accel_kernel(mp, ys, u_buf, f_buf, n_buf, acc, M6, b6, tw)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _rot_index(j):
     return I_R0 if j == 0 else I_R + 9 * (j - 1)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def _rate_index(j):
     return I_W0 if j == 0 else I_W + 3 * (j - 1)
 
 
-@njit(cache=True, fastmath=True)
+@njit(cache=True, fastmath=True, error_model="numpy")
 def rkmk4_steps(mp, y, hold, mode, act, nsteps, dt, f_user, n_user, wind, cda, arm, rho, air, feet, gp,
                 anchors, ground, acc_out, u_out, stats):
     """Advance y (54,) by nsteps RKMK4 steps of dt holding ``hold`` (see module doc).
