@@ -121,8 +121,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     g.add_argument("--duration", type=float, default=None, help="simulated seconds, then finish")
     g.add_argument("--linger", type=float, default=3.0,
                    help="wall seconds to keep serving after the last bundle (the stack's motor stop)")
-    g.add_argument("--idle-exit", type=float, default=None,
-                   help="finish when no bundle came for this many wall seconds")
+    g.add_argument("--idle-exit", type=float, default=10.0,
+                   help="finish when no bundle came for this many wall seconds after the first")
     g.add_argument("--inject", action="append", default=[], metavar="KIND:TARGET[:VALUE]@T",
                    help="fault at simulated time T: silent:ID, overheat:ID[:C], brownout:ID[:V], "
                         "hwerror:ID[:BITS], esc-silent:N, esc-fault:N[:CODE], esc-undervoltage:N[:V]")
@@ -171,8 +171,9 @@ def _bench(args: argparse.Namespace, handle: DevicesHandle, injections: list, do
     cfg = BridgeConfig(realtime=args.realtime, lockstep_timeout_s=args.lockstep_timeout,
                        servo_every=args.servo_every, duration=args.duration, linger_s=args.linger,
                        idle_exit_s=args.idle_exit, injections=injections)
-    with ZenohBus(args.vehicle, listen=args.listen, connect=args.connect, router=args.router,
-                  low_latency=True) as bus:  # as the plant and the stack (small lockstep messages)
+    # zenoh's default transport: with the low-latency one on this end too, the plant (which
+    # connects here) received none of the answers in a three-peer set-up
+    with ZenohBus(args.vehicle, listen=args.listen, connect=args.connect, router=args.router) as bus:
         bridge = DevicesBridge(bus, handle, cfg)
         watcher = threading.Thread(target=lambda: (done.wait(), bridge.stop_event.set()), daemon=True)
         watcher.start()

@@ -21,12 +21,17 @@ This bridge, subscribed to the same bundles, closes the loop:
    first write nothing is answered (the plant re-sends its bundle every 0.25 s), so the plant
    does not run ahead while the stack starts.
 3. **Torque out.** The devices are advanced by one exchange period (their bus clock is the
-   plant's time): the servo's motor torque tau = tau_stall(V) (d - omega / omega_0(V)) at the
-   imposed rate, the ESC's current (0.5 ms lag) sampled at mid-period (its average over the
-   period, to first order). Axis torques tau_i = [outer, inner, spin] are turned back into the
-   TA-frame torque the plant applies, ^i u_i = ^0R_i^T B_i^-T tau_i, so that the plant's ``gimbal``
-   actuators (run the plant with ``--gimbal``) recover exactly tau_i and hold them in the gimbal
-   frame over the period, as real servos do.
+   plant's time: bus watchdog, protections, temperatures, the ESC's current loop). A PWM-mode
+   XL430 is a voltage source: its torque tau_stall (d - omega / omega_0) falls by 0.23 N m per
+   rad/s of axis rate, a back-EMF damping so stiff against the TA's ~5e-5 kg m^2 that holding the
+   torque of the period's first instant over 0.5 ms is numerically unstable (c h / J ~ 2.3). So
+   each servo hands over its drive tau_stall(V) d (d its applied duty: 0 after a watchdog stop;
+   with torque off, +c rate, which cancels the damping to first order) and the plant's ``servo``
+   actuators (``tricopter sim --actuators servo``) apply tau_stall d - c rate at every stage.
+   The ESC's motor torque (FOC current control, 0.5 ms current lag: a current source) is
+   averaged over the period (trapezoid). Axis values tau_i = [outer, inner, spin] are turned
+   into the TA-frame torque the plant decomposes again, ^i u_i = ^0R_i^T B_i^-T tau_i: the plant
+   recovers tau_i exactly from its own state at t_k and holds them in the gimbal frame.
 
 Timing: in simulated time the command the stack computed for bundle k is applied over [t_k,
 t_k+1], as in the SITL: the serial links add no simulated delay (the ESC's current lag is the
@@ -34,7 +39,7 @@ motor's physics). In wall time one exchange costs the stack's cycle, the serial 
 bridge's work; the plant runs slower than real time (the report says how much).
 
 ``realtime`` (``--realtime`` on all three processes): the devices run on their own wall clock;
-each bundle drives the motion and is answered at once with the torques the devices produce now.
+each bundle drives the motion and is answered at once with the drives the devices apply now.
 
 Fault injection at simulated times (``--inject``): ``silent:ID`` (a servo stops answering),
 ``overheat:ID[:C]``, ``brownout:ID[:V]``, ``hwerror:ID[:BITS]``, ``esc-silent:N``, ``esc-fault:N[:CODE]``,
@@ -112,7 +117,7 @@ class BridgeConfig:
     servo_every: int = 1
     duration: float | None = None
     linger_s: float = 3.0
-    idle_exit_s: float | None = None
+    idle_exit_s: float | None = 10.0
     injections: list[Injection] = field(default_factory=list)
 
 
@@ -152,6 +157,12 @@ class DevicesBridge:
         self._wait_s: list[float] = []
         self._work_s: list[float] = []
         self._sub = None
+        # load (or compile) the kernels now: a first-bundle compile would stall the device threads
+        # (and the stack would see its ESC links and servos fall silent)
+        eye = np.ascontiguousarray(np.stack([np.eye(3)] * 3))
+        gimbal_axis_rates(self.legs, eye, np.zeros((3, 3)))
+        gimbal_ta_torques(self.legs, eye, np.zeros((3, 3)))
+        gimbal_angles(self.legs[0], np.eye(3))
 
     def _notify(self) -> None:
         with self._cv:
@@ -191,10 +202,12 @@ class DevicesBridge:
             return _DAMPING * rate  # phases open: cancel the plant's back-EMF damping (to first order)
         return _envelope(s.supply_voltage)[0] * s.applied_pwm / xt.PWM_FULL_SCALE
 
-    def _torques(self, R0i: np.ndarray, rates: np.ndarray) -> np.ndarray:
-        """^i u_i (3, 3) from the devices' present drives (module doc, step 3)."""
-        tau = np.array([[self._drive(2 * i, rates[i, 0]), self._drive(2 * i + 1, rates[i, 1]),
-                         self.escs[i].torque] for i in range(3)])
+    def _torques(self, R0i: np.ndarray, rates: np.ndarray, spin0: list[float] | None = None) -> np.ndarray:
+        """^i u_i (3, 3) from the devices' present drives (module doc, step 3); ``spin0``: the motor
+        torques at the period's start (the spin torque is then their average with the present)."""
+        spin = [e.torque if spin0 is None else 0.5 * (e.torque + spin0[i]) for i, e in enumerate(self.escs)]
+        tau = np.array([[self._drive(2 * i, rates[i, 0]), self._drive(2 * i + 1, rates[i, 1]), spin[i]]
+                        for i in range(3)])
         return gimbal_ta_torques(self.legs, R0i, tau)  # ^0R_i^T B_i^-T tau_i
 
     def _counts(self) -> tuple[int, list[int]]:
@@ -276,11 +289,10 @@ class DevicesBridge:
                     self.counts["late"] += 1
                 self._wait_s.append(t1 - t0)
                 self.h.bus.advance(self.period)
+                spin0 = [e.torque for e in self.escs]
                 for link in self.h.esc_links:
-                    link.advance(0.5 * self.period)
-                u = self._torques(R0i, rates)
-                for link in self.h.esc_links:
-                    link.advance(0.5 * self.period)
+                    link.advance(self.period)
+                u = self._torques(R0i, rates, spin0)
                 self._work_s.append(time.monotonic() - t1)
             cmd = msg.ActuatorCommand(t=b.t, step=b.step, u=u, armed=True)
             self._seen_servo, self._seen_esc = self._counts()
