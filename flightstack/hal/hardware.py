@@ -156,8 +156,9 @@ class HardwareActuators:
     read_every     servo feedback every n-th servo cycle (2: 1 kHz feedback at 2 kHz writes)
     servo_every    write the servos on exchanges with step % n == 0 only (command mode)
     mode           "command" (one cycle per command) or "periodic" (``rate_hz``, latest command)
-    rate_hz        periodic mode: the I/O cycle rate cap [Hz] (0: as fast as it goes)
-    latency_ms     servo receive timeout beyond the wire time [ms] (``XL430Driver.latency_ms``)
+    rate_hz        periodic mode: the I/O cycle rate cap [Hz]; a new command starts a cycle at once
+    latency_ms     servo receive timeout beyond the wire time [ms] (``XL430Driver.latency_ms``) of
+                   the cycle (set-up runs with at least 50 ms)
     legs           (3, 3) ^0 r_i [m] (default: the stack's parameters, or Table 1's)
     stack          the FlightStack (its ``est`` gives the geometry; ``attach`` sets it later)
     bus            where ``ActuatorStatus`` is published (default: the stack's bus)
@@ -188,6 +189,8 @@ class HardwareActuators:
         if len(servo_ids) != 6:
             raise ValueError("servo_ids: expected six servos (two gimbal axes per TA)")
         self.mode = mode
+        if not rate_hz > 0.0:
+            raise ValueError("rate_hz: the periodic I/O cycle needs a positive rate cap [Hz]")
         self.rate_hz = float(rate_hz)
         self.read_every = max(1, int(read_every))
         self.servo_every = max(1, int(servo_every))
@@ -199,9 +202,10 @@ class HardwareActuators:
         self._legs_given = legs is not None
         self.stack = None
         self.bus = bus
+        self.latency_ms = float(latency_ms)
         self.servo = XL430Driver(servo_port, servo_ids, baudrate=servo_baud, signs=servo_signs,
                                  zero_counts=servo_zero_counts, read_every=self.read_every,
-                                 latency_ms=latency_ms, **(servo_kw or {}))
+                                 latency_ms=max(self.latency_ms, 50.0), **(servo_kw or {}))
         self.esc = VescEscDriver(esc_ports, can_ids=esc_can_ids, baudrate=esc_baud, motor=motor,
                                  directions=esc_directions, **(esc_kw or {}))
         if self.esc.n != 3:
@@ -285,6 +289,7 @@ class HardwareActuators:
             self.servo.open()
             info = self.servo.identify()
             self.servo.configure()
+            self.servo.port.latency_ms = self.latency_ms  # set-up ran with >= 50 ms: a device still starting
             self.info["servos"] = {sid: {"model": i.model_number, "firmware": i.firmware_version}
                                    for sid, i in info.items()}
         except (DynamixelError, OSError) as exc:
@@ -397,20 +402,19 @@ class HardwareActuators:
             self._cycle(p, servo_due=p.cmd.step % self.servo_every == 0)
 
     def _run_periodic(self) -> None:
-        period = 1.0 / self.rate_hz if self.rate_hz > 0 else 0.0
+        period = 1.0 / self.rate_hz
         nxt = time.monotonic()
         while not self._stop.is_set():
-            p = self._take(max(0.0, nxt - time.monotonic()) if period else 0.0)
+            p = self._take(max(0.0, nxt - time.monotonic()))  # a new command starts a cycle at once
             if self._stop.is_set():
                 return
             if p is not None:
                 self._latest = p
             p = self._latest
             now = time.monotonic()
+            nxt = max(nxt + period, now)
             if p is None:
-                nxt = now + (period or 0.001)
                 self._collect_faults(None)
-                time.sleep(period or 0.001)
                 continue
             if p.cmd.armed and now - p.t_actuate > self.stale_s:
                 self._own_fault("command_timeout", F.COMMAND_TIMEOUT,
@@ -418,10 +422,6 @@ class HardwareActuators:
                 p = _Pending(msg.ActuatorCommand(t=p.cmd.t, step=p.cmd.step, u=np.zeros((3, 3)), armed=False),
                              p.R0i, p.w_rel, None, p.t_actuate)
             self._cycle(p, servo_due=True)
-            if period:
-                nxt = max(nxt + period, time.monotonic() - period)
-            else:
-                time.sleep(0)  # let the stack's thread have the GIL
 
     def _set_armed(self, armed: bool, p: _Pending | None) -> None:
         if armed and not self._armed:

@@ -49,7 +49,7 @@ def add_hal_args(p: argparse.ArgumentParser) -> None:
     g.add_argument("--esc-command-timeout", type=float, default=0.05,
                    help="armed ESCs stop when no command came this long [wall s] (driver watchdog)")
     g.add_argument("--hal-rate", type=float, default=2000.0,
-                   help="real time: the I/O thread's cycle-rate cap [Hz] (0: as fast as it goes)")
+                   help="real time: the I/O thread's cycle-rate cap [Hz]")
 
 
 def make_hal(args: argparse.Namespace):
