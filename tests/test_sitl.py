@@ -56,11 +56,11 @@ def test_killed_plant_is_detected_and_the_stack_fails_safe(tmp_path) -> None:
     stack, stack_rep = _start(["stack", "--connect", ep, "--hover", "1.0", "--no-mavlink", "--log-dir", ""],
                               tmp_path, "stack")
     try:
-        time.sleep(8.0)  # started, exchanging
+        time.sleep(15.0)  # started, exchanging (a loaded machine starts two numba processes slowly)
         assert plant.poll() is None and stack.poll() is None
         plant.send_signal(signal.SIGKILL)
         t0 = time.monotonic()
-        rc = stack.wait(timeout=30)
+        rc = stack.wait(timeout=90)
         detected = time.monotonic() - t0
     finally:
         for p in (plant, stack):

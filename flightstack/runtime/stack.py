@@ -64,6 +64,7 @@ class StackConfig:
     paper_laws: bool = False
     realtime: bool = False
     sensor_timeout: float = 2.0
+    startup_timeout: float = 60.0
     arm_delay: float = 1.0
     duration: float | None = None
     log_dir: str | None = "logs"
@@ -472,10 +473,12 @@ class FlightStack:
                 if self.stop_event.is_set():
                     break
                 last = state["last"]
-                if last is not None and time.perf_counter() - last > self.cfg.sensor_timeout:
+                # before the first bundle the plant may still be starting: a longer wait
+                silent = time.perf_counter() - (wall0 if last is None else last)
+                limit = self.cfg.sensor_timeout if last is not None else self.cfg.startup_timeout
+                if silent > limit:
                     with lock:
-                        log.error("plant lost: no sensor bundle for %.1f s; failsafe (motors stopped)",
-                                  self.cfg.sensor_timeout)
+                        log.error("plant lost: no sensor bundle for %.1f s; failsafe (motors stopped)", limit)
                         self.plant_lost = True
                         self.commander.failsafe |= msg.Failsafe.PLANT_LOST
                         self.u[:] = 0.0

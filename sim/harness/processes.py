@@ -108,9 +108,9 @@ def add_passthrough_parsers(sub) -> None:
 def _bus(args):
     from flightstack.bus import ZenohBus
 
-    # zenoh's low-latency transport on both ends of the lockstep exchange (small messages only)
+    # zenoh default transport (its low-latency mode gave only 0.75 -> 0.67 ms here)
     return ZenohBus(args.vehicle, listen=args.listen, connect=args.connect, router=args.router,
-                    low_latency=True)
+                    low_latency=False)
 
 
 def _write(report: dict, path: str | None) -> None:
