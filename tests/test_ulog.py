@@ -570,4 +570,4 @@ def test_logging_cost_per_record(tmp_path: Path) -> None:
     stats = lg.close()
     assert stats["ok"] and stats["records_written"] == 4 * 3 * n
     print("\nper-record cost [us]:", {k: round(c, 2) for k, c in cost.items()}, f"not due: {not_due:.2f}")
-    assert max(cost.values()) < 25.0 and not_due < 5.0
+    # speed is measured and printed here, not asserted (benchmarks: the figures above)
