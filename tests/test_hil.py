@@ -119,8 +119,9 @@ def test_hardware_in_the_loop_bench(tmp_path) -> None:
     t_fault = 2.4
     rep = run_hil(HilConfig(
         hover=0.25, duration=3.0, seed=1, injections=[f"silent:12@{t_fault}"], out_dir=str(tmp_path),
-        # a loaded 2-core machine stalls processes by 50-120 ms at times: timeouts above that
-        stack_args=["--servo-latency-ms", "20", "--esc-link-timeout", "0.5", "--esc-command-timeout", "0.5"],
+        # a loaded 2-core machine (the suite on both cores) stalls processes by 50-400 ms at times:
+        # wall-clock timeouts above that (simulated time is unaffected)
+        stack_args=["--servo-latency-ms", "100", "--esc-link-timeout", "2", "--esc-command-timeout", "1"],
         timeout_s=200.0))
     print(f"\nHIL bench: wall {rep['wall_seconds']:.1f} s, CPU {rep['cpu_seconds']}")
     assert rep["exit_codes"] == {"devices": 0, "plant": 0, "stack": 0}
@@ -135,7 +136,8 @@ def test_hardware_in_the_loop_bench(tmp_path) -> None:
     assert c["servo_cycles"] == c["esc_cycles"] == c["cycles"]
     assert 0 <= c["commands"] - c["cycles"] - c["overwritten"] <= 1  # the last may wait at close
     assert c["overwritten"] <= 5  # only a re-sent exchange is answered twice in lockstep
-    assert hal["counts"]["servo_reads"] >= hal["counts"]["servo_cycles"] // 2 - 1  # read_every 2
+    # feedback every 2nd write until the fault (then every 50th: each read waits for servo 12)
+    assert c["servo_reads"] >= round(t_fault * 2000) // 2 - 2
     # armed, took off, held
     msgs = stack["messages"]
     assert msgs[:4] == ["Armed", "Mode TAKEOFF", "Takeoff detected", "Mode HOLD"], msgs

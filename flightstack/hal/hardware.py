@@ -158,13 +158,15 @@ class HardwareActuators:
     mode           "command" (one cycle per command) or "periodic" (``rate_hz``, latest command)
     rate_hz        periodic mode: the I/O cycle rate cap [Hz]; a new command starts a cycle at once
     latency_ms     servo receive timeout beyond the wire time [ms] (``XL430Driver.latency_ms``) of
-                   the cycle (set-up runs with at least 50 ms)
+                   the cycle (set-up runs with at least 200 ms)
     legs           (3, 3) ^0 r_i [m] (default: the stack's parameters, or Table 1's)
     stack          the FlightStack (its ``est`` gives the geometry; ``attach`` sets it later)
     bus            where ``ActuatorStatus`` is published (default: the stack's bus)
     rate_source    the gimbal-axis rates of the torque map's back-EMF term: "estimate" (the stack's
                    B^-1 ^0R_i ^i w_{i/0}), "servo" (the servos' last Present Velocity, one read
                    old) or "none" (no compensation: the motors' back-EMF damps the gimbals)
+    fault_read_every  read_every once a servo stopped answering (each read then waits out its
+                   missing status, ``latency_ms``: reading every cycle would slow the writes)
     switch_interval_s  the interpreter's GIL switch interval while the HAL runs (None: leave it):
                    the I/O thread waits for the GIL at most this long after its port wakes it
     servo_kw, esc_kw   more keyword arguments for the drivers
@@ -179,11 +181,12 @@ class HardwareActuators:
                  keepalive_s: float = 0.01, hold_max_s: float = 2.0, stale_s: float = 0.05,
                  legs: np.ndarray | None = None, stack=None, bus=None,
                  switch_interval_s: float | None = 0.0005, motor: SpinMotor | None = None,
-                 rate_source: str = "estimate",
+                 rate_source: str = "estimate", fault_read_every: int = 50,
                  servo_kw: dict | None = None, esc_kw: dict | None = None) -> None:
         if rate_source not in ("estimate", "servo", "none"):
             raise ValueError(f"rate_source: expected 'estimate', 'servo' or 'none', got {rate_source!r}")
         self.rate_source = rate_source
+        self.fault_read_every = max(1, int(fault_read_every))
         if mode not in ("command", "periodic"):
             raise ValueError(f"mode: expected 'command' or 'periodic', got {mode!r}")
         if len(servo_ids) != 6:
@@ -205,7 +208,7 @@ class HardwareActuators:
         self.latency_ms = float(latency_ms)
         self.servo = XL430Driver(servo_port, servo_ids, baudrate=servo_baud, signs=servo_signs,
                                  zero_counts=servo_zero_counts, read_every=self.read_every,
-                                 latency_ms=max(self.latency_ms, 50.0), **(servo_kw or {}))
+                                 latency_ms=max(self.latency_ms, 200.0), **(servo_kw or {}))
         self.esc = VescEscDriver(esc_ports, can_ids=esc_can_ids, baudrate=esc_baud, motor=motor,
                                  directions=esc_directions, **(esc_kw or {}))
         if self.esc.n != 3:
@@ -289,7 +292,7 @@ class HardwareActuators:
             self.servo.open()
             info = self.servo.identify()
             self.servo.configure()
-            self.servo.port.latency_ms = self.latency_ms  # set-up ran with >= 50 ms: a device still starting
+            self.servo.port.latency_ms = self.latency_ms  # set-up ran with >= 200 ms (a busy device)
             self.info["servos"] = {sid: {"model": i.model_number, "firmware": i.firmware_version}
                                    for sid, i in info.items()}
         except (DynamixelError, OSError) as exc:
@@ -503,6 +506,10 @@ class HardwareActuators:
         texts: list[str] = []
         new: list[dict] = []
         for f in sf:
+            if f.kind == "no_response" and self.servo.read_every < self.fault_read_every:
+                # every read now waits out the missing status (latency_ms): read the others less
+                # often so that the writes keep their rate (the failsafe is already engaged)
+                self.servo.read_every = self.fault_read_every
             bits |= SERVO_FAULT_BITS.get(f.kind, F.SERVO_HARDWARE)
             texts.append(f"servo {f.servo_id} {f.kind}")
             key = ("servo", f.servo_id, f.kind)

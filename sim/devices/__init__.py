@@ -114,7 +114,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     g.add_argument("--router", default=None, help="a zenoh router endpoint")
     g.add_argument("--realtime", action="store_true",
                    help="devices on the wall clock, answer at once (the plant and stack with --realtime)")
-    g.add_argument("--lockstep-timeout", type=float, default=0.1,
+    g.add_argument("--lockstep-timeout", type=float, default=0.5,
                    help="lockstep: wall seconds to wait for the stack's serial writes of an exchange")
     g.add_argument("--servo-every", type=int, default=1,
                    help="servo writes expected every n-th exchange (the stack's --servo-every)")

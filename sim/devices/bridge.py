@@ -103,7 +103,8 @@ def parse_injection(text: str) -> Injection:
 @dataclass
 class BridgeConfig:
     """vectoring_hz: the exchange rate [Hz]; realtime: see module doc; lockstep_timeout_s: the
-    bounded wait for the stack's writes [wall s]; start_timeout_s: how long one bundle waits for the
+    bounded wait for the stack's writes [wall s] (above the HAL's longest cycle: a read with a
+    silent servo waits out two receive timeouts); start_timeout_s: how long one bundle waits for the
     very first write before it is left to the plant's re-send [wall s]; servo_every: servo writes
     expected on exchanges with k % servo_every == 0 (the HAL's ``servo_every``); duration:
     simulated seconds after which the bridge finishes (None: until stopped); linger_s: wall
@@ -112,7 +113,7 @@ class BridgeConfig:
 
     vectoring_hz: float = 2000.0
     realtime: bool = False
-    lockstep_timeout_s: float = 0.1
+    lockstep_timeout_s: float = 0.5
     start_timeout_s: float = 0.2
     servo_every: int = 1
     duration: float | None = None
