@@ -9,8 +9,10 @@ thread, a few microseconds): the latest command wins. The I/O thread takes it an
   encoder-based estimate (``axis_torques``): n_i = ^0R_i ^i u_i, B_i = [a_outer, a_inner, q_i]
   (``flightstack.model.gimbal_basis``), tau_i = B_i^T n_i (the generalised forces of the outer,
   inner and spin coordinates, as the plant's ``gimbal`` actuators take them); the spin-motor
-  torque is tau_i3 = ^i u_i3. The servos' torque map gets the gimbal-axis rates B_i^-1 ^0R_i
-  ^i w_{i/0} of the same estimate (fresher than the servos' own velocity, one read old);
+  torque is tau_i3 = ^i u_i3 (current tau / K_t). The servos' torque map (Goal PWM through the
+  XL430's torque-speed line, ``TorqueMap``) must cancel the back-EMF, 0.23 N m per rad/s of axis
+  rate: it gets the gimbal-axis rates B_i^-1 ^0R_i ^i w_{i/0} of the same estimate
+  (``rate_source``; the servos' own velocity is a read old, and the gimbals nutate at 2x spin);
 * follows ``cmd.armed``: on arming Torque Enable on the servos and ``arm()`` on the ESCs (a refusal
   is the ``ARMING`` fault), on disarming ESC stop (brake, release) and torque off;
 * writes the ESCs first (three 10-byte COMM_SET_CURRENT frames, ~0.1 ms) and then the servos (one
@@ -31,11 +33,12 @@ Two pacing modes:
   ``COMMAND_TIMEOUT``).
 
 Fault times (from the cause to ``faults()``; the commander polls at 50 Hz, so add <= 20 ms of
-stack time to act): a silent servo ``miss_limit`` (2) reads, i.e. 2 ``read_every`` cycles (2 ms at
-2 kHz writes, read_every 2) plus the failing reads' receive timeouts (2 x ``latency_ms`` each); a
-servo hardware error, overheat or torque-off at the next read (<= ``read_every`` cycles);
-brown-out 2 reads; an ESC fault code at the next telemetry reply (``telemetry_period_s``, 5 ms);
-a lost ESC link after ``link_timeout_s`` (0.1 s) of wall time.
+stack time to act): a silent servo ``miss_limit`` (2) reads, i.e. 2 ``read_every`` cycles (1-2 ms
+at 2 kHz writes, read_every 2; measured 1.0-1.5 ms of simulated time on the bench) plus the
+failing reads' receive timeouts (2 x ``latency_ms`` each, wall time); from then on the others are
+read every ``fault_read_every`` cycles; a servo hardware error, overheat or torque-off at the next
+read (<= ``read_every`` cycles); brown-out 2 reads; an ESC fault code at the next telemetry reply
+(``telemetry_period_s``, 5 ms); a lost ESC link after ``link_timeout_s`` (0.1 s) of wall time.
 
 Thread safety: the drivers are touched only by the I/O thread (after ``start``); ``faults`` and
 ``report`` read snapshots under a lock. ``close`` stops the thread, then stops the motors (ESC

@@ -118,6 +118,8 @@ def main(argv: Sequence[str] | None = None) -> int:
                    help="lockstep: wall seconds to wait for the stack's serial writes of an exchange")
     g.add_argument("--servo-every", type=int, default=1,
                    help="servo writes expected every n-th exchange (the stack's --servo-every)")
+    g.add_argument("--delay-exchanges", type=int, default=0,
+                   help="lockstep: apply the drives of n exchanges ago (a command-to-torque latency)")
     g.add_argument("--duration", type=float, default=None, help="simulated seconds, then finish")
     g.add_argument("--linger", type=float, default=3.0,
                    help="wall seconds to keep serving after the last bundle (the stack's motor stop)")
@@ -170,7 +172,8 @@ def _bench(args: argparse.Namespace, handle: DevicesHandle, injections: list, do
     logging.basicConfig(level=logging.INFO, format="devices: %(message)s")
     cfg = BridgeConfig(realtime=args.realtime, lockstep_timeout_s=args.lockstep_timeout,
                        servo_every=args.servo_every, duration=args.duration, linger_s=args.linger,
-                       idle_exit_s=args.idle_exit, injections=injections)
+                       idle_exit_s=args.idle_exit, injections=injections,
+                       delay_exchanges=args.delay_exchanges)
     # zenoh's default transport: with the low-latency one on this end too, the plant (which
     # connects here) received none of the answers in a three-peer set-up
     with ZenohBus(args.vehicle, listen=args.listen, connect=args.connect, router=args.router) as bus:

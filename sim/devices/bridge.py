@@ -109,7 +109,9 @@ class BridgeConfig:
     expected on exchanges with k % servo_every == 0 (the HAL's ``servo_every``); duration:
     simulated seconds after which the bridge finishes (None: until stopped); linger_s: wall
     seconds it keeps serving after the last bundle (the stack's motor stop arrives then);
-    idle_exit_s: finish when no bundle came for this long after the first (None: never)."""
+    idle_exit_s: finish when no bundle came for this long after the first (None: never);
+    delay_exchanges: answer with the devices' drives of that many exchanges ago (a lockstep
+    stand-in for the real-time pipeline's command-to-torque latency, 0.5 ms per exchange)."""
 
     vectoring_hz: float = 2000.0
     realtime: bool = False
@@ -119,6 +121,7 @@ class BridgeConfig:
     duration: float | None = None
     linger_s: float = 3.0
     idle_exit_s: float | None = 10.0
+    delay_exchanges: int = 0
     injections: list[Injection] = field(default_factory=list)
 
 
@@ -145,6 +148,7 @@ class DevicesBridge:
         for link in handle.esc_links:
             link.on_command = self._notify
         self._seen_servo = 0
+        self._delayed: list[np.ndarray] = []
         self._seen_esc = [0, 0, 0]
         self._answered: msg.ActuatorCommand | None = None
         self._started = False
@@ -205,10 +209,14 @@ class DevicesBridge:
 
     def _torques(self, R0i: np.ndarray, rates: np.ndarray, spin0: list[float] | None = None) -> np.ndarray:
         """^i u_i (3, 3) from the devices' present drives (module doc, step 3); ``spin0``: the motor
-        torques at the period's start (the spin torque is then their average with the present)."""
+        torques at the period's start (the spin torque is then their average with the present).
+        With ``delay_exchanges`` the drives of that many exchanges ago are applied."""
         spin = [e.torque if spin0 is None else 0.5 * (e.torque + spin0[i]) for i, e in enumerate(self.escs)]
         tau = np.array([[self._drive(2 * i, rates[i, 0]), self._drive(2 * i + 1, rates[i, 1]), spin[i]]
                         for i in range(3)])
+        if self.cfg.delay_exchanges > 0:
+            self._delayed.append(tau)
+            tau = self._delayed.pop(0) if len(self._delayed) > self.cfg.delay_exchanges else np.zeros((3, 3))
         return gimbal_ta_torques(self.legs, R0i, tau)  # ^0R_i^T B_i^-T tau_i
 
     def _counts(self) -> tuple[int, list[int]]:
