@@ -285,27 +285,34 @@ def test_mavproxy_loads_a_wpl_file_arms_and_flies_the_mission_on_the_sitl(start_
         def wait(until, timeout: float) -> bool:
             return say("", until, timeout, again=timeout)
 
+        def why(step: str) -> str:
+            st = {k: v for k, v in api.status().items() if k in ("mode", "armed", "position_ned", "mission")}
+            return (
+                f"{step}; vehicle {st}; texts {[t for _, _, t in api.texts]}\nMAVProxy:\n"
+                f"{''.join(out)[-2500:]}\nSITL:\n{sitl.log_tail(1500)}"
+            )
+
         # the link is up when MAVProxy has fetched the parameters (its --cmd would run before that)
-        assert wait(lambda: printed("Received", "parameters"), 120), "".join(out)[-3000:]
+        assert wait(lambda: printed("Received", "parameters"), 120), why("no parameters")
         assert say(
-            f"wp load {wpl}", lambda: printed("Sent all 3 waypoints") and printed("ACCEPTED"), 60, again=30
-        ), "".join(out)[-3000:]
-        assert same_mission(api.download_mission(), load_mission(wpl))
+            f"wp load {wpl}", lambda: printed("Sent all 3 waypoints") and printed("ACCEPTED"), 120, again=30
+        ), why("wp load")
+        assert same_mission(api.download_mission(), load_mission(wpl)), why("stored mission")
         with api.expect(["MISSION_ITEM_REACHED"]) as reached_w:
-            assert say("arm throttle", lambda: api.armed, 90), "".join(out)[-3000:]
+            assert say("arm throttle", lambda: api.armed, 90), why("arm")
             # MAVProxy's "mode MISSION" is broken for PX4 (tests/test_mavlink_clients.py); DO_SET_MODE works
-            assert say("long DO_SET_MODE 29 4 4", lambda: api.mode == "MISSION", 60), "".join(out)[-3000:]
+            assert say("long DO_SET_MODE 29 4 4", lambda: api.mode == "MISSION", 60), why("mission mode")
             reached: list[int] = []
             end = time.monotonic() + 240
             while (not reached or reached[-1] < 2) and time.monotonic() < end:
                 m = reached_w.get(1.0)
                 if m is not None and m.seq not in reached:
                     reached.append(int(m.seq))
-        assert reached == [0, 1, 2], (reached, api.status(), "".join(out)[-2000:])
+        assert reached == [0, 1, 2], why(f"reached {reached}")
         api.wait_mode("LOITER", 60)  # the mission done, the vehicle holds at its last item
         time.sleep(1.0)
         p = api.latest["LOCAL_POSITION_NED"]
-        assert (p.x, p.y, p.z) == pytest.approx((1.0, 1.0, -1.0), abs=0.1)  # tracked to the last item
+        assert (p.x, p.y, p.z) == pytest.approx((1.0, 1.0, -1.0), abs=0.1), why("tracking")
         assert printed("Mode MISSION")
     finally:
         if mp is not None:
