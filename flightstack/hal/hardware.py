@@ -170,6 +170,7 @@ class HardwareActuators:
                    old) or "none" (no compensation: the motors' back-EMF damps the gimbals)
     fault_read_every  read_every once a servo stopped answering (each read then waits out its
                    missing status, ``latency_ms``: reading every cycle would slow the writes)
+    rt_priority    periodic mode: SCHED_FIFO priority of the I/O thread where permitted (None: leave)
     switch_interval_s  the interpreter's GIL switch interval while the HAL runs (None: leave it):
                    the I/O thread waits for the GIL at most this long after its port wakes it
     servo_kw, esc_kw   more keyword arguments for the drivers
@@ -184,12 +185,14 @@ class HardwareActuators:
                  keepalive_s: float = 0.01, hold_max_s: float = 2.0, stale_s: float = 0.05,
                  legs: np.ndarray | None = None, stack=None, bus=None,
                  switch_interval_s: float | None = 0.0005, motor: SpinMotor | None = None,
-                 rate_source: str = "estimate", fault_read_every: int = 50,
+                 rate_source: str = "estimate", fault_read_every: int = 50, rt_priority: int | None = 51,
                  servo_kw: dict | None = None, esc_kw: dict | None = None) -> None:
         if rate_source not in ("estimate", "servo", "none"):
             raise ValueError(f"rate_source: expected 'estimate', 'servo' or 'none', got {rate_source!r}")
         self.rate_source = rate_source
         self.fault_read_every = max(1, int(fault_read_every))
+        self.rt_priority = rt_priority
+        self.rt_config: dict | None = None
         if mode not in ("command", "periodic"):
             raise ValueError(f"mode: expected 'command' or 'periodic', got {mode!r}")
         if len(servo_ids) != 6:
@@ -369,6 +372,13 @@ class HardwareActuators:
             if self.mode == "command":
                 self._run_command()
             else:
+                if self.rt_priority is not None:
+                    # the stack's rate groups run SCHED_FIFO 50 in real time: this thread, which
+                    # mostly waits on its ports, goes just above so that a reply is taken at once
+                    from flightstack.scheduler.realtime import configure_realtime
+
+                    self.rt_config = configure_realtime(priority=self.rt_priority)
+                    log.info("HAL I/O thread: %s", self.rt_config)
                 self._run_periodic()
         except BaseException as exc:  # noqa: BLE001 - keep the cause; the motors are stopped in close
             self.error = exc
@@ -414,7 +424,8 @@ class HardwareActuators:
             p = self._take(max(0.0, nxt - time.monotonic()))  # a new command starts a cycle at once
             if self._stop.is_set():
                 return
-            if p is not None:
+            fresh = p is not None
+            if fresh:
                 self._latest = p
             p = self._latest
             now = time.monotonic()
@@ -427,7 +438,7 @@ class HardwareActuators:
                                 f"no command for {now - p.t_actuate:.3f} s: motors stopped")
                 p = _Pending(msg.ActuatorCommand(t=p.cmd.t, step=p.cmd.step, u=np.zeros((3, 3)), armed=False),
                              p.R0i, p.w_rel, None, p.t_actuate)
-            self._cycle(p, servo_due=True)
+            self._cycle(p, servo_due=True, fresh=fresh)
 
     def _set_armed(self, armed: bool, p: _Pending | None) -> None:
         if armed and not self._armed:
@@ -445,10 +456,12 @@ class HardwareActuators:
             self.servo.disable()
             log.info("disarmed: ESCs stopped, servo torque off")
 
-    def _cycle(self, p: _Pending, servo_due: bool) -> None:
+    def _cycle(self, p: _Pending, servo_due: bool, fresh: bool = True) -> None:
+        """One I/O cycle with command ``p``; ``fresh``: its first (latencies are counted then)."""
         cmd = p.cmd
         t0 = time.monotonic()
-        self.stats.add("pickup_s", t0 - p.t_actuate)
+        if fresh:
+            self.stats.add("pickup_s", t0 - p.t_actuate)
         self._set_armed(bool(cmd.armed), p)
         u = np.asarray(cmd.u, dtype=float)
         if not (cmd.armed and np.all(np.isfinite(u))):
@@ -464,7 +477,8 @@ class HardwareActuators:
         self.esc.cycle(tau[:, 2])
         t2 = time.monotonic()
         self.stats.add("esc_cycle_s", t2 - t1)
-        self.stats.add("esc_write_latency_s", t2 - p.t_actuate)
+        if fresh:
+            self.stats.add("esc_write_latency_s", t2 - p.t_actuate)
         self.counts["esc_cycles"] += 1
         if servo_due:
             reads = self.servo.stats["reads"]
@@ -477,8 +491,8 @@ class HardwareActuators:
             self.servo.cycle(tau[:, :2], omega)
             t3 = time.monotonic()
             self.stats.add("servo_cycle_s", t3 - t2)
-            # the SYNC WRITE leaves at the start of the cycle: its own wire/ write time is ~0.05 ms
-            self.stats.add("servo_write_latency_s", t2 - p.t_actuate)
+            if fresh:  # the SYNC WRITE leaves at the cycle's start (~0.05 ms to build and write)
+                self.stats.add("servo_write_latency_s", t2 - p.t_actuate)
             self.counts["servo_cycles"] += 1
             if self.servo.enabled:
                 pw = self.servo.readings.pwm_command
@@ -626,7 +640,7 @@ class HardwareActuators:
                 "faults": [dict(f) for f in self._fault_log], "fault_bits": int(self._fault_bits),
                 "fault_text": self._fault_text,
                 "servo_stats": dict(self.servo.stats), "esc_stats": dict(self.esc.stats),
-                "error": None if self.error is None else repr(self.error),
+                "error": None if self.error is None else repr(self.error), "rt_config": self.rt_config,
             }
         return out
 
