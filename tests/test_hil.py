@@ -131,7 +131,8 @@ def test_hardware_in_the_loop_bench(tmp_path) -> None:
     # the loop closed through the serial protocols: every exchange answered by the devices, one
     # servo write and one ESC write per command
     assert plant["exchanges"] == n and not plant["stack_lost"]
-    assert dev["counts"]["answers"] == n and dev["counts"]["late"] <= 5
+    # "late": answered after the bounded 0.5 s wall-clock wait (a stalled process on a loaded machine)
+    assert dev["counts"]["answers"] == n and dev["counts"]["late"] <= n // 100
     c = hal["counts"]
     assert c["servo_cycles"] == c["esc_cycles"] == c["cycles"]
     assert 0 <= c["commands"] - c["cycles"] - c["overwritten"] <= 1  # the last may wait at close

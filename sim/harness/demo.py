@@ -53,7 +53,14 @@ def run_demo(out: Path | None = None, speed: float | None = 1.0, seed: int = 0, 
         with Vehicle(f"udpin:127.0.0.1:{gcs_port}", progress=progress) as v:
             say = (lambda s: tqdm.write(s)) if progress else (lambda s: None)
             say(f"demo: starting the SITL (log {out / 'sitl.log'}) ...")
-            v.wait_heartbeat(timeout=120)
+            # the SITL's two processes load numba's cache and zenoh first: wait while it runs
+            while True:
+                try:
+                    v.wait_heartbeat(timeout=10)
+                    break
+                except GcsTimeoutError:
+                    if sitl.poll() is not None or time.monotonic() - t0 > timeout:
+                        raise
             say(f"demo: vehicle up, mode {v.mode}; uploading {len(items)} pose waypoints")
             v.upload_mission(items)
             time.sleep(1.0)
