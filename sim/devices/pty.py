@@ -109,3 +109,35 @@ class DeviceThread:
                 os.close(fd)
             except OSError:
                 pass
+
+
+class ServedDevice:
+    """The life cycle the simulated devices share: a pty (``endpoint``) served by a DeviceThread that
+    calls the device's ``_on_bytes(data, now)`` and ``_on_tick(now)``; ``clock`` is the device's own
+    simulated time. Subclasses set ``endpoint``, ``_thread = None`` and ``_clock`` in __init__."""
+
+    tick_s = 0.002
+    thread_name = "device"
+    endpoint: PtyEndpoint
+    _thread: DeviceThread | None
+    _clock: float
+
+    def start(self):
+        self._thread = DeviceThread(self.endpoint, self._on_bytes, self._on_tick, self.tick_s,
+                                    self.thread_name).start()
+        return self
+
+    def close(self) -> None:
+        if self._thread is not None:
+            self._thread.stop()
+            self._thread = None
+        self.endpoint.close()
+
+    @property
+    def error(self) -> BaseException | None:
+        """An exception that ended the serving thread (None while healthy)."""
+        return None if self._thread is None else self._thread.error
+
+    @property
+    def clock(self) -> float:
+        return self._clock

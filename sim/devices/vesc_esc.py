@@ -36,7 +36,7 @@ import struct
 import threading
 from collections.abc import Callable, Sequence
 
-from sim.devices.pty import DeviceThread, PtyEndpoint
+from sim.devices.pty import DeviceThread, PtyEndpoint, ServedDevice
 
 __all__ = ["SimVesc", "SimVescPort"]
 
@@ -321,10 +321,13 @@ class SimVesc:
                 self.watt_hours_charged -= i_in * self.v_in * h / 3600.0
 
 
-class SimVescPort:
+class SimVescPort(ServedDevice):
     """One pty serving ``escs``: the first is on the UART, the others are reached by
     COMM_FORWARD_CAN with their controller ids. ``realtime``: physics follow the wall clock;
     False: only ``advance(dt)``."""
+
+    tick_s = 0.001
+    thread_name = "vesc"
 
     def __init__(self, escs: Sequence[SimVesc], *, realtime: bool = True) -> None:
         if not escs:
@@ -343,23 +346,9 @@ class SimVescPort:
         self.on_command: Callable[[], None] | None = None
         self._thread: DeviceThread | None = None
 
-    def start(self) -> SimVescPort:
-        self._thread = DeviceThread(self.endpoint, self._on_bytes, self._on_tick, 0.001, "vesc").start()
-        return self
 
-    def close(self) -> None:
-        if self._thread is not None:
-            self._thread.stop()
-            self._thread = None
-        self.endpoint.close()
 
-    @property
-    def error(self) -> BaseException | None:
-        return None if self._thread is None else self._thread.error
 
-    @property
-    def clock(self) -> float:
-        return self._clock
 
     def advance(self, dt: float) -> None:
         with self.lock:

@@ -45,7 +45,7 @@ from dynamixel_sdk import Protocol2PacketHandler
 
 from flightstack.hal import xl430_table as xt
 from flightstack.model import XL430
-from sim.devices.pty import DeviceThread, PtyEndpoint
+from sim.devices.pty import DeviceThread, PtyEndpoint, ServedDevice
 
 __all__ = ["SimXL430", "SimXL430Bus", "DEFAULT_IDS"]
 
@@ -372,7 +372,7 @@ class SimXL430:
         return 0
 
 
-class SimXL430Bus:
+class SimXL430Bus(ServedDevice):
     """Servos sharing one pty (module docstring).
 
     ids           servo IDs
@@ -380,6 +380,9 @@ class SimXL430Bus:
     model_number  per-ID overrides {id: model} (e.g. a wrong servo on the bus)
     **servo_kw    passed to every ``SimXL430``
     """
+
+    tick_s = 0.002
+    thread_name = "xl430-bus"
 
     def __init__(self, ids: Sequence[int] = DEFAULT_IDS, *, realtime: bool = True,
                  model_number: dict[int, int] | None = None, **servo_kw: float) -> None:
@@ -402,31 +405,14 @@ class SimXL430Bus:
         self._thread: DeviceThread | None = None
 
     # --- life -----------------------------------------------------------------------------------------
-    def start(self) -> SimXL430Bus:
-        self._thread = DeviceThread(self.endpoint, self._on_bytes, self._on_tick, 0.002, "xl430-bus").start()
-        return self
 
-    def close(self) -> None:
-        if self._thread is not None:
-            self._thread.stop()
-            self._thread = None
-        self.endpoint.close()
 
-    @property
-    def error(self) -> BaseException | None:
-        """An exception that ended the serving thread (None while healthy)."""
-        return None if self._thread is None else self._thread.error
 
     def servo(self, servo_id: int) -> SimXL430:
         for s in self.servos:
             if s.servo_id == servo_id:
                 return s
         raise KeyError(f"no simulated servo with ID {servo_id}")
-
-    @property
-    def clock(self) -> float:
-        """Bus time [s] (wall-clock driven when ``realtime``)."""
-        return self._clock
 
     def advance(self, dt: float) -> None:
         """Step every servo by ``dt`` [s] (the clock of a lockstep plant; any mode)."""
