@@ -1,5 +1,6 @@
 """Compile every numba kernel once (``cache=True`` stores them under __pycache__), so later
-processes start in ~0.3 s and timing-sensitive code never waits for a compiler."""
+processes start in ~0.3 s and timing-sensitive code (a lockstep exchange, a MAVLink command's
+acknowledgement) never waits for a compiler. The test session calls it before its workers start."""
 
 from __future__ import annotations
 
@@ -13,14 +14,34 @@ def warm() -> None:
     from sim.wind import DefaultGust
 
     p = VehicleParams()
-    for actuators in ("paper", "gimbal"):
-        plant = Plant(p, initial_state(), ground=True, wind=DefaultGust(), actuators=actuators,
-                      sensors=SensorSuite(seed=0))
+    for actuators in ("paper", "gimbal", "servo"):
+        try:
+            plant = Plant(p, initial_state(), ground=True, wind=DefaultGust(), actuators=actuators,
+                          sensors=SensorSuite(seed=0))
+        except ValueError:  # an actuator model this version does not have
+            continue
         plant.step(np.zeros((3, 3)), steps=5)
-    try:
-        import flightstack.control  # noqa: F401  (compiled laws, when present)
-    except ImportError:
-        pass
+    # the in-process scenario loop (chain, shaper, vectoring, pose, allocation, the compiled periods)
+    from sim.harness.scenario import RunConfig, run_scenario
+
+    run_scenario("hover", RunConfig(duration=0.01))
+    # the flight stack's process: estimator, observer, commander, navigator; armed, so the chain runs
+    from flightstack.bus import InProcessBus
+    from flightstack.runtime import FlightStack, StackConfig
+    from sim.node import PlantNode, PlantNodeConfig
+
+    bus = InProcessBus()
+    node = PlantNode(bus, PlantNodeConfig(seed=0))
+    stack = FlightStack(bus, StackConfig(hover=0.5, log_dir=None, arm_delay=0.02))
+    for _ in range(200):
+        cmd = stack.on_bundle(node.bundle())
+        node._apply(cmd)
+        node.plant.step(node._u, node.steps)
+        node.k += 1
+    # the mission feasibility check (a mission upload's validation)
+    from flightstack.mission.feasibility import warm as warm_feasibility
+
+    warm_feasibility()
 
 
 if __name__ == "__main__":
