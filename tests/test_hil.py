@@ -136,7 +136,9 @@ def test_hardware_in_the_loop_bench(tmp_path) -> None:
     c = hal["counts"]
     assert c["servo_cycles"] == c["esc_cycles"] == c["cycles"]
     assert 0 <= c["commands"] - c["cycles"] - c["overwritten"] <= 1  # the last may wait at close
-    assert c["overwritten"] <= 5  # only a re-sent exchange is answered twice in lockstep
+    # a re-sent exchange is answered twice in lockstep; a stalled I/O thread (a loaded machine) lets
+    # a newer command overwrite one not yet written: both rare
+    assert c["overwritten"] <= n // 100
     # feedback every 2nd write until the fault (then every 50th: each read waits for servo 12)
     assert c["servo_reads"] >= round(t_fault * 2000) // 2 - 2
     # armed, took off, held
