@@ -141,3 +141,16 @@ class ServedDevice:
     @property
     def clock(self) -> float:
         return self._clock
+
+    def _advance_wall(self, now: float) -> None:
+        """Real time: advance the device's physics by the wall time since the last tick (steps of at
+        most 20 ms, so a stalled thread does not make one huge step)."""
+        if not self.realtime:
+            return
+        if self._last_wall is None:
+            self._last_wall = now
+            return
+        dt = min(now - self._last_wall, 0.02)
+        self._last_wall = now
+        if dt > 0.0:
+            self.advance(dt)

@@ -366,15 +366,7 @@ class SimVescPort(ServedDevice):
                 del self._buf[:1]
                 self.stats["bad_bytes"] += 1
                 self._decode()
-        if not self.realtime:
-            return
-        if self._last_wall is None:
-            self._last_wall = now
-            return
-        dt = min(now - self._last_wall, 0.02)
-        self._last_wall = now
-        if dt > 0.0:
-            self.advance(dt)
+        self._advance_wall(now)
 
     def _on_bytes(self, data: bytes, now: float) -> None:
         with self.lock:

@@ -428,15 +428,7 @@ class SimXL430Bus(ServedDevice):
 
     # --- serving -------------------------------------------------------------------------------------
     def _on_tick(self, now: float) -> None:
-        if not self.realtime:
-            return
-        if self._last_wall is None:
-            self._last_wall = now
-            return
-        dt = min(now - self._last_wall, 0.02)
-        self._last_wall = now
-        if dt > 0.0:
-            self.advance(dt)
+        self._advance_wall(now)
 
     def _on_bytes(self, data: bytes, now: float) -> None:
         with self.lock:
