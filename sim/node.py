@@ -14,6 +14,7 @@ plant stops (lockstep) or keeps flying its last command with the motors braked (
 from __future__ import annotations
 
 import logging
+import os
 import resource
 import signal
 import threading
@@ -45,7 +46,8 @@ class PlantNodeConfig:
     lockstep (None = unpaced); realtime: wall-clock mode; duration: simulated seconds (None: until
     stopped); peer_timeout: wall seconds without an answer before the stack counts as lost;
     startup_timeout: wall seconds to wait for the stack to subscribe; spin0: initial TA spin
-    (0: on the ground, motors stopped).
+    (0: on the ground, motors stopped); spin: busy-wait for each lockstep answer instead of
+    blocking (keeps this process' CPU out of idle; see flightstack.bus.Poller).
     """
 
     seed: int = 0
@@ -62,6 +64,7 @@ class PlantNodeConfig:
     peer_timeout: float = 2.0
     startup_timeout: float = 30.0
     spin0: float = 0.0
+    spin: bool = False
 
 
 class PlantNode:
@@ -142,15 +145,16 @@ class PlantNode:
         return self.stop_event.is_set() or (d is not None and self.plant.t >= d - 1e-12)
 
     def _run_lockstep(self, mb, wall0: float) -> None:
-        """Lockstep driven from the command callback: receiving the answer to exchange k applies it,
-        integrates the period and publishes exchange k+1 in the same thread (no thread hand-off on
-        the hot path). This thread only watches for a lost or silent stack and re-sends."""
-        cfg = self.cfg
-        period = 1.0 / cfg.vectoring_hz
-        mb.close()  # the callback replaces the mailbox on this path
+        """Lockstep. ``spin`` off: driven from the command callback: receiving the answer to exchange
+        k applies it, integrates the period and publishes exchange k+1 in the bus' delivery thread
+        (no thread hand-off on the hot path) while this thread watches for a silent stack.
+        ``spin`` on: this thread busy-waits for each answer (Poller.spin_for) and does both."""
+        mb.close()  # the callback or the poller replaces the mailbox on these paths
         lock = threading.Lock()
         done = threading.Event()
         state = {"bundle": None, "t_pub": 0, "last": time.perf_counter()}
+        period = 1.0 / self.cfg.vectoring_hz
+        speed = self.cfg.speed
 
         def publish_next() -> None:
             if self._done():
@@ -160,20 +164,52 @@ class PlantNode:
             state["t_pub"] = time.perf_counter_ns()
             self.bus.publish(SENSORS, b)
 
+        def exchange(cmd: msg.ActuatorCommand) -> None:
+            if done.is_set() or cmd.step != self.k:
+                return  # a late or repeated answer
+            self.latency_ns.append(time.perf_counter_ns() - state["t_pub"])
+            state["last"] = time.perf_counter()
+            self._apply(cmd)
+            self.plant.step(self._u, steps=self.steps)
+            self.k += 1
+            if speed is not None:
+                ahead = (self.k * period) / speed - (time.perf_counter() - wall0)
+                if ahead > 0.002:
+                    time.sleep(ahead - 0.001)
+            publish_next()
+
+        def watch() -> None:
+            silent = time.perf_counter() - state["last"]
+            # the first answer may wait for the stack's start-up (imports, numba's cache)
+            limit = self.cfg.peer_timeout if self.k > 0 else self.cfg.startup_timeout
+            if self.stop_event.is_set():
+                done.set()
+            elif silent > limit:
+                log.error("flight stack lost: no command for exchange %d within %.1f s", self.k, limit)
+                self.stack_lost = True
+                done.set()
+            elif silent > RESEND_S and state["bundle"] is not None:
+                # a lost exchange (e.g. the first, before the subscriptions met): send it again; the
+                # stack answers a repeated step with the same command without running anything
+                self.resent += 1
+                self.bus.publish(SENSORS, state["bundle"])
+
+        if self.cfg.spin:
+            with self.bus.poller(ACTUATOR_COMMAND, depth=64) as poller:
+                publish_next()
+                while not done.is_set():
+                    cmd = poller.spin_for(lambda c: c.step == self.k, RESEND_S)
+                    if cmd is not None:
+                        exchange(cmd)
+                    else:
+                        watch()
+                    if self.stop_event.is_set():
+                        done.set()
+            return
+
         def on_command(cmd: msg.ActuatorCommand) -> None:
             with lock:
-                if done.is_set() or cmd.step != self.k:
-                    return  # a late or repeated answer
-                self.latency_ns.append(time.perf_counter_ns() - state["t_pub"])
-                state["last"] = time.perf_counter()
-                self._apply(cmd)
-                self.plant.step(self._u, steps=self.steps)
-                self.k += 1
-                if cfg.speed is not None:
-                    ahead = (self.k * period) / cfg.speed - (time.perf_counter() - wall0)
-                    if ahead > 0.002:
-                        time.sleep(ahead - 0.001)
-                publish_next()
+                exchange(cmd)
 
         sub = self.bus.subscribe(ACTUATOR_COMMAND, on_command)
         try:
@@ -181,21 +217,7 @@ class PlantNode:
                 publish_next()
             while not done.wait(RESEND_S):
                 with lock:
-                    silent = time.perf_counter() - state["last"]
-                    # the first answer may wait for the stack's start-up (imports, numba's cache)
-                    limit = cfg.peer_timeout if self.k > 0 else cfg.startup_timeout
-                    if self.stop_event.is_set():
-                        done.set()
-                    elif silent > limit:
-                        log.error("flight stack lost: no command for exchange %d within %.1f s", self.k,
-                                  cfg.peer_timeout)
-                        self.stack_lost = True
-                        done.set()
-                    elif silent > RESEND_S and state["bundle"] is not None:
-                        # a lost exchange (e.g. the first, before the subscriptions met): send it again;
-                        # the stack answers a repeated step with the same command without running anything
-                        self.resent += 1
-                        self.bus.publish(SENSORS, state["bundle"])
+                    watch()
         finally:
             sub.close()
 
@@ -226,7 +248,9 @@ class PlantNode:
             self.k += 1
             target = wall0 + self.k * period
             while (now := time.perf_counter()) < target:
-                if target - now > 0.0003:
+                if cfg.spin:
+                    os.sched_yield()
+                elif target - now > 0.0003:
                     time.sleep(target - now - 0.0002)
 
     def report(self, wall: float) -> dict:

@@ -237,6 +237,33 @@ def test_lockstep_exchange_between_two_threads(pair):
     assert not th.is_alive()
 
 
+def test_poller_spins_for_lockstep_answers_and_drops_malformed_payloads(pair):
+    """The busy-waiting side of lockstep: a Poller returns decoded messages without blocking,
+    skips those its predicate refuses, counts and drops malformed payloads, times out, keeps only
+    ``depth`` payloads, and raises once closed."""
+    a, b = pair
+    poller = b.poller(SENSORS, depth=4)
+    assert poller.poll() is None
+    assert poller.spin_for(None, timeout=0.01) is None  # nothing published: a timeout, not a hang
+    _ready(a, SENSORS)
+    a.publish_raw(SENSORS, b"\x00not a bundle")
+    for k in range(3):
+        a.publish(SENSORS, sample_bundle(k))
+    got = poller.spin_for(lambda m: m.step == 2, timeout=WAIT)
+    assert got is not None and got.step == 2 and poller.skipped == 2
+    assert b.stats[SENSORS].decode_errors == 1
+    for k in range(10, 20):  # more than depth before anyone polls: the oldest are dropped
+        a.publish(SENSORS, sample_bundle(k))
+    time.sleep(0.5)  # all delivered (zenoh delivers in its own thread)
+    seen = []
+    while (m := poller.poll()) is not None:
+        seen.append(m.step)
+    assert seen == [16, 17, 18, 19]
+    poller.close()
+    with pytest.raises(BusClosedError):
+        poller.poll()
+
+
 # --- in-process specifics ---------------------------------------------------------------------
 def test_in_process_delivery_is_synchronous_and_copies_by_default():
     bus = InProcessBus()

@@ -38,8 +38,10 @@ def test_lockstep_hover_across_two_processes(tmp_path) -> None:
 
 @pytest.mark.slow
 def test_same_seed_same_flight() -> None:
+    # the second run busy-waits on both sides over zenoh's low-latency transport: the same flight
     a = run_sitl(SitlConfig(speed=None, hover=0.5, duration=4.0, seed=11, extra_stack_args=QUIET))
-    b = run_sitl(SitlConfig(speed=None, hover=0.5, duration=4.0, seed=11, extra_stack_args=QUIET))
+    b = run_sitl(SitlConfig(speed=None, hover=0.5, duration=4.0, seed=11, extra_stack_args=QUIET, spin=True,
+                            low_latency=True))
     assert a["plant"]["final_position_m"] == b["plant"]["final_position_m"]
     c = run_sitl(SitlConfig(speed=None, hover=0.5, duration=4.0, seed=12, extra_stack_args=QUIET))
     assert a["plant"]["final_position_m"] != c["plant"]["final_position_m"]
@@ -50,25 +52,30 @@ def _start(args: list[str], tmp_path, name: str) -> tuple[subprocess.Popen, str]
     return subprocess.Popen([*CLI, *args, "--report", report]), report
 
 
-def test_killed_plant_is_detected_and_the_stack_fails_safe(tmp_path) -> None:
+@pytest.mark.parametrize(("victim", "wait"),
+                         [("plant", "--no-spin"), ("plant", "--spin"), ("stack", "--spin")])
+def test_a_killed_peer_is_detected_and_the_survivor_fails_safe(tmp_path, victim, wait) -> None:
+    """SIGKILL one side mid-flight: the stack reports the lost plant and stops its motors; the plant
+    reports the lost stack; each within the stated 2 s timeout, blocking or busy-waiting."""
     ep = free_endpoint()
-    plant, _ = _start(["sim", "--listen", ep, "--speed", "max"], tmp_path, "plant")
-    stack, stack_rep = _start(["stack", "--connect", ep, "--hover", "1.0", "--no-mavlink", "--log-dir", ""],
-                              tmp_path, "stack")
+    procs = {"plant": _start(["sim", "--listen", ep, "--speed", "max", wait], tmp_path, "plant"),
+             "stack": _start(["stack", "--connect", ep, "--hover", "1.0", *QUIET, wait], tmp_path, "stack")}
+    survivor = "stack" if victim == "plant" else "plant"
     try:
         time.sleep(15.0)  # started, exchanging (a loaded machine starts two numba processes slowly)
-        assert plant.poll() is None and stack.poll() is None
-        plant.send_signal(signal.SIGKILL)
+        assert all(p.poll() is None for p, _ in procs.values())
+        procs[victim][0].send_signal(signal.SIGKILL)
         t0 = time.monotonic()
-        rc = stack.wait(timeout=90)
+        rc = procs[survivor][0].wait(timeout=90)
         detected = time.monotonic() - t0
     finally:
-        for p in (plant, stack):
+        for p, _ in procs.values():
             if p.poll() is None:
                 p.kill()
     assert rc == 1
-    rep = json.loads(open(stack_rep).read())
-    assert rep["plant_lost"] is True and rep["exchanges"] > 100
+    rep = json.loads(open(procs[survivor][1]).read())
+    assert rep["exchanges"] > 100
+    assert rep["plant_lost"] is True if survivor == "stack" else rep["stack_lost"] is True
     assert detected < 2.0 + 5.0  # the stated 2 s timeout, plus process shutdown
 
 

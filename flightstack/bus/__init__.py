@@ -12,6 +12,7 @@ from flightstack.bus.core import (
     BusClosedError,
     BusStats,
     Mailbox,
+    Poller,
     Subscription,
     TopicStats,
     match_topic,
@@ -21,7 +22,7 @@ from flightstack.bus.inprocess import InProcessBus
 from flightstack.bus.net import free_endpoint, free_port
 
 __all__ = [
-    "DEFAULT_VEHICLE", "KEY_PREFIX", "Bus", "BusClosedError", "BusStats", "Mailbox", "Subscription",
+    "DEFAULT_VEHICLE", "KEY_PREFIX", "Bus", "BusClosedError", "BusStats", "Mailbox", "Poller", "Subscription",
     "TopicStats", "match_topic", "topic_key", "InProcessBus", "free_endpoint", "free_port",
     "ZenohBus", "ZenohRouter", "run_router", "zenoh_config",
 ]

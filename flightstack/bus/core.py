@@ -10,6 +10,9 @@ Delivery contract (both transports):
 - ``mailbox(topic)``: a queue with blocking ``wait_for(predicate, timeout)``; create it before the
   publish that triggers the answer (lockstep: the plant opens its ``actuator_command`` mailbox once,
   then per step publishes the bundle and waits for ``cmd.step == k``).
+- ``poller(topic)``: the same messages taken without blocking, ``poll()`` or the busy wait
+  ``spin_for(predicate, timeout)``, for a thread that must keep its CPU out of idle between lockstep
+  exchanges (DESIGN.md: a virtual CPU that halts comes back with cold caches, 3-4x slower).
 - ``subscribe_raw(pattern, callback)``: ``callback(topic, payload)`` with the undecoded bytes, for
   loggers and bridges; ``pattern`` may use the key-expression wildcards ``*`` (one chunk) and ``**``.
 """
@@ -18,6 +21,7 @@ from __future__ import annotations
 
 import collections
 import logging
+import os
 import threading
 import time
 from abc import ABC, abstractmethod
@@ -29,7 +33,7 @@ from flightstack.msg import DecodeError, Message, decode, encode
 from flightstack.msg.topics import TOPICS
 
 __all__ = [
-    "Bus", "BusClosedError", "BusStats", "TopicStats", "Subscription", "Mailbox", "KEY_PREFIX",
+    "Bus", "BusClosedError", "BusStats", "TopicStats", "Subscription", "Mailbox", "Poller", "KEY_PREFIX",
     "DEFAULT_VEHICLE", "topic_key", "check_name", "match_topic",
 ]
 
@@ -240,6 +244,73 @@ class Mailbox:
             self._cv.notify_all()
 
 
+_yield = getattr(os, "sched_yield", lambda: time.sleep(0))  # gives the CPU (and the GIL) to waiting threads
+
+
+class Poller:
+    """The messages of one topic, taken without blocking.
+
+    ``poll()`` returns the oldest decodable message or None at once; ``spin_for`` busy-waits for
+    one, yielding the CPU between polls (``sched_yield``, which also releases the GIL) so the
+    transport's threads and this process' other threads still run. A spinning thread keeps its
+    CPU out of idle: on these virtual machines a blocking wait between 2 kHz exchanges made every
+    wake-up slow and the code after it 3-4x slower (cold caches; DESIGN.md). It costs a CPU at
+    100 % while it waits. ``depth`` payloads are kept; when full the oldest is dropped.
+    Malformed payloads are counted in ``bus.stats[topic].decode_errors`` and skipped.
+    """
+
+    def __init__(self, bus: Bus, topic: str, pop: Callable[[], bytes | None],
+                 close: Callable[[], None]) -> None:
+        self.topic = topic
+        self.skipped = 0
+        self._bus = bus
+        self._pop = pop
+        self._close = close
+        self._closed = False
+
+    def poll(self) -> Any | None:
+        """The oldest queued message that decodes, or None at once."""
+        if self._closed or self._bus.closed:
+            raise BusClosedError(f"poller {self.topic!r} closed")
+        while (payload := self._pop()) is not None:
+            msg = self._bus._decode_for(self.topic, payload)
+            if msg is not None:
+                return msg
+        return None
+
+    def spin_for(self, predicate: Callable[[Any], bool] | None = None,
+                 timeout: float | None = None) -> Any | None:
+        """Busy-wait up to ``timeout`` s (None: forever) for the oldest message with
+        ``predicate(msg)`` true (any when None); earlier ones that fail it are discarded (counted in
+        ``skipped``). None on timeout; BusClosedError once the poller or its bus is closed."""
+        deadline = None if timeout is None else time.perf_counter() + timeout
+        while True:
+            msg = self.poll()
+            if msg is not None:
+                if predicate is None or predicate(msg):
+                    return msg
+                self.skipped += 1
+                continue
+            if deadline is not None and time.perf_counter() >= deadline:
+                return None
+            _yield()
+
+    @property
+    def closed(self) -> bool:
+        return self._closed
+
+    def close(self) -> None:
+        if not self._closed:
+            self._closed = True
+            self._close()
+
+    def __enter__(self) -> Poller:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
+
+
 class Bus(ABC):
     """Typed publish/subscribe on ``tricopter/<vehicle>/<topic>``; see the module doc."""
 
@@ -288,6 +359,29 @@ class Bus(ABC):
             self._mailboxes.add(mb)
         mb._on_close = lambda: self._discard_mailbox(mb)
         return mb
+
+    def poller(self, topic: str, depth: int = 64) -> Poller:
+        """A Poller of ``topic`` (non-blocking or busy-waiting reception; see Poller)."""
+        self._check_open()
+        check_name(topic, "topic")
+        if depth < 1:
+            raise ValueError("depth must be >= 1")
+        pop, close = self._poll_source(topic, depth)
+        return Poller(self, topic, pop, close)
+
+    def _poll_source(self, topic: str, depth: int) -> tuple[Callable[[], bytes | None], Callable[[], None]]:
+        """(pop, close) of a bounded queue of the raw payloads of ``topic``; transports may override
+        it with a native queue (zenoh's ring channel: no GIL on the receiving side)."""
+        q: collections.deque = collections.deque(maxlen=depth)
+        sub = self._subscribe_raw(topic, lambda _topic, payload: q.append(payload))
+
+        def pop() -> bytes | None:
+            try:
+                return q.popleft()
+            except IndexError:
+                return None
+
+        return pop, sub.close
 
     def _discard_mailbox(self, mb: Mailbox) -> None:
         with self._lock:

@@ -200,6 +200,27 @@ class ZenohBus(Bus):
 
         return on_sample
 
+    def _poll_source(self, topic: str, depth: int) -> tuple[Callable[[], bytes | None], Callable[[], None]]:
+        # zenoh's ring channel: the receive thread queues samples in Rust, without the GIL (a
+        # thread spinning on the queue holds it), dropping the oldest when full
+        with self._zlock:
+            self._check_open()
+            zsub = self._session.declare_subscriber(topic_key(self.vehicle, topic),
+                                                    zenoh.handlers.RingChannel(depth))
+            self._raw_subs.append(zsub)
+        put = zenoh.SampleKind.PUT
+
+        def pop() -> bytes | None:
+            while (sample := zsub.try_recv()) is not None:
+                if sample.kind == put:
+                    return sample.payload.to_bytes()
+            return None
+
+        def close() -> None:
+            self._undeclare_raw(zsub)
+
+        return pop, close
+
     def _subscribe_raw(self, pattern: str, callback: Callable[[str, bytes], None]) -> Subscription:
         prefix = f"{KEY_PREFIX}/{self.vehicle}/"
 
@@ -221,14 +242,17 @@ class ZenohBus(Bus):
             self._raw_subs.append(zsub)
 
         def close() -> None:
-            with self._zlock:
-                mine = zsub in self._raw_subs and not self._closed
-                if mine:
-                    self._raw_subs.remove(zsub)
-            if mine:
-                zsub.undeclare()
+            self._undeclare_raw(zsub)
 
         return Subscription(pattern, close)
+
+    def _undeclare_raw(self, zsub: Any) -> None:
+        with self._zlock:
+            mine = zsub in self._raw_subs and not self._closed
+            if mine:
+                self._raw_subs.remove(zsub)
+        if mine:
+            zsub.undeclare()
 
     def _close_transport(self) -> None:
         with self._zlock:

@@ -70,6 +70,7 @@ class StackConfig:
     log_dir: str | None = "logs"
     mavlink: dict | None = None  # BridgeConfig fields; None: no MAVLink bridge
     w_rel_source: str = "estimator"  # or "bundle": the ESC/servo velocity feedback
+    spin: bool = False  # busy-wait for each sensor bundle (keeps the CPU out of idle)
 
 
 class BusActuators:
@@ -116,6 +117,9 @@ class FlightStack:
             Task("estimator", self._task_estimator, f, trigger=SENSORS, priority=40),
             Task("pose", self._task_pose, f / div, trigger=SENSORS, divider=div, priority=30),
             Task("vectoring", self._task_vectoring, f, trigger=SENSORS, priority=20),
+            # the command leaves the moment the vectoring group has run; the slower groups run after
+            # it, while the plant integrates (PX4: the allocator's outputs go out at once)
+            Task("output", self._task_output, f, trigger=SENSORS, priority=15),
             Task("commander", self._task_commander, 50.0, trigger=SENSORS, divider=round(f / 50),
                  priority=10),
             Task("telemetry", self._task_telemetry, 10.0, trigger=SENSORS, divider=round(f / 10),
@@ -164,10 +168,12 @@ class FlightStack:
 
     # --- one exchange ---------------------------------------------------------------------------
     def on_bundle(self, b: msg.SensorBundle) -> msg.ActuatorCommand:
-        """Run the rate groups due at this sensor sample; the command answering it. A repeated
-        exchange (the plant re-sends one it got no answer to) gets the same command again."""
+        """Run the rate groups due at this sensor sample; the command answering it, which the
+        output task has already handed to the HAL (``hal.actuate``). A repeated exchange (the plant
+        re-sends one it got no answer to) gets the same command again, and nothing else runs."""
         if self._last_cmd is not None and b.step == self._last_cmd.step:
             self.repeats += 1
+            self.hal.actuate(self._last_cmd)
             return self._last_cmd
         self.bundle = b
         t = b.t if not self.cfg.realtime else self.clock.now()
@@ -176,8 +182,13 @@ class FlightStack:
         self.scheduler.step(t, events=(SENSORS,))
         self.exchanges += 1
         self._accumulate(b)
-        self._last_cmd = msg.ActuatorCommand(t=b.t, step=b.step, u=self.u.copy(), armed=self.commander.armed)
         return self._last_cmd
+
+    def _task_output(self, t: float) -> None:
+        b = self.bundle
+        self._last_cmd = cmd = msg.ActuatorCommand(t=b.t, step=b.step, u=self.u.copy(),
+                                                   armed=self.commander.armed)
+        self.hal.actuate(cmd)
 
     # --- tasks ------------------------------------------------------------------------------------
     def _task_estimator(self, t: float) -> None:
@@ -443,7 +454,8 @@ class FlightStack:
         """Serve bundles until the duration, a stop request or a lost plant; the report.
 
         Each bundle is handled in the bus' delivery thread and answered at once (no hand-off on
-        the hot path); this thread watches for a silent plant."""
+        the hot path) while this thread watches for a silent plant; with ``spin`` this thread
+        busy-waits for each bundle (flightstack.bus.Poller) and does both."""
         wall0 = time.perf_counter()
         done = threading.Event()
         state = {"last": None}
@@ -452,40 +464,57 @@ class FlightStack:
         last_t = None if self.cfg.duration is None else self.cfg.duration - 1.0 / f
 
         def on_sensors(b: msg.SensorBundle) -> None:
-            with lock:
-                if done.is_set():
-                    return
-                if self.cfg.realtime and self.scheduler.realtime_config is None:
-                    # the rate groups run in this (the bus' delivery) thread: give it SCHED_FIFO and a CPU
-                    from flightstack.scheduler import configure_realtime
+            if done.is_set():
+                return
+            if self.cfg.realtime and self.scheduler.realtime_config is None:
+                # the rate groups run in this (the receiving) thread: give it SCHED_FIFO and a CPU
+                from flightstack.scheduler import configure_realtime
 
-                    self.scheduler.realtime_config = configure_realtime(priority=50)
-                    log.info("real time: %s", self.scheduler.realtime_config)
-                cmd = self.on_bundle(b)
-                self.hal.actuate(cmd)
-                state["last"] = time.perf_counter()
-                if last_t is not None and b.t >= last_t - 1e-9:
-                    done.set()  # the plant's last exchange of its duration
+                # (not when spinning: a SCHED_FIFO thread that busy-waits starves the transport's threads)
+                self.scheduler.realtime_config = configure_realtime(priority=None if self.cfg.spin else 50)
+                log.info("real time: %s", self.scheduler.realtime_config)
+            self.on_bundle(b)  # its output task has published the command
+            state["last"] = time.perf_counter()
+            if last_t is not None and b.t >= last_t - 1e-9:
+                done.set()  # the plant's last exchange of its duration
 
-        sub = self.bus.subscribe(SENSORS, on_sensors)
-        try:
-            while not done.wait(0.1):
-                if self.stop_event.is_set():
-                    break
-                last = state["last"]
-                # before the first bundle the plant may still be starting: a longer wait
-                silent = time.perf_counter() - (wall0 if last is None else last)
-                limit = self.cfg.sensor_timeout if last is not None else self.cfg.startup_timeout
-                if silent > limit:
+        def watch() -> None:
+            if self.stop_event.is_set():
+                done.set()
+                return
+            last = state["last"]
+            # before the first bundle the plant may still be starting: a longer wait
+            silent = time.perf_counter() - (wall0 if last is None else last)
+            limit = self.cfg.sensor_timeout if last is not None else self.cfg.startup_timeout
+            if silent > limit:
+                log.error("plant lost: no sensor bundle for %.1f s; failsafe (motors stopped)", limit)
+                self.plant_lost = True
+                self.commander.failsafe |= msg.Failsafe.PLANT_LOST
+                self.u[:] = 0.0
+                done.set()
+
+        if self.cfg.spin:  # this thread busy-waits for each bundle and runs the rate groups
+            with self.bus.poller(SENSORS, depth=64) as poller:
+                while not done.is_set():
+                    b = poller.spin_for(None, 0.1)
                     with lock:
-                        log.error("plant lost: no sensor bundle for %.1f s; failsafe (motors stopped)", limit)
-                        self.plant_lost = True
-                        self.commander.failsafe |= msg.Failsafe.PLANT_LOST
-                        self.u[:] = 0.0
-                        done.set()
-        finally:
-            sub.close()
-            done.set()
+                        if b is not None:
+                            on_sensors(b)
+                        if b is None or self.stop_event.is_set():
+                            watch()
+        else:
+            def locked(b: msg.SensorBundle) -> None:
+                with lock:
+                    on_sensors(b)
+
+            sub = self.bus.subscribe(SENSORS, locked)
+            try:
+                while not done.wait(0.1):
+                    with lock:
+                        watch()
+            finally:
+                sub.close()
+                done.set()
         if self.bridge is not None:
             self.bridge.stop()
         self.hal.close()

@@ -24,6 +24,8 @@ def _zenoh_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--listen", action="append", default=[], help="zenoh endpoint to listen on, tcp/HOST:PORT")
     p.add_argument("--connect", action="append", default=[], help="zenoh endpoint to connect to")
     p.add_argument("--router", default=None, help="a zenoh router endpoint (multi-machine set-ups)")
+    p.add_argument("--low-latency", action="store_true",
+                   help="zenoh's low-latency transport (both ends must ask; no priorities, no batching)")
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -32,6 +34,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, help="simulated seconds, then stop")
     p.add_argument("--realtime", action="store_true", help="wall clock, no lockstep")
     p.add_argument("--report", default=None, help="write a JSON report here")
+    p.add_argument("--spin", action=argparse.BooleanOptionalAction, default=None,
+                   help="busy-wait for each exchange instead of blocking: a CPU at 100 %%, no idle wake-ups "
+                        "(default: on for sitl --speed max, else off)")
 
 
 def add_parsers(sub) -> None:
@@ -66,6 +71,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--paper-laws", action="store_true", help="no integral action")
     p.add_argument("--endpoint", default=None, help="zenoh endpoint between the two (default: a free port)")
     p.add_argument("--vehicle", default="default")
+    p.add_argument("--low-latency", action="store_true", help="zenoh's low-latency transport between the two")
     p.add_argument("--log-dir", default="logs", help="ULog folder, one file per flight ('' to disable)")
     _mavlink_args(p)
 
@@ -110,7 +116,7 @@ def _bus(args):
 
     # zenoh default transport (its low-latency mode gave only 0.75 -> 0.67 ms here)
     return ZenohBus(args.vehicle, listen=args.listen, connect=args.connect, router=args.router,
-                    low_latency=False)
+                    low_latency=args.low_latency)
 
 
 def _write(report: dict, path: str | None) -> None:
@@ -126,7 +132,7 @@ def cmd_sim(args) -> int:
 
     logging.basicConfig(level=logging.INFO, format="sim: %(message)s")
     cfg = PlantNodeConfig(seed=args.seed, ideal=args.ideal, speed=args.speed, realtime=args.realtime,
-                          duration=args.duration, publish_truth=not args.no_truth,
+                          duration=args.duration, publish_truth=not args.no_truth, spin=bool(args.spin),
                           actuators=args.actuators or ("gimbal" if args.gimbal else "paper"))
     with _bus(args) as bus:
         node = PlantNode(bus, cfg)
@@ -143,7 +149,7 @@ def cmd_stack(args) -> int:
     logging.basicConfig(level=logging.INFO, format="stack: %(message)s")
     cfg = StackConfig(vehicle=args.vehicle, hover=args.hover, ideal=args.ideal, paper_laws=args.paper_laws,
                       realtime=args.realtime, duration=args.duration, log_dir=args.log_dir or None,
-                      mavlink=_mavlink_cfg(args))
+                      mavlink=_mavlink_cfg(args), spin=bool(args.spin))
     from sim.harness.hil import make_hal
 
     hal = make_hal(args)  # None: the "sim" HAL (commands on the bus)
@@ -164,7 +170,8 @@ def cmd_sitl(args) -> int:
 
     cfg = SitlConfig(speed=args.speed, realtime=args.realtime, seed=args.seed, ideal=args.ideal,
                      hover=args.hover, duration=args.duration, endpoint=args.endpoint, vehicle=args.vehicle,
-                     report=args.report, paper_laws=args.paper_laws,
+                     report=args.report, paper_laws=args.paper_laws, low_latency=args.low_latency,
+                     spin=args.speed is None if args.spin is None else args.spin,
                      extra_stack_args=["--log-dir", args.log_dir, *_mavlink_argv(args)])
     report = run_sitl(cfg)
     if not args.report:

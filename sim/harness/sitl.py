@@ -37,6 +37,8 @@ class SitlConfig:
     vehicle: str = "default"
     report: str | None = None
     paper_laws: bool = False
+    spin: bool = False
+    low_latency: bool = False
     extra_stack_args: list[str] = field(default_factory=list)
     extra_sim_args: list[str] = field(default_factory=list)
     grace_s: float = 5.0
@@ -52,6 +54,9 @@ def process_args(cfg: SitlConfig, endpoint: str, sim_report: str, stack_report: 
         common += ["--duration", str(cfg.duration)]
     if cfg.realtime:
         common.append("--realtime")
+    common.append("--spin" if cfg.spin else "--no-spin")
+    if cfg.low_latency:
+        common.append("--low-latency")
     sim = [*exe, "sim", *common, "--listen", endpoint, "--report", sim_report,
            "--speed", "max" if cfg.speed is None else str(cfg.speed), *cfg.extra_sim_args]
     stack = [*exe, "stack", *common, "--connect", endpoint, "--report", stack_report, *cfg.extra_stack_args]
