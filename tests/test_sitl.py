@@ -38,8 +38,10 @@ def test_lockstep_hover_across_two_processes(tmp_path) -> None:
 
 @pytest.mark.slow
 def test_same_seed_same_flight() -> None:
-    # the second run busy-waits on both sides over zenoh's low-latency transport: the same flight
-    a = run_sitl(SitlConfig(speed=None, hover=0.5, duration=4.0, seed=11, extra_stack_args=QUIET))
+    # the first run blocks on zenoh's default transport, the second busy-waits on both sides over the
+    # low-latency transport: the same flight
+    a = run_sitl(SitlConfig(speed=None, hover=0.5, duration=4.0, seed=11, extra_stack_args=QUIET,
+                            low_latency=False))
     b = run_sitl(SitlConfig(speed=None, hover=0.5, duration=4.0, seed=11, extra_stack_args=QUIET, spin=True,
                             low_latency=True))
     assert a["plant"]["final_position_m"] == b["plant"]["final_position_m"]

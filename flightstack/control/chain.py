@@ -150,6 +150,11 @@ class ControlChain:
         """True when the next ``step`` runs the pose law and allocation (and reads the setpoint)."""
         return self.k % self.pose_every == 0 and self._pose_k != self.k
 
+    @property
+    def pose_started(self) -> bool:
+        """True once the pose group has run since the last ``reset``."""
+        return self._pose_k >= 0
+
     def step(self, m: Measurement, sp: PoseSetpoint | Callable[[], PoseSetpoint]) -> ChainOutput:
         """One vectoring period: (every pose_every-th call) ``pose_group``, then ``vectoring_group``.
         ``sp`` may be a callable, evaluated only on pose ticks."""

@@ -2,10 +2,11 @@
 actuator command, with the commander and the navigator, on the bus, in rate groups.
 
 Every exchange with the plant is one SensorBundle in and one ActuatorCommand out. The bundle is
-the 'sensors' event of the scheduler: the estimator (2 kHz), the pose group (500 Hz, every 4th),
-the vectoring group (2 kHz), the commander (50 Hz) and telemetry (10 Hz, 1 Hz) run in that order
-at the bundle's time, and the command is published the moment the vectoring group has run
-(DESIGN.md: trigger on the sensor sample, apply on receipt). In lockstep the stack's clock is the
+the 'sensors' event of the scheduler; at the bundle's time run, in this order: the estimator
+(2 kHz), the vectoring group (2 kHz), the output (the command is published the moment the
+vectoring group has run: DESIGN.md, trigger on the sensor sample, apply on receipt), then, while
+the plant integrates, the pose group (500 Hz, every 4th: its target steers the vectoring periods
+that follow), the commander (50 Hz), the logger and telemetry. In lockstep the stack's clock is the
 bundle's simulated time; in real time it is the monotonic wall clock.
 
 The stack flies on its estimator, never on truth: a bundle's ``truth`` block (when the plant sends
@@ -115,11 +116,13 @@ class FlightStack:
         div = self.chain.pose_every
         self.scheduler = Scheduler(self.clock, [
             Task("estimator", self._task_estimator, f, trigger=SENSORS, priority=40),
-            Task("pose", self._task_pose, f / div, trigger=SENSORS, divider=div, priority=30),
-            Task("vectoring", self._task_vectoring, f, trigger=SENSORS, priority=20),
+            Task("vectoring", self._task_vectoring, f, trigger=SENSORS, priority=30),
             # the command leaves the moment the vectoring group has run; the slower groups run after
             # it, while the plant integrates (PX4: the allocator's outputs go out at once)
-            Task("output", self._task_output, f, trigger=SENSORS, priority=15),
+            Task("output", self._task_output, f, trigger=SENSORS, priority=20),
+            # the pose group (Eq. (37), allocation) from this sample sets the shaper's target for the
+            # vectoring periods that follow (as PX4's rate loop takes the latest attitude setpoint)
+            Task("pose", self._task_pose, f / div, trigger=SENSORS, divider=div, priority=15),
             Task("commander", self._task_commander, 50.0, trigger=SENSORS, divider=round(f / 50),
                  priority=10),
             Task("telemetry", self._task_telemetry, 10.0, trigger=SENSORS, divider=round(f / 10),
@@ -223,7 +226,7 @@ class FlightStack:
             self.u[:] = 0.0
             self.estimator.on_command(self.bundle.t, self.u)
             return
-        if self.chain.pose_due:  # the pose group did not run this tick (first tick after arming)
+        if not self.chain.pose_started:  # the first tick after arming: no target yet
             self.chain.pose_group(self.meas, self._setpoint(t))
         out = self.chain.vectoring_group(self.meas)
         self.u[:] = out.u

@@ -71,7 +71,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--paper-laws", action="store_true", help="no integral action")
     p.add_argument("--endpoint", default=None, help="zenoh endpoint between the two (default: a free port)")
     p.add_argument("--vehicle", default="default")
-    p.add_argument("--low-latency", action="store_true", help="zenoh's low-latency transport between the two")
+    p.add_argument("--low-latency", action=argparse.BooleanOptionalAction, default=True,
+                   help="zenoh's low-latency transport between the two (default on)")
     p.add_argument("--log-dir", default="logs", help="ULog folder, one file per flight ('' to disable)")
     _mavlink_args(p)
 

@@ -38,7 +38,7 @@ class SitlConfig:
     report: str | None = None
     paper_laws: bool = False
     spin: bool = False
-    low_latency: bool = False
+    low_latency: bool = True
     extra_stack_args: list[str] = field(default_factory=list)
     extra_sim_args: list[str] = field(default_factory=list)
     grace_s: float = 5.0
