@@ -278,6 +278,16 @@ class Poller:
                 return msg
         return None
 
+    def latest(self) -> Any | None:
+        """The newest queued message that decodes (older ones are discarded, counted in
+        ``skipped``), or None at once: a real-time consumer that fell behind takes the freshest."""
+        newest = None
+        while (msg := self.poll()) is not None:
+            if newest is not None:
+                self.skipped += 1
+            newest = msg
+        return newest
+
     def spin_for(self, predicate: Callable[[Any], bool] | None = None,
                  timeout: float | None = None) -> Any | None:
         """Busy-wait up to ``timeout`` s (None: forever) for the oldest message with

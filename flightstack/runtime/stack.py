@@ -155,6 +155,7 @@ class FlightStack:
         self._chain_ready = False
         self.exchanges = 0
         self.repeats = 0
+        self.skipped_bundles = 0  # real time, busy-waiting: samples older than a newer queued one
         self._last_cmd: msg.ActuatorCommand | None = None
         # report accumulators (truth only for metrics)
         self._att_err2: list[float] = []
@@ -500,11 +501,16 @@ class FlightStack:
             with self.bus.poller(SENSORS, depth=64) as poller:
                 while not done.is_set():
                     b = poller.spin_for(None, 0.1)
+                    if b is not None and self.cfg.realtime and (newer := poller.latest()) is not None:
+                        # behind the wall clock: fly on the freshest sample, skip the older ones
+                        poller.skipped += 1
+                        b = newer
                     with lock:
                         if b is not None:
                             on_sensors(b)
                         if b is None or self.stop_event.is_set():
                             watch()
+                self.skipped_bundles = poller.skipped
         else:
             def locked(b: msg.SensorBundle) -> None:
                 with lock:
@@ -553,6 +559,7 @@ class FlightStack:
             "process": "stack",
             "exchanges": self.exchanges,
             "repeated_exchanges": self.repeats,
+            "skipped_bundles": self.skipped_bundles,
             "wall_seconds": wall,
             "tasks": stats,
             "task_errors": self.errors,
