@@ -259,6 +259,11 @@ def test_poller_spins_for_lockstep_answers_and_drops_malformed_payloads(pair):
     while (m := poller.poll()) is not None:
         seen.append(m.step)
     assert seen == [16, 17, 18, 19]
+    for k in range(30, 33):  # a real-time consumer that fell behind takes the freshest
+        a.publish(SENSORS, sample_bundle(k))
+    time.sleep(0.5)
+    skipped = poller.skipped
+    assert poller.latest().step == 32 and poller.skipped == skipped + 2 and poller.latest() is None
     poller.close()
     with pytest.raises(BusClosedError):
         poller.poll()
