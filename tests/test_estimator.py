@@ -283,7 +283,7 @@ def test_gyro_bias_of_half_a_degree_per_second_is_learned() -> None:
     b = np.array([0.5, -0.5, 0.5]) * DEG
     rec = fly("hover", 5.0, seed=2, gyro_bias=b)
     err = rec["bias"][-1]
-    P_b = rec["est"].covariance[0][3:, 3:]
+    P_b = rec["est"].covariance[3:6, 3:6]
     assert np.abs(err).max() / DEG < 0.03  # 94 % or more of the 0.5 deg/s learned in 5 s
     assert np.all(np.abs(err) < 4.0 * np.sqrt(np.diag(P_b)))  # and consistent with its covariance
     assert np.abs(rec["bias"][0]).min() / DEG > 0.49  # it did start from zero
@@ -625,7 +625,11 @@ def test_invalid_samples_are_refused_and_flagged() -> None:
 
 def test_covariance_blow_up_and_nonfinite_state_are_faults() -> None:
     # a gyro far noisier than the filter can hold without poses: sigma passes the limit
-    cfg = EstimatorConfig(gyro_arw_deg_sqrt_hr=600.0, init_accel_error_sigma=1e-4)  # 10 deg/sqrt(s)
+    # (the tilt it allows is an acceleration error g theta that the joint filter carries into the
+    # position covariance, 1.7 m/s^2 per 10 deg: the position limit is lifted so that the attitude
+    # limit is the one tested)
+    cfg = EstimatorConfig(gyro_arw_deg_sqrt_hr=600.0, init_accel_bias_sigma=1e-4,  # 10 deg/sqrt(s)
+                          position_sigma_max=1e3)
     est = Estimator(P, cfg)
     est.reset(0.0, np.eye(3), np.zeros(3), attitude_sigma_deg=0.1, position_sigma=1e-3, velocity_sigma=1e-3)
     t = _static_run(est, 0.0, 2000, mocap=False)  # 1 s: sqrt(3) * 10 deg = 17 deg

@@ -5,11 +5,10 @@ module's kernels would not invalidate them when edited; keeping every kernel and
 package here avoids stale caches. Scalar loops throughout: numba's small matmuls and temporaries
 cost ~0.2 us each (DESIGN.md "Costs").
 
-Notation (DESIGN.md "Conventions"): ``R`` = ^I R_0 (3, 3); error state of the attitude filter
-dx = [dtheta, db] (6,) with R = R_hat exp(S(dtheta)) (dtheta in body 0, right/body-frame error) and
-b = b_hat + db (gyro bias, body 0); navigation per inertial axis s = [p, v, c] with the true
-acceleration a = a_m - c (c an inertial acceleration error: tilt error times the specific force
-plus the accelerometer bias), one 3x3 covariance shared by the three axes.
+Notation (DESIGN.md "Conventions"): ``R`` = ^I R_0 (3, 3); one joint error state (15,)
+dx = [dtheta, db_g, dp, dv, db_a] with R = R_hat exp(S(dtheta)) (dtheta in body 0, right/body-frame
+error), gyro bias b_g = b_g_hat + db_g and accelerometer bias b_a = b_a_hat + db_a (body 0),
+position and velocity p, v (inertial) additive; its covariance P (15, 15) (``predict_cov``).
 """
 
 from __future__ import annotations
@@ -140,94 +139,118 @@ def _inv3_sym(S: np.ndarray, out: np.ndarray) -> float:
     return det
 
 
-# --- covariance models (shared by the kernels and the steady-state analysis) -------------------------
+# --- the joint error state and its covariance model (shared by the kernels and ``steady_state``) -----
+#
+# Error state dx (15,) = [dtheta (0:3), db_g (3:6), dp (6:9), dv (9:12), db_a (12:15)]: R = R_hat
+# exp(S(dtheta)) (body 0), b_g = b_g_hat + db_g (gyro bias, body 0), p = p_hat + dp, v = v_hat + dv
+# (inertial), b_a = b_a_hat + db_a (accelerometer bias, body 0). With the bias-corrected specific
+# force f = f_m - b_a_hat and the rate w = w_m - b_g_hat (Sola 2017, Eqs. (234)-(238), body-frame
+# attitude error; Farrell, "Aided Navigation", 2008, Eq. (11.51) for the loosely coupled INS):
+#     dtheta_dot = -S(w) dtheta - db_g - n_w          db_g_dot = n_bg
+#     dp_dot     = dv                                  db_a_dot = n_ba
+#     dv_dot     = -R_hat S(f) dtheta - R_hat db_a - R_hat n_a
+# The tilt enters the velocity through A = -R_hat S(f) = -S(R_hat f) R_hat: at hover a tilt error e
+# is an inertial acceleration error g e3 x (R_hat e), 1.7 mm/s^2 per 0.01 deg, the same size as the
+# position fix's own information about acceleration; the joint covariance lets the 100 Hz attitude
+# fixes correct velocity and position through it (and the position fixes the tilt), where a separate
+# position filter has to re-learn each tilt change as an unexplained acceleration.
+
+N_ERR = 15
 
 
-@njit(cache=True)
-def attitude_process_noise(dt: float, q_arw: float, q_bias: float, Q: np.ndarray) -> None:
-    """Q (6, 6) of the attitude error over dt [s] (continuous white noise, integrated exactly for
-    dtheta_dot = -db - n_w, db_dot = n_b at zero rate; the rotation of dtheta is O(|w| dt) smaller).
+@njit(cache=True, inline="always")
+def _phi_apply(S: np.ndarray, D: np.ndarray, Et: np.ndarray, A: np.ndarray, M: np.ndarray, dt: float) -> None:
+    """D (15, 15) = Phi S for the transition of one IMU interval dt (block rows, 3 x 3 blocks):
 
-    q_arw = N^2 [rad^2/s] (N the angular random walk), q_bias = sigma_b^2 [rad^2/s^3].
-    """
-    for i in range(6):
-        for j in range(6):
-            Q[i, j] = 0.0
-    a = q_arw * dt + q_bias * dt * dt * dt / 3.0
-    c = -q_bias * dt * dt / 2.0
-    d = q_bias * dt
-    for k in range(3):
-        Q[k, k] = a
-        Q[k, k + 3] = c
-        Q[k + 3, k] = c
-        Q[k + 3, k + 3] = d
+        Phi = [[Et,          -dt 1,          0,  0,     0          ],   dtheta
+               [0,            1,             0,  0,     0          ],   db_g
+               [dt^2/2 A,    -dt^3/6 A,      1,  dt 1, -dt^2/2 M   ],   dp
+               [dt A,        -dt^2/2 A,      0,  1,    -dt M       ],   dv
+               [0,            0,             0,  0,     1          ]]   db_a
 
-
-@njit(cache=True)
-def attitude_predict_cov(P: np.ndarray, E: np.ndarray, dt: float, Q: np.ndarray) -> None:
-    """P (6, 6) <- Phi P Phi^T + Q in place, Phi = [[E, -dt 1], [0, 1]], E = exp(S(dtheta))^T.
-
-    Error dynamics of R = R_hat exp(S(dtheta)) with R_hat propagated by w_hat = gyro - b_hat:
-    dtheta_dot = -S(w_hat) dtheta - db - n_w (Sola, "Quaternion kinematics for the error-state
-    Kalman filter", 2017, Eq. (236), body-frame error), discretised with E = exp(-S(w_hat) dt).
-    """
-    T = np.empty((6, 6))
-    # T = Phi P
-    for j in range(6):
+    Et = exp(S(dtheta_k))^T (the attitude increment's transpose: exp(-S(w) dt) exactly for a constant
+    rate), A = -S(R_hat f) R_hat, M = R_hat over the interval: the second-order series of exp(F dt)
+    with A, M held (their change over 0.5 ms is O(|w| dt) of terms that are themselves O(dt))."""
+    h2 = 0.5 * dt * dt
+    h3 = dt * dt * dt / 6.0
+    for j in range(N_ERR):
+        t0, t1, t2 = S[0, j], S[1, j], S[2, j]
+        g0, g1, g2 = S[3, j], S[4, j], S[5, j]
+        a0, a1, a2 = S[12, j], S[13, j], S[14, j]
         for i in range(3):
-            T[i, j] = E[i, 0] * P[0, j] + E[i, 1] * P[1, j] + E[i, 2] * P[2, j] - dt * P[i + 3, j]
-            T[i + 3, j] = P[i + 3, j]
-    # P = T Phi^T + Q
-    for i in range(6):
-        for j in range(3):
-            P[i, j] = T[i, 0] * E[j, 0] + T[i, 1] * E[j, 1] + T[i, 2] * E[j, 2] - dt * T[i, j + 3]
-            P[i, j + 3] = T[i, j + 3]
-    for i in range(6):
-        for j in range(i, 6):
-            s = 0.5 * (P[i, j] + P[j, i]) + Q[i, j]
+            ath = A[i, 0] * t0 + A[i, 1] * t1 + A[i, 2] * t2
+            ag = A[i, 0] * g0 + A[i, 1] * g1 + A[i, 2] * g2
+            ma = M[i, 0] * a0 + M[i, 1] * a1 + M[i, 2] * a2
+            D[i, j] = Et[i, 0] * t0 + Et[i, 1] * t1 + Et[i, 2] * t2 - dt * S[3 + i, j]
+            D[3 + i, j] = S[3 + i, j]
+            D[6 + i, j] = S[6 + i, j] + dt * S[9 + i, j] + h2 * ath - h3 * ag - h2 * ma
+            D[9 + i, j] = S[9 + i, j] + dt * ath - h2 * ag - dt * ma
+            D[12 + i, j] = S[12 + i, j]
+
+
+@njit(cache=True)
+def predict_cov(
+    P: np.ndarray, Et: np.ndarray, A: np.ndarray, M: np.ndarray, dt: float, q_arw: float, q_bias: float,
+    q_acc: float, q_abias: float,
+) -> None:
+    """P (15, 15) <- Phi P Phi^T + Q in place (``_phi_apply`` for Phi).
+
+    Q is the exact integral over dt of the four white inputs through the chains they drive, the
+    rotation of the error over dt neglected (O(|w| dt) smaller): q_arw = N^2 [rad^2/s] on dtheta,
+    q_bias = sigma_b^2 [rad^2/s^3] on db_g (through -db_g into dtheta), q_acc = accelerometer noise
+    density^2 [m^2/s^3] on dv (isotropic, so R_hat n_a has the same covariance), q_abias =
+    accelerometer bias walk density^2 [m^2/s^5] on db_a (through -R_hat db_a into dv and dp; R_hat
+    R_hat^T = 1). The tilt-coupled part of the gyro noise within one interval (O(dt^3) against
+    q_acc dt) is left to Phi, which carries it from the next interval on.
+    """
+    T = np.empty((N_ERR, N_ERR))
+    U = np.empty((N_ERR, N_ERR))
+    _phi_apply(P, T, Et, A, M, dt)
+    for i in range(N_ERR):
+        for j in range(N_ERR):
+            U[i, j] = T[j, i]
+    _phi_apply(U, P, Et, A, M, dt)  # Phi (Phi P)^T = Phi P Phi^T
+    for i in range(N_ERR):
+        for j in range(i + 1, N_ERR):
+            s = 0.5 * (P[i, j] + P[j, i])
             P[i, j] = s
             P[j, i] = s
-
-
-@njit(cache=True)
-def nav_transition(dt: float, F: np.ndarray, Q: np.ndarray, q_acc: float, q_c: float) -> None:
-    """F, Q (3, 3) of one navigation axis s = [p, v, c] over dt [s].
-
-    p_dot = v, v_dot = a_m - c - n_a, c_dot = n_c (constant-velocity model driven by the measured
-    acceleration; Farrell, "Aided Navigation", 2008, Ch. 7): q_acc = accelerometer noise density^2
-    [m^2/s^3], q_c = density^2 of the acceleration-error random walk [m^2/s^5]. Q is the exact
-    integral of the two white inputs.
-    """
-    F[0, 0], F[0, 1], F[0, 2] = 1.0, dt, -0.5 * dt * dt
-    F[1, 0], F[1, 1], F[1, 2] = 0.0, 1.0, -dt
-    F[2, 0], F[2, 1], F[2, 2] = 0.0, 0.0, 1.0
     d2 = dt * dt
     d3 = d2 * dt
     d4 = d3 * dt
     d5 = d4 * dt
-    Q[0, 0] = q_acc * d3 / 3.0 + q_c * d5 / 20.0
-    Q[0, 1] = q_acc * d2 / 2.0 + q_c * d4 / 8.0
-    Q[0, 2] = -q_c * d3 / 6.0
-    Q[1, 1] = q_acc * dt + q_c * d3 / 3.0
-    Q[1, 2] = -q_c * d2 / 2.0
-    Q[2, 2] = q_c * dt
-    Q[1, 0] = Q[0, 1]
-    Q[2, 0] = Q[0, 2]
-    Q[2, 1] = Q[1, 2]
+    a = q_arw * dt + q_bias * d3 / 3.0
+    c = -q_bias * d2 / 2.0
+    pp = q_acc * d3 / 3.0 + q_abias * d5 / 20.0
+    pv = q_acc * d2 / 2.0 + q_abias * d4 / 8.0
+    vv = q_acc * dt + q_abias * d3 / 3.0
+    for k in range(3):
+        P[k, k] += a
+        P[k, 3 + k] += c
+        P[3 + k, k] += c
+        P[3 + k, 3 + k] += q_bias * dt
+        P[6 + k, 6 + k] += pp
+        P[6 + k, 9 + k] += pv
+        P[9 + k, 6 + k] += pv
+        P[9 + k, 9 + k] += vv
+        P[12 + k, 12 + k] += q_abias * dt
+        for m in range(3):
+            qpa = -q_abias * d3 / 6.0 * M[k, m]  # E[dp db_a^T] = -M q dt^3 / 6
+            qva = -q_abias * d2 / 2.0 * M[k, m]
+            P[6 + k, 12 + m] += qpa
+            P[12 + m, 6 + k] += qpa
+            P[9 + k, 12 + m] += qva
+            P[12 + m, 9 + k] += qva
 
 
-@njit(cache=True)
-def nav_predict_cov(P: np.ndarray, F: np.ndarray, Q: np.ndarray) -> None:
-    """P (3, 3) <- F P F^T + Q in place."""
-    T = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            T[i, j] = F[i, 0] * P[0, j] + F[i, 1] * P[1, j] + F[i, 2] * P[2, j]
-    for i in range(3):
-        for j in range(i, 3):
-            s = T[i, 0] * F[j, 0] + T[i, 1] * F[j, 1] + T[i, 2] * F[j, 2] + Q[i, j]
-            P[i, j] = s
-            P[j, i] = s
+@njit(cache=True, inline="always")
+def tilt_coupling(R: np.ndarray, F0: float, F1: float, F2: float, A: np.ndarray) -> None:
+    """A (3, 3) = -S(F) R: d(R_hat exp(S(e)) f)/de at e = 0, F = R_hat f the inertial specific force."""
+    for j in range(3):
+        r0, r1, r2 = R[0, j], R[1, j], R[2, j]
+        A[0, j] = -(F1 * r2 - F2 * r1)
+        A[1, j] = -(F2 * r0 - F0 * r2)
+        A[2, j] = -(F0 * r1 - F1 * r0)
 
 
 # --- the 2 kHz IMU step ------------------------------------------------------------------------------
@@ -239,7 +262,6 @@ def imu_step(
     b: np.ndarray,
     P: np.ndarray,
     nav: np.ndarray,
-    Pn: np.ndarray,
     prev: np.ndarray,
     gyro: np.ndarray,
     accel: np.ndarray,
@@ -252,22 +274,27 @@ def imu_step(
     slot: int,
     t: float,
 ) -> int:
-    """Propagate attitude, gyro bias and navigation from the previous IMU sample to this one.
+    """Propagate attitude, gyro bias, position, velocity, accelerometer bias and their joint
+    covariance from the previous IMU sample to this one.
 
-    R (3, 3) ^I R_0; b (3,) gyro bias [rad/s]; P (6, 6); nav (3, 3) rows = inertial axes, columns
-    [p [m], v [m/s], c [m/s^2]]; Pn (3, 3); prev (7,) [gyro (3), ^I specific force (3), valid];
-    gyro (3,) [rad/s], accel (3,) specific force [m/s^2], body 0; dt [s] since the previous sample;
-    par (8,) [N^2, sigma_b^2, accel density^2, acceleration-error density^2, g, renormalise,
-    gyro range [rad/s], accelerometer range [m/s^2]] (a sample beyond a range is refused);
-    out (11,) <- [w (3) = gyro - b_hat, gyro difference / dt (3), a (3) = R_hat f - g E3 - c_hat,
-    trace P_theta, Pn[0, 0]]. The attitude and position after the step are stored in the history
-    slot ``slot`` (hist_R (n, 3, 3), hist_x (n, 3), hist_t (n,)) with time t.
+    R (3, 3) ^I R_0; b (3,) gyro bias [rad/s]; P (15, 15) joint error covariance; nav (3, 3): column
+    0 p [m], 1 v [m/s] (row = inertial axis), 2 accelerometer bias b_a [m/s^2] (row = body axis);
+    prev (7,) [gyro (3), specific force (3), valid] of the previous sample (raw, body 0); gyro (3,)
+    [rad/s], accel (3,) specific force [m/s^2], body 0; dt [s] since the previous sample; par (8,)
+    [N^2, sigma_b^2, accel density^2, accel-bias density^2, g, renormalise, gyro range [rad/s],
+    accelerometer range [m/s^2]] (a sample beyond a range is refused); out (11,) <- [w (3) = gyro -
+    b_hat, gyro difference / dt (3), a (3) = R_hat (accel - b_a_hat) - g E3, trace P_theta, mean
+    per-axis position variance trace(P_p) / 3]. The attitude and position after the step are
+    stored in the history slot ``slot`` (hist_R (n, 3, 3), hist_x (n, 3), hist_t (n,)) with time t.
 
     Attitude: R_hat <- R_hat exp(S(dtheta)) with the two-sample rate algorithm
     dtheta = dt (w_{k-1} + w_k) / 2 + dt^2 / 12 w_{k-1} x w_k (trapezoid plus the second-order
     coning term; Savage, "Strapdown Inertial Navigation Integration Algorithm Design Part 1",
     JGCD 21(1), 1998, Eq. (57) for a linearly varying rate). Navigation: trapezoid of the two
-    inertial accelerations R_hat f - g E3 (DESIGN.md: gravity -g E3). Returns a status code.
+    inertial accelerations R_hat (f - b_a_hat) - g E3 (DESIGN.md: gravity -g E3), the earlier one
+    with the attitude and bias as they stand now (after any pose correction since that sample).
+    Covariance: ``predict_cov`` with the interval's mean inertial specific force. Returns a status
+    code.
     """
     for k in range(3):
         if not (abs(gyro[k]) <= par[6] and abs(accel[k]) <= par[7]):  # also refuses NaN
@@ -276,11 +303,17 @@ def imu_step(
     w0 = gyro[0] - b[0]
     w1 = gyro[1] - b[1]
     w2 = gyro[2] - b[2]
+    ba0, ba1, ba2 = nav[0, 2], nav[1, 2], nav[2, 2]
     status = IMU_OK
     if prev[6] == 0.0:
         status = IMU_FIRST
         out[3], out[4], out[5] = 0.0, 0.0, 0.0
     else:
+        # the previous sample's inertial specific force, with the attitude it had (R now)
+        q0, q1, q2 = prev[3] - ba0, prev[4] - ba1, prev[5] - ba2
+        e0 = R[0, 0] * q0 + R[0, 1] * q1 + R[0, 2] * q2
+        e1 = R[1, 0] * q0 + R[1, 1] * q1 + R[1, 2] * q2
+        e2 = R[2, 0] * q0 + R[2, 1] * q1 + R[2, 2] * q2
         u0 = prev[0] - b[0]
         u1 = prev[1] - b[1]
         u2 = prev[2] - b[2]
@@ -296,49 +329,47 @@ def imu_step(
         R[:, :] = Rn
         if par[5] != 0.0:
             _renormalise(R)
-        # covariance with Phi_theta = exp(S(dtheta))^T
+    # inertial specific force with the attitude at this sample
+    a0, a1, a2 = accel[0] - ba0, accel[1] - ba1, accel[2] - ba2
+    f0 = R[0, 0] * a0 + R[0, 1] * a1 + R[0, 2] * a2
+    f1 = R[1, 0] * a0 + R[1, 1] * a1 + R[1, 2] * a2
+    f2 = R[2, 0] * a0 + R[2, 1] * a1 + R[2, 2] * a2
+    if status == IMU_OK:
+        fm0, fm1, fm2 = 0.5 * (e0 + f0), 0.5 * (e1 + f1), 0.5 * (e2 + f2)
+        am = (fm0, fm1, fm2 - g)
+        for k in range(3):
+            nav[k, 0] += nav[k, 1] * dt + 0.5 * am[k] * dt * dt
+            nav[k, 1] += am[k] * dt
         Et = np.empty((3, 3))
         for i in range(3):
             for j in range(3):
                 Et[i, j] = E[j, i]
-        Q = np.empty((6, 6))
-        attitude_process_noise(dt, par[0], par[1], Q)
-        attitude_predict_cov(P, Et, dt, Q)
+        A = np.empty((3, 3))
+        tilt_coupling(R, fm0, fm1, fm2, A)
+        predict_cov(P, Et, A, R, dt, par[0], par[1], par[2], par[3])
         inv = 1.0 / dt
         out[3] = (gyro[0] - prev[0]) * inv
         out[4] = (gyro[1] - prev[1]) * inv
         out[5] = (gyro[2] - prev[2]) * inv
-    # inertial specific force with the attitude at this sample
-    f0 = R[0, 0] * accel[0] + R[0, 1] * accel[1] + R[0, 2] * accel[2]
-    f1 = R[1, 0] * accel[0] + R[1, 1] * accel[1] + R[1, 2] * accel[2]
-    f2 = R[2, 0] * accel[0] + R[2, 1] * accel[1] + R[2, 2] * accel[2]
-    if status == IMU_OK:
-        F = np.empty((3, 3))
-        Qn = np.empty((3, 3))
-        nav_transition(dt, F, Qn, par[2], par[3])
-        fm = (0.5 * (prev[3] + f0), 0.5 * (prev[4] + f1), 0.5 * (prev[5] + f2) - g)
-        for k in range(3):
-            a = fm[k] - nav[k, 2]
-            nav[k, 0] += nav[k, 1] * dt + 0.5 * a * dt * dt
-            nav[k, 1] += a * dt
-        nav_predict_cov(Pn, F, Qn)
     prev[0], prev[1], prev[2] = gyro[0], gyro[1], gyro[2]
-    prev[3], prev[4], prev[5] = f0, f1, f2
+    prev[3], prev[4], prev[5] = accel[0], accel[1], accel[2]
     prev[6] = 1.0
     out[0], out[1], out[2] = w0, w1, w2
-    out[6] = f0 - nav[0, 2]
-    out[7] = f1 - nav[1, 2]
-    out[8] = f2 - g - nav[2, 2]
+    out[6] = f0
+    out[7] = f1
+    out[8] = f2 - g
     out[9] = P[0, 0] + P[1, 1] + P[2, 2]
-    out[10] = Pn[0, 0]
+    out[10] = (P[6, 6] + P[7, 7] + P[8, 8]) / 3.0
     hist_R[slot] = R
     hist_x[slot, 0], hist_x[slot, 1], hist_x[slot, 2] = nav[0, 0], nav[1, 0], nav[2, 0]
     hist_t[slot] = t
     ok = True
     for i in range(3):
-        ok = ok and math.isfinite(b[i]) and math.isfinite(nav[i, 0]) and math.isfinite(nav[i, 1])
-        ok = ok and math.isfinite(R[i, 0] + R[i, 1] + R[i, 2]) and math.isfinite(P[i, i] + P[i + 3, i + 3])
-    if not (ok and math.isfinite(Pn[0, 0] + Pn[1, 1] + Pn[2, 2])):
+        ok = ok and math.isfinite(b[i]) and math.isfinite(nav[i, 0] + nav[i, 1] + nav[i, 2])
+        ok = ok and math.isfinite(R[i, 0] + R[i, 1] + R[i, 2])
+    for i in range(N_ERR):
+        ok = ok and math.isfinite(P[i, i])
+    if not ok:
         return IMU_STATE_NONFINITE
     return status
 
@@ -347,35 +378,26 @@ def imu_step(
 
 
 @njit(cache=True)
-def attitude_update(
-    R: np.ndarray, b: np.ndarray, P: np.ndarray, R_meas: np.ndarray, R_ref: np.ndarray, var: float,
+def block_update(
+    R: np.ndarray, b: np.ndarray, nav: np.ndarray, P: np.ndarray, r: np.ndarray, idx: int, var: float,
     gate: float, force: bool, res: np.ndarray,
 ) -> bool:
-    """Multiplicative EKF update with an attitude measurement R_meas (3, 3) of ^I R_0.
+    """Kalman update of the joint error state with a 3-vector residual r of the block idx (0: the
+    attitude error, 6: the position), H = [0 .. 1 .. 0] selecting that block, noise var 1 [var].
 
-    Residual r = log(R_ref^T R_meas) (3,) body 0, R_ref the estimate at the measurement's instant
-    (R itself without latency). Measurement model R_meas = exp(S(n t)) R (Eq. (45)): the noise
-    rotation vector n t has covariance sigma^2 / 3 1 about a uniform axis, and in body 0 the same
-    (isotropic), so H = [1, 0] and R_n = var 1 with var = sigma^2 / 3 (Markley, "Attitude error
-    representations for Kalman filtering", JGCD 26(2), 2003). Gate: NIS r^T S^-1 r <= gate, else no
-    update (unless ``force``). Joseph-form covariance update, then the reset
-    R_hat <- R_hat exp(S(dtheta)), P <- G P G^T with G = blockdiag(1 - S(dtheta) / 2, 1).
-
-    res (4,) <- [NIS, r (3)]; returns True when the update was applied.
+    S = P_bb + var 1, gate on the NIS r^T S^-1 r <= gate (unless ``force``), K = P H^T S^-1 (15, 3),
+    Joseph form P <- (1 - K H) P (1 - K H)^T + var K K^T, then the correction dx = K r goes into
+    every nominal state: R_hat <- R_hat exp(S(dtheta)) with the reset P <- G P G^T,
+    G = blockdiag(1 - S(dtheta) / 2, 1) (Markley 2003; Sola 2017, Eq. (287)), the others added.
+    res[0] <- NIS; returns True when the update was applied.
     """
-    M = np.empty((3, 3))
-    for i in range(3):
-        for j in range(3):
-            M[i, j] = R_ref[0, i] * R_meas[0, j] + R_ref[1, i] * R_meas[1, j] + R_ref[2, i] * R_meas[2, j]
-    r = log_so3(M)
     S = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
-            S[i, j] = P[i, j]
+            S[i, j] = P[idx + i, idx + j]
         S[i, i] += var
     Si = np.empty((3, 3))
     det = _inv3_sym(S, Si)
-    res[1], res[2], res[3] = r[0], r[1], r[2]
     if not (det > 0.0 and math.isfinite(det)):
         res[0] = np.inf
         return False
@@ -386,36 +408,29 @@ def attitude_update(
     res[0] = nis
     if not (nis <= gate) and not force:
         return False
-    # K = P H^T S^-1 = P[:, :3] S^-1 (6, 3)
-    K = np.empty((6, 3))
-    for i in range(6):
+    K = np.empty((N_ERR, 3))
+    for i in range(N_ERR):
         for j in range(3):
-            K[i, j] = P[i, 0] * Si[0, j] + P[i, 1] * Si[1, j] + P[i, 2] * Si[2, j]
-    dx = np.empty(6)
-    for i in range(6):
+            K[i, j] = P[i, idx] * Si[0, j] + P[i, idx + 1] * Si[1, j] + P[i, idx + 2] * Si[2, j]
+    dx = np.empty(N_ERR)
+    for i in range(N_ERR):
         dx[i] = K[i, 0] * r[0] + K[i, 1] * r[1] + K[i, 2] * r[2]
-    # Joseph form: P = A P A^T + var K K^T, A = 1 - K H
-    A = np.zeros((6, 6))
-    for i in range(6):
-        A[i, i] = 1.0
-        for j in range(3):
-            A[i, j] -= K[i, j]
-    T = np.empty((6, 6))
-    for i in range(6):
-        for j in range(6):
-            s = 0.0
-            for k in range(6):
-                s += A[i, k] * P[k, j]
-            T[i, j] = s
-    for i in range(6):
-        for j in range(i, 6):
-            s = 0.0
-            for k in range(6):
-                s += T[i, k] * A[j, k]
-            s += var * (K[i, 0] * K[j, 0] + K[i, 1] * K[j, 1] + K[i, 2] * K[j, 2])
+    # Joseph: T = (1 - K H) P = P - K P[idx:idx+3, :]; P = T - T[:, idx:idx+3] K^T + var K K^T
+    T = np.empty((N_ERR, N_ERR))
+    for i in range(N_ERR):
+        for j in range(N_ERR):
+            T[i, j] = P[i, j] - (K[i, 0] * P[idx, j] + K[i, 1] * P[idx + 1, j] + K[i, 2] * P[idx + 2, j])
+    for i in range(N_ERR):
+        for j in range(i, N_ERR):
+            s = (T[i, j] - (T[i, idx] * K[j, 0] + T[i, idx + 1] * K[j, 1] + T[i, idx + 2] * K[j, 2])
+                 + var * (K[i, 0] * K[j, 0] + K[i, 1] * K[j, 1] + K[i, 2] * K[j, 2]))
+            if j > i:  # (T - T H^T K^T) is symmetric only up to round-off: average the two
+                s2 = (T[j, i] - (T[j, idx] * K[i, 0] + T[j, idx + 1] * K[i, 1] + T[j, idx + 2] * K[i, 2])
+                      + var * (K[i, 0] * K[j, 0] + K[i, 1] * K[j, 1] + K[i, 2] * K[j, 2]))
+                s = 0.5 * (s + s2)
             P[i, j] = s
             P[j, i] = s
-    # reset: R_hat exp(S(dtheta)), b_hat + db, P <- G P G^T
+    # correction of the nominal state
     E = np.empty((3, 3))
     _exp_into(dx[0], dx[1], dx[2], E)
     Rn = np.empty((3, 3))
@@ -423,73 +438,65 @@ def attitude_update(
     R[:, :] = Rn
     for k in range(3):
         b[k] += dx[3 + k]
-    G = np.zeros((6, 6))
-    for i in range(6):
-        G[i, i] = 1.0
+        nav[k, 0] += dx[6 + k]
+        nav[k, 1] += dx[9 + k]
+        nav[k, 2] += dx[12 + k]
+    # reset: rows and columns of dtheta through G = 1 - S(dtheta / 2)
     h0, h1, h2 = 0.5 * dx[0], 0.5 * dx[1], 0.5 * dx[2]
-    G[0, 1], G[0, 2] = h2, -h1
-    G[1, 0], G[1, 2] = -h2, h0
-    G[2, 0], G[2, 1] = h1, -h0
-    for i in range(6):
-        for j in range(6):
-            s = 0.0
-            for k in range(3):
-                s += G[i, k] * P[k, j]
-            T[i, j] = s if i < 3 else P[i, j]
-    for i in range(6):
-        for j in range(i, 6):
-            s = 0.0
-            for k in range(3):
-                s += T[i, k] * G[j, k]
-            if j >= 3:
-                s = T[i, j]
-            P[i, j] = s
-            P[j, i] = s
+    G = ((1.0, h2, -h1), (-h2, 1.0, h0), (h1, -h0, 1.0))
+    for j in range(N_ERR):
+        c0, c1, c2 = P[0, j], P[1, j], P[2, j]
+        for i in range(3):
+            T[i, j] = G[i][0] * c0 + G[i][1] * c1 + G[i][2] * c2
+    for i in range(3):
+        for j in range(3, N_ERR):
+            P[i, j] = T[i, j]
+            P[j, i] = T[i, j]
+    for i in range(3):
+        for j in range(3):
+            P[i, j] = T[i, 0] * G[j][0] + T[i, 1] * G[j][1] + T[i, 2] * G[j][2]
     return True
 
 
 @njit(cache=True)
-def position_update(
-    nav: np.ndarray, Pn: np.ndarray, z: np.ndarray, x_ref: np.ndarray, var: float, gate: float,
-    force: bool, res: np.ndarray,
+def attitude_update(
+    R: np.ndarray, b: np.ndarray, nav: np.ndarray, P: np.ndarray, R_meas: np.ndarray, R_ref: np.ndarray,
+    var: float, gate: float, force: bool, res: np.ndarray,
 ) -> bool:
-    """Linear KF update of the three axes with a position fix z (3,) [m], per-axis noise var [m^2].
+    """Multiplicative EKF update with an attitude measurement R_meas (3, 3) of ^I R_0.
 
-    The axes share Pn (H = [1, 0, 0] on each, same noise), so one gain serves all three:
-    K = Pn[:, 0] / (Pn[0, 0] + var). Innovation y = z - x_ref (x_ref: the position estimate at the
-    measurement's instant). Gate on NIS = |y|^2 / S (chi-square, 3 dof); Joseph form.
-    res (4,) <- [NIS, y (3)]; returns True when applied.
+    Residual r = log(R_ref^T R_meas) (3,) body 0, R_ref the estimate at the measurement's instant
+    (R itself without latency). Measurement model R_meas = exp(S(n t)) R (Eq. (45)): the noise
+    rotation vector n t has covariance sigma^2 / 3 1 about a uniform axis, and in body 0 the same
+    (isotropic), so H selects dtheta and R_n = var 1 with var = sigma^2 / 3 (Markley, "Attitude
+    error representations for Kalman filtering", JGCD 26(2), 2003). ``block_update`` with idx 0:
+    through the joint covariance it also corrects velocity and position (the tilt they carry).
+
+    res (4,) <- [NIS, r (3)]; returns True when the update was applied.
     """
-    S = Pn[0, 0] + var
-    y0 = z[0] - x_ref[0]
-    y1 = z[1] - x_ref[1]
-    y2 = z[2] - x_ref[2]
-    res[1], res[2], res[3] = y0, y1, y2
-    if not (S > 0.0 and math.isfinite(S)):
-        res[0] = np.inf
-        return False
-    nis = (y0 * y0 + y1 * y1 + y2 * y2) / S
-    res[0] = nis
-    if not (nis <= gate) and not force:
-        return False
-    K0, K1, K2 = Pn[0, 0] / S, Pn[1, 0] / S, Pn[2, 0] / S
-    ys = (y0, y1, y2)
-    for a in range(3):
-        nav[a, 0] += K0 * ys[a]
-        nav[a, 1] += K1 * ys[a]
-        nav[a, 2] += K2 * ys[a]
-    Kv = (K0, K1, K2)
-    # Joseph: (1 - K H) P (1 - K H)^T + var K K^T; (1 - K H) P = P - K P[0, :]
-    T = np.empty((3, 3))
+    M = np.empty((3, 3))
     for i in range(3):
         for j in range(3):
-            T[i, j] = Pn[i, j] - Kv[i] * Pn[0, j]
-    for i in range(3):
-        for j in range(i, 3):
-            s = T[i, j] - T[i, 0] * Kv[j] + var * Kv[i] * Kv[j]
-            Pn[i, j] = s
-            Pn[j, i] = s
-    return True
+            M[i, j] = R_ref[0, i] * R_meas[0, j] + R_ref[1, i] * R_meas[1, j] + R_ref[2, i] * R_meas[2, j]
+    r = log_so3(M)
+    res[1], res[2], res[3] = r[0], r[1], r[2]
+    return block_update(R, b, nav, P, r, 0, var, gate, force, res)
+
+
+@njit(cache=True)
+def position_update(
+    R: np.ndarray, b: np.ndarray, nav: np.ndarray, P: np.ndarray, z: np.ndarray, x_ref: np.ndarray,
+    var: float, gate: float, force: bool, res: np.ndarray,
+) -> bool:
+    """Update with a position fix z (3,) [m], per-axis noise var [m^2]: residual y = z - x_ref
+    (x_ref: the position estimate at the measurement's instant), ``block_update`` with idx 6; the
+    gate is on the NIS y^T S^-1 y (chi-square, 3 dof). res (4,) <- [NIS, y (3)]; returns True when
+    applied."""
+    r = np.empty(3)
+    for k in range(3):
+        r[k] = z[k] - x_ref[k]
+    res[1], res[2], res[3] = r[0], r[1], r[2]
+    return block_update(R, b, nav, P, r, 6, var, gate, force, res)
 
 
 # --- TA encoders: angle trackers and relative rates --------------------------------------------------
@@ -833,7 +840,8 @@ def pack_state(
     trk: np.ndarray, obs_x: np.ndarray,
 ) -> np.ndarray:
     """A new flat snapshot (87,): x0, v0 (3 each), R0 (9), w0, dw0, dv0, gyro bias (3 each), R0i (27),
-    w_rel (9), acceleration error (3), gimbal angles (9), gimbal rates (9), TA torque gains (3)."""
+    w_rel (9), accelerometer bias (3, body 0), gimbal angles (9), gimbal rates (9), TA torque gains
+    (3)."""
     out = np.empty(STATE_SIZE)
     for k in range(3):
         out[k] = nav[k, 0]

@@ -5,25 +5,33 @@ carry (the stack's clock: simulated time in lockstep).
 
 Filters
 -------
-Attitude and gyro bias: a multiplicative (error-state) EKF on SO(3) (Markley 2003; Sola 2017).
-    Nominal R_hat = ^I R_0 propagated at the IMU rate with the two-sample rate algorithm (trapezoid
-    plus coning term); error state [dtheta, db] (6,), R = R_hat exp(S(dtheta)) (body 0). Process noise
-    from the IMU figures: angular random walk N (white gyro noise of density N) and the bias Wiener
-    process sigma_b = drift / sqrt(horizon) (Eq. (45) with DESIGN.md's 2.5 deg/hr over 100 s).
-    Update with each motion-capture attitude: residual log(R_hat^T R_meas), noise sigma^2 / 3 per
-    axis (Eq. (45)'s total-angle model N(0, sigma) about a uniform axis, sigma = 0.5 deg).
-    The accelerometer is not used for attitude: under the tricopter's thrust it measures the
-    specific force R0^T (dv0 + g E3), equal to gravity's direction only when dv0 = 0, and a
-    norm gate cannot see a horizontal acceleration (|dv0 + g E3| - g is second order in it); the
-    100 Hz motion capture already holds the attitude to ~0.01 deg per axis, where an unmodelled
-    horizontal acceleration of 2 mm/s^2 would already add 0.012 deg of tilt.
-Position and velocity: a linear KF per inertial axis, [p, v, c], driven by the inertial
-    acceleration R_hat f - g E3 (trapezoid at the IMU rate), with c an acceleration error (the
-    accelerometer bias and, dominant, the attitude estimate's tilt error times g: 0.01 deg is
-    1.7 mm/s^2) as a random walk; updated with the motion-capture position (5 mm per axis).
-    The three axes share one covariance (same model and noise on each).
+One joint error-state (multiplicative) Kalman filter (Markley 2003; Sola 2017; the loosely coupled
+INS of Farrell, "Aided Navigation", 2008, Ch. 11) for attitude, gyro bias, position, velocity and
+accelerometer bias: nominal R_hat = ^I R_0, b_g, p, v, b_a propagated at the IMU rate, error state
+[dtheta, db_g, dp, dv, db_a] (15,) with R = R_hat exp(S(dtheta)) (body 0) and one covariance.
+    Attitude: the two-sample rate algorithm (trapezoid plus coning term). Navigation: the trapezoid
+    of the inertial acceleration R_hat (f - b_a_hat) - g E3.
+    Process noise from DESIGN.md's IMU figures only: angular random walk N (white gyro noise of
+    density N), the gyro bias Wiener process sigma_b = drift / sqrt(horizon) (Eq. (45) with
+    2.5 deg/hr over 100 s), the accelerometer's white noise (100 ug/sqrt(Hz)) and its bias walk
+    (20 ug over 100 s).
+    Updates with each motion-capture pose: the attitude (residual log(R_hat^T R_meas), noise
+    sigma^2 / 3 per axis: Eq. (45)'s total-angle model N(0, sigma) about a uniform axis,
+    sigma = 0.5 deg) and the position (5 mm per axis), one after the other.
+    Why joint: an attitude error e is, through the specific force, an inertial acceleration error
+    -R_hat S(f) e (at hover g e3 x (R_hat e): 1.7 mm/s^2 per 0.01 deg), as large as the position
+    fixes' own information about acceleration (5 mm at 100 Hz resolve ~13 mm/s^2 in one second:
+    a quadratic fit's sigma_a = sigma_p sqrt(720 / N) / T^2).
+    A separate position filter has to treat it as an unexplained acceleration that it re-learns
+    from the position fixes each time the attitude filter moves its estimate (worst at the start,
+    when the attitude converges from the first pose's 0.5 deg: 50 mm/s^2); with the cross-covariance
+    each attitude fix corrects velocity and position by the tilt it removes, and the position fixes
+    (with the accelerometer) add their information to the tilt.
+    The accelerometer is not used as a gravity reference: under thrust it measures the specific
+    force R0^T (dv0 + g E3), equal to gravity's direction only when dv0 = 0; it enters only through
+    the navigation equations, where the acceleration is accounted for.
 Signals for the controllers (Section 5.1.2): w0 = gyro - b_hat, dw0 = the gyro's first difference
-    and dv0 = R_hat f - g E3 - c_hat, each through the paper's 25 Hz 2nd-order Butterworth
+    and dv0 = R_hat (f - b_a_hat) - g E3, each through the paper's 25 Hz 2nd-order Butterworth
     (``flightstack.control.filters.Butterworth2``).
 TAs: ^0 R_i as the encoders report it. ^i omega_{i/0} (w_rel) from a model-aided observer per TA
     when the applied torques arrive (``on_command``; b = 0): the TA's Euler equations with the
@@ -53,7 +61,7 @@ from flightstack.estimator.encoders import quantum, rate_noise, rate_response, t
 from flightstack.estimator.health import Fault, Health
 from flightstack.model import VehicleParams, gimbal_frame
 
-__all__ = ["EstimatorConfig", "EstimatorState", "Estimator", "steady_state"]
+__all__ = ["EstimatorConfig", "EstimatorState", "Estimator", "start_up", "steady_state"]
 
 DEG = math.pi / 180.0
 UG = 9.80665e-6  # one micro-g [m/s^2]
@@ -86,10 +94,8 @@ class EstimatorConfig:
         gyro_arw_deg_sqrt_hr     angular random walk N [deg/sqrt(hr)]
         gyro_bias_deg_hr         gyro bias drift after ``bias_horizon_s`` (1 sigma) [deg/hr]
         accel_noise_ug_sqrt_hz   accelerometer white noise density [ug/sqrt(Hz)]
-        accel_error_density      random-walk density of the inertial acceleration error c
-                                 [m/s^2/sqrt(s)]; covers the accelerometer bias walk (20 ug / 100 s
-                                 = 2e-5) and the tilt error of the attitude estimate (~1.7 mm/s^2,
-                                 correlated over seconds), tuned on the simulated hover
+        accel_bias_ug            accelerometer bias drift after ``bias_horizon_s`` (1 sigma) [ug]
+                                 (the bias is a Wiener process; DESIGN.md: 20 ug over 100 s)
         bias_horizon_s           horizon of the drift figures [s]
         gyro_range_deg_s         samples beyond this are refused [deg/s] (ADIS16477-3: 2000)
         accel_range_g            samples beyond this are refused [g] (ADIS16477: 40)
@@ -98,7 +104,11 @@ class EstimatorConfig:
         mocap_position_std       per-axis position noise [m]
     Initial uncertainty (1 sigma, per axis)
         init_attitude_sigma_deg [deg], init_gyro_bias_sigma_deg_s [deg/s], init_position_sigma [m],
-        init_velocity_sigma [m/s], init_accel_error_sigma [m/s^2]
+        init_velocity_sigma [m/s], init_accel_bias_sigma [m/s^2] (the accelerometer's turn-on
+        bias, body 0; DESIGN.md gives no turn-on figure and its sensor starts at zero or at its
+        100 s drift of 20 ug: 0.02 m/s^2 = 2 mg is an assumed factory-calibrated MEMS figure, 100
+        times that; the tilt, which the old acceleration-error state also had to cover, is now
+        the attitude's own state)
     Signals
         filter_fc                Butterworth cutoff [Hz] (Section 5.1.2: 25 Hz)
     Encoders
@@ -143,7 +153,7 @@ class EstimatorConfig:
     gyro_arw_deg_sqrt_hr: float = 0.3
     gyro_bias_deg_hr: float = 2.5
     accel_noise_ug_sqrt_hz: float = 100.0
-    accel_error_density: float = 2e-3
+    accel_bias_ug: float = 20.0
     bias_horizon_s: float = 100.0
     gyro_range_deg_s: float = 2000.0
     accel_range_g: float = 40.0
@@ -153,7 +163,7 @@ class EstimatorConfig:
     init_gyro_bias_sigma_deg_s: float = 1.0
     init_position_sigma: float = 0.1
     init_velocity_sigma: float = 0.5
-    init_accel_error_sigma: float = 0.2
+    init_accel_bias_sigma: float = 0.02
     filter_fc: float = 25.0
     counts_per_rev: int = 4096
     gimbal_jerk_density: float = 1e10
@@ -188,10 +198,10 @@ class EstimatorConfig:
     def __post_init__(self) -> None:
         for name in (
             "imu_rate", "gyro_arw_deg_sqrt_hr", "gyro_bias_deg_hr", "accel_noise_ug_sqrt_hz",
-            "accel_error_density", "bias_horizon_s", "gyro_range_deg_s", "accel_range_g",
+            "accel_bias_ug", "bias_horizon_s", "gyro_range_deg_s", "accel_range_g",
             "mocap_attitude_std_deg", "mocap_position_std",
             "init_attitude_sigma_deg", "init_gyro_bias_sigma_deg_s", "init_position_sigma",
-            "init_velocity_sigma", "init_accel_error_sigma", "filter_fc", "gimbal_jerk_density",
+            "init_velocity_sigma", "init_accel_bias_sigma", "filter_fc", "gimbal_jerk_density",
             "spin_jerk_density", "ta_torque_noise", "ta_gain_walk", "ta_drag_walk", "ta_init_rate_sigma",
             "ta_init_gain_sigma", "ta_init_drag_sigma", "ta_gain_min", "ta_gain_max", "command_timeout_s",
             "imu_timeout_s",
@@ -226,9 +236,9 @@ class EstimatorConfig:
         return (self.accel_noise_ug_sqrt_hz * UG) ** 2
 
     @property
-    def q_accel_error(self) -> float:
-        """Acceleration-error random-walk density^2 [m^2/s^5]."""
-        return self.accel_error_density**2
+    def q_accel_bias(self) -> float:
+        """Accelerometer bias Wiener-process density^2 [m^2/s^5]: (drift / sqrt(horizon))^2."""
+        return (self.accel_bias_ug * UG) ** 2 / self.bias_horizon_s
 
     @property
     def mocap_attitude_var(self) -> float:
@@ -244,16 +254,17 @@ class EstimatorState:
     R0 (3, 3)                     ^I R_0
     w0 (3,) [rad/s]               ^0 omega_0 = gyro - b_hat, 25 Hz Butterworth
     dw0 (3,) [rad/s^2]            ^0 omega_dot_0, the gyro's first difference, 25 Hz Butterworth
-    dv0 (3,) [m/s^2]              ^I v_dot_0 = R_hat f - g E3 - c_hat, 25 Hz Butterworth
+    dv0 (3,) [m/s^2]              ^I v_dot_0 = R_hat (f - b_a_hat) - g E3, 25 Hz Butterworth
     gyro_bias (3,) [rad/s]        b_hat, body 0
     R0i (3, 3, 3)                 ^0 R_i as the encoders report it
     w_rel (3, 3) [rad/s]          ^i omega_{i/0}, row i in frame i
     faults                        Fault bits present now
-    accel_error (3,) [m/s^2]      c_hat, the inertial acceleration error (accelerometer bias + tilt)
+    accel_error (3,) [m/s^2]      b_a_hat, the accelerometer bias, body 0 (the measured specific
+                                  force minus it is the filter's specific force)
     gimbal_angles (3, 3) [rad]    tracked (outer, inner, spin unwrapped) per TA
     gimbal_rates (3, 3) [rad/s]   their rates
     attitude_sigma_deg            sqrt(trace P_theta) [deg], predicted RMS total attitude error
-    position_sigma_m              sqrt(3 P_pp) [m], predicted RMS position error (norm)
+    position_sigma_m              sqrt(trace P_p) [m], predicted RMS position error (norm)
     ta_torque_gain (3,)           the TA observer's torque gain kap = J_hat / J per TA (1.33 under
                                   Section 5.1.5's errors)
     w_rel_source                  "model" (TA observer with the commands) or "trackers"
@@ -303,9 +314,9 @@ class Estimator:
         self.dt_nominal = 1.0 / c.imu_rate
         self._G = np.ascontiguousarray(np.stack([gimbal_frame(np.asarray(self.params.r[i], dtype=float))
                                                  for i in range(3)]))
-        # kernel parameters [N^2, sigma_b^2, accel density^2, accel-error density^2, g, renormalise,
+        # kernel parameters [N^2, sigma_b^2, accel density^2, accel-bias density^2, g, renormalise,
         # gyro range, accel range]
-        self._par = np.array([c.q_arw, c.q_gyro_bias, c.q_accel, c.q_accel_error, self.g, 1.0,
+        self._par = np.array([c.q_arw, c.q_gyro_bias, c.q_accel, c.q_accel_bias, self.g, 1.0,
                               c.gyro_range_deg_s * DEG, c.accel_range_g * 9.80665])
         self._var_att = c.mocap_attitude_var
         self._var_pos = c.mocap_position_std**2
@@ -359,9 +370,8 @@ class Estimator:
         c = self.config
         self._R = np.eye(3)
         self._b = np.zeros(3)
-        self._P = np.zeros((6, 6))
-        self._nav = np.zeros((3, 3))
-        self._Pn = np.zeros((3, 3))
+        self._P = np.zeros((kn.N_ERR, kn.N_ERR))  # joint error covariance [dtheta, db_g, dp, dv, db_a]
+        self._nav = np.zeros((3, 3))  # columns: p, v (inertial), accelerometer bias (body 0)
         self._prev = np.zeros(7)
         self._out = np.zeros(11)
         self._res = np.zeros(4)
@@ -417,9 +427,7 @@ class Estimator:
             c.init_velocity_sigma if velocity_sigma is None else velocity_sigma,
         )
         sa, sb, sp, sv = self._init_sigmas
-        self._P[:3, :3] = np.eye(3) * sa**2
-        self._P[3:, 3:] = np.eye(3) * sb**2
-        self._Pn[:] = np.diag([sp**2, sv**2, c.init_accel_error_sigma**2])
+        self._P[:] = np.diag(np.repeat([sa**2, sb**2, sp**2, sv**2, c.init_accel_bias_sigma**2], 3))
         if gyro_bias is not None:
             self._b[:] = gyro_bias
         if v0 is not None:
@@ -438,33 +446,38 @@ class Estimator:
         self._refresh_sigmas()
 
     def _refresh_sigmas(self) -> None:
-        """out[9], out[10] <- trace P_theta, P_pp (the kernel writes them at each IMU step)."""
+        """out[9], out[10] <- trace P_theta, trace P_p / 3 (the kernel writes them at each IMU step)."""
         P = self._P
         self._out[9] = P[0, 0] + P[1, 1] + P[2, 2]
-        self._out[10] = self._Pn[0, 0]
+        self._out[10] = (P[6, 6] + P[7, 7] + P[8, 8]) / 3.0
 
     def _start_from_pose(self, x: np.ndarray, R: np.ndarray, attitude: bool, position: bool) -> None:
         """(Re)start the attitude and/or position from a pose at its noise level."""
         c = self.config
-        if attitude:
+        P = self._P
+        if attitude:  # the pose's attitude, independent of the rest (cross-covariances dropped)
             self._R[:] = R
-            self._P[:3, :] = 0.0
-            self._P[:, :3] = 0.0
-            self._P[:3, :3] = np.eye(3) * self._var_att
+            P[:3, :] = 0.0
+            P[:, :3] = 0.0
+            P[:3, :3] = np.eye(3) * self._var_att
             if not self._initialised:
-                self._P[3:, 3:] = np.eye(3) * self._init_sigmas[1] ** 2
+                P[3:6, :] = 0.0
+                P[:, 3:6] = 0.0
+                P[3:6, 3:6] = np.eye(3) * self._init_sigmas[1] ** 2
             self._initialised = True
             self._flags &= ~_NOT_INITIALISED
             self._prev[6] = 0.0  # restart the two-sample integration at the next IMU sample
             self._bw_seeded = False
         if position:
             self._nav[:, 0] = x
-            self._Pn[0, :] = 0.0
-            self._Pn[:, 0] = 0.0
-            self._Pn[0, 0] = self._var_pos
+            P[6:9, :] = 0.0
+            P[:, 6:9] = 0.0
+            P[6:9, 6:9] = np.eye(3) * self._var_pos
             if not self._pos_initialised:
-                self._Pn[1, 1] = self._init_sigmas[3] ** 2
-                self._Pn[2, 2] = c.init_accel_error_sigma**2
+                P[9:, :] = 0.0
+                P[:, 9:] = 0.0
+                P[9:12, 9:12] = np.eye(3) * self._init_sigmas[3] ** 2
+                P[12:, 12:] = np.eye(3) * c.init_accel_bias_sigma**2
             self._pos_initialised = True
         self._refresh_sigmas()
 
@@ -492,7 +505,7 @@ class Estimator:
         gyro = np.asarray(gyro, dtype=float)
         accel = np.asarray(accel, dtype=float)
         slot = self._slot
-        status = kn.imu_step(self._R, self._b, self._P, self._nav, self._Pn, self._prev, gyro, accel,
+        status = kn.imu_step(self._R, self._b, self._P, self._nav, self._prev, gyro, accel,
                             dt if not first else self.dt_nominal, self._par, self._out,
                             self._hist_R, self._hist_x, self._hist_t, slot, t)
         if status == kn.IMU_INPUT_INVALID:
@@ -629,9 +642,10 @@ class Estimator:
         self.counters["mocap_used"] += 1
         res = self._res
         limit = c.innovation_reject_limit
-        # attitude
-        if kn.attitude_update(self._R, self._b, self._P, R, R_ref, self._var_att, c.attitude_gate, False,
-                              res):
+        # attitude (first; the two fixes' noises are independent, so one after the other is exact)
+        p_before = self._nav[:, 0].copy()
+        if kn.attitude_update(self._R, self._b, self._nav, self._P, R, R_ref, self._var_att, c.attitude_gate,
+                              False, res):
             self._att_nis = res[0]
             self._att_nis_avg += self._nis_alpha * (res[0] - self._att_nis_avg)
             self._att_rejects = 0
@@ -651,8 +665,10 @@ class Estimator:
                     self._att_rejects = 0
         if self._att_nis_avg > c.nis_average_limit:
             self._raise(_ATTITUDE_INNOVATION)
-        # position
-        if kn.position_update(self._nav, self._Pn, x, x_ref, self._var_pos, c.position_gate, False, res):
+        # position; its reference moves with the correction the attitude fix just made to p now
+        x_ref += self._nav[:, 0] - p_before
+        if kn.position_update(self._R, self._b, self._nav, self._P, x, x_ref, self._var_pos, c.position_gate,
+                              False, res):
             self._pos_nis = res[0]
             self._pos_nis_avg += self._nis_alpha * (res[0] - self._pos_nis_avg)
             self._pos_rejects = 0
@@ -723,13 +739,14 @@ class Estimator:
 
     @property
     def position_sigma_m(self) -> float:
-        """sqrt(3 P_pp) [m]: the filter's RMS position error (norm)."""
-        return math.sqrt(max(0.0, 3.0 * float(self._Pn[0, 0])))
+        """sqrt(trace P_p) [m]: the filter's RMS position error (norm)."""
+        P = self._P
+        return math.sqrt(max(0.0, float(P[6, 6] + P[7, 7] + P[8, 8])))
 
     @property
     def covariance(self) -> tuple[np.ndarray, np.ndarray]:
-        """(P (6, 6) attitude error [rad, rad/s], Pn (3, 3) per navigation axis [m, m/s, m/s^2])."""
-        return self._P.copy(), self._Pn.copy()
+        """P (15, 15) of the error state [dtheta [rad], db_g [rad/s], dp [m], dv [m/s], db_a [m/s^2]]."""
+        return self._P.copy()
 
     def health(self, t: float | None = None) -> Health:
         """Health at t [s] (default: the latest time seen on any input)."""
@@ -763,9 +780,40 @@ class Estimator:
         return out
 
 
+def _covariance_run(c: EstimatorConfig, mocap_rate: float, updates: int, P: np.ndarray,
+                    every: bool) -> dict[str, object]:
+    """Run the joint covariance at rest in hover (w = 0, R_hat = 1, f = g e3) with the kernels'
+    own recursions: IMU-rate ``predict_cov``, then the attitude and the position fix
+    (``block_update``) at ``mocap_rate``. Records the traces at every IMU step (``every``) or
+    over the last pose period only."""
+    dt = 1.0 / c.imu_rate
+    n = int(round(c.imu_rate / mocap_rate))
+    g = float(VehicleParams().g)
+    I3 = np.eye(3)
+    A = np.empty((3, 3))
+    kn.tilt_coupling(I3, 0.0, 0.0, g, A)
+    R, b, nav, r, res = np.eye(3), np.zeros(3), np.zeros((3, 3)), np.zeros(3), np.zeros(4)
+    va, vp = c.mocap_attitude_var, c.mocap_position_std**2
+    tr = {"att": [], "pos": [], "vel": []}
+    post = prior = 0.0
+    for u in range(updates):
+        last = every or u == updates - 1
+        for _ in range(n):
+            kn.predict_cov(P, I3, A, I3, dt, c.q_arw, c.q_gyro_bias, c.q_accel, c.q_accel_bias)
+            if last:
+                tr["att"].append(P[0, 0] + P[1, 1] + P[2, 2])
+                tr["pos"].append(P[6, 6] + P[7, 7] + P[8, 8])
+                tr["vel"].append(P[9, 9] + P[10, 10] + P[11, 11])
+        prior = P[0, 0] + P[1, 1] + P[2, 2]
+        kn.block_update(R, b, nav, P, r, 0, va, math.inf, True, res)  # r = 0: the covariance only
+        kn.block_update(R, b, nav, P, r, 6, vp, math.inf, True, res)
+        post = P[0, 0] + P[1, 1] + P[2, 2]
+    return {"tr": {k: np.array(v) for k, v in tr.items()}, "prior": prior, "post": post, "P": P}
+
+
 def steady_state(config: EstimatorConfig | None = None, mocap_rate: float = 100.0,
                  updates: int = 3000) -> dict[str, float]:
-    """The filters' predicted steady-state errors at rest (w = 0), from their own covariances.
+    """The filter's predicted steady-state errors at rest in hover, from its own covariance.
 
     Runs the covariance recursions (IMU-rate prediction, pose updates at ``mocap_rate``) to steady
     state and averages over one pose period. Returns RMS figures: ``attitude_deg`` (total angle,
@@ -774,48 +822,35 @@ def steady_state(config: EstimatorConfig | None = None, mocap_rate: float = 100.
     ``position_axis_m``, ``velocity_m_s`` (norm).
     """
     c = config if config is not None else EstimatorConfig()
-    dt = 1.0 / c.imu_rate
-    n = int(round(c.imu_rate / mocap_rate))
-    P = np.zeros((6, 6))
-    P[:3, :3] = np.eye(3) * (c.init_attitude_sigma_deg * DEG) ** 2
-    P[3:, 3:] = np.eye(3) * (c.init_gyro_bias_sigma_deg_s * DEG) ** 2
-    Pn = np.diag([c.init_position_sigma**2, c.init_velocity_sigma**2, c.init_accel_error_sigma**2])
-    Q = np.empty((6, 6))
-    kn.attitude_process_noise(dt, c.q_arw, c.q_gyro_bias, Q)
-    F3, Q3 = np.empty((3, 3)), np.empty((3, 3))
-    kn.nav_transition(dt, F3, Q3, c.q_accel, c.q_accel_error)
-    E = np.eye(3)
-    va, vp = c.mocap_attitude_var, c.mocap_position_std**2
-    tr_att, tr_pos, tr_vel = [], [], []
-    post = prior = 0.0
-    for u in range(updates):
-        last = u == updates - 1
-        for _ in range(n):
-            kn.attitude_predict_cov(P, E, dt, Q)
-            kn.nav_predict_cov(Pn, F3, Q3)
-            if last:
-                tr_att.append(np.trace(P[:3, :3]))
-                tr_pos.append(3.0 * Pn[0, 0])
-                tr_vel.append(3.0 * Pn[1, 1])
-        if last:
-            prior = np.trace(P[:3, :3])
-        S = P[:3, :3] + va * np.eye(3)
-        Kg = P[:, :3] @ np.linalg.inv(S)
-        A = np.eye(6)
-        A[:, :3] -= Kg
-        P = A @ P @ A.T + va * Kg @ Kg.T
-        s = Pn[0, 0] + vp
-        k3 = Pn[:, 0] / s
-        A3 = np.eye(3) - np.outer(k3, [1.0, 0.0, 0.0])
-        Pn = A3 @ Pn @ A3.T + vp * np.outer(k3, k3)
-        if last:
-            post = np.trace(P[:3, :3])
+    sig = [c.init_attitude_sigma_deg * DEG, c.init_gyro_bias_sigma_deg_s * DEG, c.init_position_sigma,
+           c.init_velocity_sigma, c.init_accel_bias_sigma]
+    P = np.diag(np.repeat(np.square(sig), 3))
+    run = _covariance_run(c, mocap_rate, updates, P, every=False)
+    tr, P = run["tr"], run["P"]
     return {
-        "attitude_deg": math.sqrt(np.mean(tr_att)) / DEG,
-        "attitude_post_deg": math.sqrt(post) / DEG,
-        "attitude_prior_deg": math.sqrt(prior) / DEG,
-        "gyro_bias_deg_hr": math.sqrt(np.trace(P[3:, 3:])) / DEG * 3600.0,
-        "position_m": math.sqrt(np.mean(tr_pos)),
-        "position_axis_m": math.sqrt(np.mean(tr_pos) / 3.0),
-        "velocity_m_s": math.sqrt(np.mean(tr_vel)),
+        "attitude_deg": math.sqrt(np.mean(tr["att"])) / DEG,
+        "attitude_post_deg": math.sqrt(run["post"]) / DEG,
+        "attitude_prior_deg": math.sqrt(run["prior"]) / DEG,
+        "gyro_bias_deg_hr": math.sqrt(np.trace(P[3:6, 3:6])) / DEG * 3600.0,
+        "position_m": math.sqrt(np.mean(tr["pos"])),
+        "position_axis_m": math.sqrt(np.mean(tr["pos"]) / 3.0),
+        "velocity_m_s": math.sqrt(np.mean(tr["vel"])),
     }
+
+
+def start_up(config: EstimatorConfig | None = None, seconds: float = 10.0,
+             mocap_rate: float = 100.0) -> dict[str, float]:
+    """The filter's predicted RMS errors over the first ``seconds`` after it starts from a pose
+    (as the stack's estimator does: attitude and position at the pose's noise, the initial
+    velocity and bias sigmas of ``config``), at rest in hover, from its own covariance: the
+    start-up transient included, the figure a flight's RMS from its first estimate on compares
+    with. ``attitude_deg`` (total angle), ``position_m`` (norm), ``velocity_m_s`` (norm): the
+    square roots of the time-averaged traces, one value per IMU step from the first pose on."""
+    c = config if config is not None else EstimatorConfig()
+    var = [c.mocap_attitude_var, (c.init_gyro_bias_sigma_deg_s * DEG) ** 2, c.mocap_position_std**2,
+           c.init_velocity_sigma**2, c.init_accel_bias_sigma**2]
+    P = np.diag(np.repeat(var, 3))
+    updates = int(round(seconds * mocap_rate))
+    tr = _covariance_run(c, mocap_rate, updates, P, every=True)["tr"]
+    return {"attitude_deg": math.sqrt(np.mean(tr["att"])) / DEG, "position_m": math.sqrt(np.mean(tr["pos"])),
+            "velocity_m_s": math.sqrt(np.mean(tr["vel"]))}
