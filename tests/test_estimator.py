@@ -22,6 +22,7 @@ from flightstack.estimator import (
     Estimator,
     EstimatorConfig,
     Fault,
+    start_up,
     steady_state,
 )
 from flightstack.estimator.encoders import (
@@ -504,6 +505,60 @@ def test_closed_loop_30_deg_step_flies_on_the_estimates() -> None:
     assert abs(tau) < 0.1e-3  # transverse lag under 0.1 ms (DESIGN.md: 0.2 ms of delay flew)
     assert np.all((1.15 < st.ta_torque_gain) & (st.ta_torque_gain < 1.7))  # J_hat = 1.33 J
     assert np.sqrt(np.mean(att**2)) / DEG < SIGMA_R0_DEG
+
+
+def test_flight_stack_position_estimate_rms_from_the_first_pose_is_at_most_2_mm() -> None:
+    """The flight stack in one process (as tests/test_stack.py: in-process bus, PlantNode seed 1,
+    hover at 1 m) flies 10 s on its estimates; against truth, from the first estimate on (pad,
+    take-off and climb included), the position estimate's RMS is at most 2 mm (the separate
+    attitude/position filters gave 2.30 mm here), in line with the filter's own prediction for a
+    start from one pose (``start_up``: 1.92 mm, the start-up transient on top of the 1.36 mm
+    steady state), and the attitude RMS stays within sigma_R0 / 2."""
+    from flightstack.bus import InProcessBus
+    from flightstack.runtime import FlightStack, StackConfig
+    from sim.node import PlantNode, PlantNodeConfig
+
+    bus = InProcessBus()
+    node = PlantNode(bus, PlantNodeConfig(seed=1))
+    stack = FlightStack(bus, StackConfig(hover=1.0, log_dir=None))
+    for _ in range(round(10.0 * RATE)):
+        cmd = stack.on_bundle(node.bundle())
+        node._apply(cmd)
+        node.plant.step(node._u, node.steps)
+        node.k += 1
+    rep = stack.report(1.0)
+    pos = rep["position_estimate_error_rms_m"]
+    pred = start_up(seconds=10.0)
+    print(f"stack seed 1: position RMS {pos * 1e3:.3f} mm (predicted {pred['position_m'] * 1e3:.3f} mm), "
+          f"attitude RMS {rep['attitude_estimate_error_rms_deg']:.4f} deg")  # measured
+    assert pos <= 2e-3
+    assert 0.8 < pos / pred["position_m"] < 1.25
+    assert rep["attitude_estimate_error_rms_deg"] <= SIGMA_R0_DEG / 2.0
+    assert rep["position_error_max_m"] < 0.05 and rep["psi0_max_pct"] < 0.5
+    h = stack.estimator.health()
+    assert 2.0 < h.position_nis_avg < 4.5 and h.counters["position_gated"] == 0
+
+
+def test_an_attitude_fix_also_removes_the_velocity_and_position_error_its_tilt_built_up() -> None:
+    """The joint filter's tilt coupling, dv_dot = -R_hat S(f) dtheta: started 0.5 deg off in roll at
+    rest, 0.5 s without poses turn gravity into g sin(0.5 deg) = 86 mm/s^2 of horizontal
+    acceleration (43 mm/s and 11 mm of drift). One exact attitude fix, with the position fix made
+    worthless (10 m noise), removes 3/4 of the tilt (P_theta = (0.5 deg)^2 against the fix's
+    (0.5 deg)^2 / 3) and, through the cross-covariance the drift built, the same share of the
+    velocity and position errors; a separate position filter would keep them all."""
+    est = Estimator(P, EstimatorConfig(mocap_position_std=10.0))
+    est.reset(0.0, exp_so3(np.array([0.5 * DEG, 0.0, 0.0])), np.zeros(3), np.zeros(3), attitude_sigma_deg=0.5,
+              gyro_bias_sigma_deg_s=1e-3, position_sigma=1e-4, velocity_sigma=1e-4)
+    t = _static_run(est, 0.0, 1000, mocap=False)
+    before = est.state()
+    assert before.v0[1] == pytest.approx(-P.g * math.sin(0.5 * DEG) * 0.5, rel=0.02)
+    est.on_imu(t, np.zeros(3), np.array([0.0, 0.0, P.g]))
+    est.on_mocap(t, np.zeros(3), np.eye(3))
+    after = est.state()
+    tilt = rotation_angle(after.R0) / (0.5 * DEG)
+    assert 0.2 < tilt < 0.3
+    assert abs(after.v0[1]) < 0.3 * abs(before.v0[1]) and abs(after.x0[1]) < 0.3 * abs(before.x0[1])
+    assert np.abs(after.v0 / before.v0[1])[[0, 2]].max() < 0.01  # only the roll's axis
 
 
 # --- health ------------------------------------------------------------------------------------------
