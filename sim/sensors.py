@@ -31,6 +31,11 @@ Randomness: every model draws from its own ``numpy.random.Generator`` (a seed or
 accepted) in a fixed order, pre-drawn in blocks of standard normals; ``SensorSuite(seed)`` spawns
 one independent child stream per model from ``numpy.random.SeedSequence(seed)``, so a run repeats
 exactly and switching one sensor off leaves the others' streams unchanged.
+
+Cost: ``SensorSuite.sample`` runs all models of an instant in one compiled call (``sample_into``)
+on the suite's own arrays, and ``sim.plant.Plant`` makes that call inside its stepping kernel; a
+sample's arrays are views of one row of a block of samples (no other sample shares the row), so
+no array is allocated or boxed per sample.
 """
 
 from __future__ import annotations
@@ -82,36 +87,67 @@ def _as_generator(rng: SeedLike) -> np.random.Generator:
 
 
 class _NormalBlock:
-    """Standard normals of a fixed width per sample, drawn from ``rng`` in blocks (fixed order)."""
+    """Standard normals of a fixed width per sample, drawn from ``rng`` in blocks (fixed order).
 
-    __slots__ = ("_rng", "_width", "_buf", "_k")
+    ``buf`` (_BLOCK, width) is the current block, ``cursor[0]`` its next unused row. The stream is
+    the same however its rows are taken: one row at a time, n at once, or by a compiled sampler
+    the block is bound to (``bind``), which advances the cursor itself and calls ``refill`` when
+    it runs out; a bound block is refilled in place (the sampler's view stays valid) and as soon
+    as it is used up, so a row is always there.
+    """
+
+    __slots__ = ("_rng", "_width", "buf", "cursor", "_eager")
 
     def __init__(self, rng: np.random.Generator, width: int) -> None:
         self._rng = rng
         self._width = width
-        self._buf = np.empty((0, width))
-        self._k = 0
+        self.buf = np.empty((0, width))  # drawn on first use: rng may be the caller's own Generator
+        self.cursor = np.zeros(1, dtype=np.int64)
+        self._eager = False
+
+    def bind(self, cell: np.ndarray, buf: np.ndarray) -> None:
+        """Keep the cursor in ``cell`` ((1,) int64) and the block in ``buf`` ((_BLOCK, width),
+        C-contiguous), views of a compiled sampler's arrays, from now on, with a row always ready
+        (for a private ``rng`` only: it draws blocks ahead of need)."""
+        if self.buf.shape[0]:
+            buf[:] = self.buf
+            cell[0] = self.cursor[0]
+        else:
+            cell[0] = buf.shape[0]  # nothing drawn yet: the refill below draws the first block
+        self.buf, self.cursor, self._eager = buf, cell, True
+        self.refill()
+
+    def refill(self) -> None:
+        """Draw the next block if the current one is used up."""
+        if self.cursor[0] >= self.buf.shape[0]:
+            if not self._eager:  # a new array: rows handed out earlier keep their values
+                self.buf = np.empty((_BLOCK, self._width))
+            self._rng.standard_normal(out=self.buf)
+            self.cursor[0] = 0
 
     def next(self) -> np.ndarray:
-        k = self._k
-        if k >= self._buf.shape[0]:
-            self._buf = self._rng.standard_normal((_BLOCK, self._width))
-            k = 0
-        self._k = k + 1
-        return self._buf[k]
+        self.refill()
+        k = int(self.cursor[0])
+        self.cursor[0] = k + 1
+        row = self.buf[k]
+        if self._eager and k + 1 >= self.buf.shape[0]:
+            row = row.copy()  # the refill overwrites buf in place
+            self.refill()
+        return row
 
     def take(self, n: int) -> np.ndarray:
         """(n, width): the next n rows, exactly what n calls of ``next`` would give."""
         out = np.empty((n, self._width))
         j = 0
         while j < n:
-            if self._k >= self._buf.shape[0]:
-                self._buf = self._rng.standard_normal((_BLOCK, self._width))
-                self._k = 0
-            m = min(n - j, self._buf.shape[0] - self._k)
-            out[j : j + m] = self._buf[self._k : self._k + m]
-            self._k += m
+            self.refill()
+            k = int(self.cursor[0])
+            m = min(n - j, self.buf.shape[0] - k)
+            out[j : j + m] = self.buf[k : k + m]
+            self.cursor[0] = k + m
             j += m
+        if self._eager:
+            self.refill()
         return out
 
 
@@ -225,17 +261,17 @@ class MocapConfig:
 
 
 # --- kernels (scalar loops: numba's small matmuls and temporaries cost ~0.2 us each) -----------------
+# Each model writes into arrays it is given (``*_into``); the ``*_kernel`` forms allocate them.
 
 
 @njit(cache=True)
-def _imu_kernel(R0, w0, dv0, z, p, bias):
-    """One IMU sample, Eq. (45); z (12,) standard normals [gyro noise, accel noise, gyro bias step,
-    accel bias step], p (5,) [g, sigma_gyro, gyro bias step, sigma_accel, accel bias step].
+def _imu_into(R0, w0, dv0, z, p, bias, gyro, accel):
+    """One IMU sample, Eq. (45), into gyro (3,), accel (3,); z (12,) standard normals [gyro noise,
+    accel noise, gyro bias step, accel bias step], p (5,) [g, sigma_gyro, gyro bias step,
+    sigma_accel, accel bias step].
 
     Measures with the current biases bias (6,) = [b_gyro, b_accel] and then advances them in place.
     """
-    gyro = np.empty(3)
-    accel = np.empty(3)
     f0 = dv0[0]
     f1 = dv0[1]
     f2 = dv0[2] + p[0]  # specific force dv0 + g E3, inertial
@@ -245,17 +281,24 @@ def _imu_kernel(R0, w0, dv0, z, p, bias):
         accel[k] = R0[0, k] * f0 + R0[1, k] * f1 + R0[2, k] * f2 + p[3] * z[3 + k] + bias[3 + k]
         bias[k] += p[2] * z[6 + k]  # Wiener bias: d b / dt = n_b
         bias[3 + k] += p[4] * z[9 + k]
+
+
+@njit(cache=True)
+def _imu_kernel(R0, w0, dv0, z, p, bias):
+    """``_imu_into`` returning (gyro (3,), accel (3,))."""
+    gyro = np.empty(3)
+    accel = np.empty(3)
+    _imu_into(R0, w0, dv0, z, p, bias, gyro, accel)
     return gyro, accel
 
 
 @njit(cache=True)
-def _encoder_kernel(Gs, R0, R, offsets, quantum, exact):
-    """^0R_i (3, 3, 3) and the reported angles (3, 3) through offset and quantisation.
+def _encoder_into(Gs, R0, R, offsets, quantum, exact, out, ang):
+    """^0R_i into out (3, 3, 3) and the reported angles into ang (3, 3), through offset and
+    quantisation.
 
     Gs (3, 3, 3): ``gimbal_frame`` of each leg. exact: report R0^T R_i itself (the ideal encoder).
     """
-    out = np.empty((3, 3, 3))
-    ang = np.empty((3, 3))
     R0i = np.empty((3, 3))
     for i in range(3):
         for a in range(3):
@@ -272,20 +315,28 @@ def _encoder_kernel(Gs, R0, R, offsets, quantum, exact):
                 x = np.round(x / quantum) * quantum
             ang[i, j] = x
         out[i] = gimbal_rotation_in_frame(Gs[i], ang[i])
+
+
+@njit(cache=True)
+def _encoder_kernel(Gs, R0, R, offsets, quantum, exact):
+    """``_encoder_into`` returning (^0R_i (3, 3, 3), angles (3, 3))."""
+    out = np.empty((3, 3, 3))
+    ang = np.empty((3, 3))
+    _encoder_into(Gs, R0, R, offsets, quantum, exact, out, ang)
     return out, ang
 
 
 @njit(cache=True)
-def _attitude_noise_kernel(R, sigma, z):
-    """Eq. (45): exp(n, t) R with t = z[:3] / |z[:3]| (uniform on S^2) and n = sigma z[3].
+def _attitude_noise_into(R, sigma, z, out):
+    """Eq. (45) into out (3, 3): exp(n, t) R with t = z[:3] / |z[:3]| (uniform on S^2) and
+    n = sigma z[3].
 
     exp(n, t) by Eq. (A19), written out: 1 + S(t) sin n + S(t)^2 (1 - cos n), S(t)^2 = t t^T - 1.
     """
     nz = np.sqrt(z[0] * z[0] + z[1] * z[1] + z[2] * z[2])
-    out = np.empty((3, 3))
     if nz == 0.0 or sigma == 0.0:
         out[:, :] = R
-        return out
+        return
     t0 = z[0] / nz
     t1 = z[1] / nz
     t2 = z[2] / nz
@@ -306,36 +357,138 @@ def _attitude_noise_kernel(R, sigma, z):
     for a in range(3):
         for b in range(3):
             out[a, b] = E[a, 0] * R[0, b] + E[a, 1] * R[1, b] + E[a, 2] * R[2, b]
+
+
+@njit(cache=True)
+def _attitude_noise_kernel(R, sigma, z):
+    """``_attitude_noise_into`` returning a new (3, 3)."""
+    out = np.empty((3, 3))
+    _attitude_noise_into(R, sigma, z, out)
     return out
 
 
 @njit(cache=True)
-def _suite_kernel(R0, w0, dv0, R, z_imu, z_att, p, bias, Gs, offsets):
-    """The per-sample models of ``SensorSuite.sample`` in one compiled call (the same kernels).
+def _suite_into(R0, w0, dv0, R, z_imu, z_att, p, bias, Gs, offsets, gyro, accel, enc, ang, R0_est):
+    """The per-sample models of ``SensorSuite.sample`` into gyro (3,), accel (3,), enc (3, 3, 3),
+    ang (3, 3), R0_est (3, 3); a sensor that is off gets zeros.
 
     p (12,) = [g, sigma_gyro, gyro bias step, sigma_accel, accel bias step, quantum, sigma_R0,
     exact, do_imu, do_encoders, do_attitude, unused].
     """
     if p[8] != 0.0:
-        gyro, accel = _imu_kernel(R0, w0, dv0, z_imu, p[:5], bias)
+        _imu_into(R0, w0, dv0, z_imu, p[:5], bias, gyro, accel)
     else:
-        gyro, accel = np.zeros(3), np.zeros(3)
+        gyro[:] = 0.0
+        accel[:] = 0.0
     if p[9] != 0.0:
-        enc, ang = _encoder_kernel(Gs, R0, R, offsets, p[5], p[7] != 0.0)
+        _encoder_into(Gs, R0, R, offsets, p[5], p[7] != 0.0, enc, ang)
     else:
-        enc, ang = np.zeros((3, 3, 3)), np.zeros((3, 3))
+        enc[:] = 0.0
+        ang[:] = 0.0
     if p[10] != 0.0:
-        R0_est = _attitude_noise_kernel(R0, p[6], z_att)
+        _attitude_noise_into(R0, p[6], z_att, R0_est)
     else:
-        R0_est = np.zeros((3, 3))
+        R0_est[:] = 0.0
+
+
+@njit(cache=True)
+def _suite_kernel(R0, w0, dv0, R, z_imu, z_att, p, bias, Gs, offsets):
+    """``_suite_into`` returning (gyro, accel, enc, ang, R0_est) (the fast loop's form)."""
+    gyro, accel = np.empty(3), np.empty(3)
+    enc, ang, R0_est = np.empty((3, 3, 3)), np.empty((3, 3)), np.empty((3, 3))
+    _suite_into(R0, w0, dv0, R, z_imu, z_att, p, bias, Gs, offsets, gyro, accel, enc, ang, R0_est)
     return gyro, accel, enc, ang, R0_est
+
+
+@njit(cache=True)
+def _mocap_into(x0, R0, z, std, sigma_R, ideal, x_out, R_out):
+    """One motion-capture pose into x_out (3,), R_out (3, 3): x0 + std z[:3] and
+    attitude_noise(R0, sigma_R) with z[3:] (z (7,) standard normals); ideal: the true pose."""
+    if ideal:
+        x_out[:] = x0
+        R_out[:, :] = R0
+        return
+    for k in range(3):
+        x_out[k] = x0[k] + std * z[k]
+    _attitude_noise_into(R0, sigma_R, z[3:], R_out)
+
+
+@njit(cache=True)
+def _pose_due(t, sample_period, rate):
+    """True at the sensor instant t [s] whose window (t - 3/4 T, t + 1/4 T] holds a pose instant
+    k / rate (T = sample_period)."""
+    hi = math.floor((t + 0.25 * sample_period) * rate)
+    lo = math.floor((t - 0.75 * sample_period) * rate)
+    return hi > lo
+
+
+# SensorSuite's compiled sampler (``sample_into``) works on four arrays, laid out so that every
+# model gets its arrays as views without a reshape (a reshape costs numba ~0.05 us):
+# state (float64): p (12) | bias (6) | take (3) | mocap (5) | the IMU's, the attitude model's and
+#     the mocap's normals (_BLOCK x 12, x 4, x 7); take = [IMU normals, attitude normals, poses]
+#     (0/1; a stream not taken reads its first row, zeros); mocap = [sample period, pose rate,
+#     position std, sigma_R, ideal]
+# geom (4, 3, 3): the gimbal frames of the encoders (0-2) and their homing offsets (3)
+# cursor (int64): [next IMU normal row, next attitude normal row, next sample row, next mocap row]
+# block (_SAMPLE_BLOCK, 7, 3, 3), a sample per row: R0_est | encoders (3) | encoder angles |
+#     [gyro, accel, mocap x] | mocap R
+_S_P, _S_BIAS, _S_TAKE, _S_MOCAP, _S_Z_IMU = 0, 12, 18, 21, 26
+_S_Z_ATT = _S_Z_IMU + 12 * _BLOCK
+_S_Z_MOCAP = _S_Z_ATT + 4 * _BLOCK
+_S_LEN = _S_Z_MOCAP + 7 * _BLOCK
+_SAMPLE_BLOCK = 128  # sample rows allocated at once (samples are views of their block's row)
+# sample_into's flags: what is now used up, and whether the row holds a pose
+REFILL_IMU, REFILL_ATT, REFILL_BLOCK, REFILL_MOCAP, HAS_POSE = 1, 2, 4, 8, 16
+_REFILL_ANY = REFILL_IMU | REFILL_ATT | REFILL_BLOCK | REFILL_MOCAP
+
+
+@njit(cache=True)
+def sample_into(R0, w0, dv0, R, x0, t, state, geom, cursor, block):
+    """One ``SensorSuite`` sample at the sensor instant t [s] of the truth (R0 (3, 3), w0 (3,),
+    dv0 (3,), R (3, 3, 3), x0 (3,)) into the next row of ``block``, the normals taken at the
+    cursor (the layouts above).
+
+    Returns (flags: REFILL_* for what is now used up, HAS_POSE; the row written).
+    """
+    row = cursor[2]
+    ki = cursor[0]
+    ka = cursor[1]
+    out = block[row]
+    zi = _S_Z_IMU + 12 * ki
+    za = _S_Z_ATT + 4 * ka
+    _suite_into(R0, w0, dv0, R, state[zi : zi + 12], state[za : za + 4], state[_S_P:_S_BIAS],
+                state[_S_BIAS:_S_TAKE], geom[0:3], geom[3], out[5, 0], out[5, 1], out[1:4], out[4], out[0])
+    flags = 0
+    if state[_S_TAKE] != 0.0:
+        cursor[0] = ki + 1
+        if ki + 1 >= _BLOCK:
+            flags |= REFILL_IMU
+    if state[_S_TAKE + 1] != 0.0:
+        cursor[1] = ka + 1
+        if ka + 1 >= _BLOCK:
+            flags |= REFILL_ATT
+    m = _S_MOCAP
+    if state[_S_TAKE + 2] != 0.0 and _pose_due(t, state[m], state[m + 1]):
+        flags |= HAS_POSE
+        km = cursor[3]
+        ideal = state[m + 4] != 0.0
+        zm = _S_Z_MOCAP + 7 * km
+        _mocap_into(x0, R0, state[zm : zm + 7], state[m + 2], state[m + 3], ideal, out[5, 2], out[6])
+        if not ideal:
+            cursor[3] = km + 1
+            if km + 1 >= _BLOCK:
+                flags |= REFILL_MOCAP
+    cursor[2] = row + 1
+    if row + 1 >= block.shape[0]:
+        flags |= REFILL_BLOCK
+    return flags, row
 
 
 @njit(cache=True)
 def _attitude_noise_many(R, sigma, z):
     out = np.empty_like(R)
     for k in range(R.shape[0]):
-        out[k] = _attitude_noise_kernel(R[k], sigma, z[k])
+        _attitude_noise_into(R[k], sigma, z[k], out[k])
     return out
 
 
@@ -470,14 +623,15 @@ class MocapModel:
         self.ideal = bool(ideal)
         self._normals = _NormalBlock(_as_generator(rng), 7)
         self._sigma_R = self.config.attitude_std_deg * DEG
+        self._zeros7 = np.zeros(7)
 
     def measure(self, x0: np.ndarray, R0: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(x (3,) [m] inertial, R (3, 3) ^I R_0 measured)."""
-        if self.ideal:
-            return np.array(x0, dtype=float), np.array(R0, dtype=float)
-        z = self._normals.next()
-        x = x0 + self.config.position_std * z[:3]
-        return x, _attitude_noise_kernel(R0, self._sigma_R, z[3:])
+        x, R = np.empty(3), np.empty((3, 3))
+        z = self._zeros7 if self.ideal else self._normals.next()
+        _mocap_into(np.asarray(x0, dtype=float), np.asarray(R0, dtype=float), z, self.config.position_std,
+                    self._sigma_R, self.ideal, x, R)
+        return x, R
 
     def is_due(self, t: float, sample_period: float) -> bool:
         """True at the sensor instant t [s] whose window (t - 3/4 T, t + 1/4 T] holds a pose instant.
@@ -485,10 +639,7 @@ class MocapModel:
         Pose instants are k / rate (k = 0, 1, ...); T is the sampling period of the caller
         (2 kHz: every 20th sample, t = 0 included). Stateless: depends on t only.
         """
-        rate = self.config.rate
-        hi = math.floor((t + 0.25 * sample_period) * rate)
-        lo = math.floor((t - 0.75 * sample_period) * rate)
-        return hi > lo
+        return bool(_pose_due(float(t), float(sample_period), float(self.config.rate)))
 
 
 # --- the suite the plant samples --------------------------------------------------------------------
@@ -565,27 +716,64 @@ class SensorSuite:
         self._att_normals = _NormalBlock(gens[2], 4)
         self.sample_period = self.imu.dt if self.imu is not None else 1.0 / ImuConfig().rate
         self.rate = 1.0 / self.sample_period  # sensor instants per second [Hz] (the IMU rate)
-        # the fused kernel's arrays; the IMU's bias array is shared, so it advances the model's state
-        self._z12 = np.zeros(12)
-        self._z4 = np.zeros(4)
-        self._p = np.zeros(12)
+        # the sampler's arrays (layouts at _S_*); the models' bias, frames, offsets and normal
+        # streams are rebound to views of them, so either way of sampling advances the same state
+        st = np.zeros(_S_LEN)
+        self._state = st
+        self._geom = np.zeros((4, 3, 3))
+        self._cursor = np.zeros(4, dtype=np.int64)
+        self._p = st[_S_P:_S_BIAS]
+        self._bias = st[_S_BIAS:_S_TAKE]
+        self._frames, self._offsets = self._geom[0:3], self._geom[3]
         if self.imu is not None:
             self._p[:5] = self.imu._p
-            self._bias = self.imu._bias
+            self._bias[:] = self.imu._bias
+            self.imu._bias = self._bias
             self._p[8] = 1.0
-        else:
-            self._bias = np.zeros(6)
         if self.encoders is not None:
-            self._frames, self._offsets = self.encoders.frames, self.encoders.offsets
+            self._frames[:] = self.encoders.frames
+            self._offsets[:] = self.encoders.offsets
+            self.encoders.frames, self.encoders.offsets = self._frames, self._offsets
             self._p[5] = self.encoders.quantum
             self._p[9] = 1.0
-        else:
-            self._frames, self._offsets = np.zeros((3, 3, 3)), np.zeros((3, 3))
         self._p[6] = self.attitude_sigma
         self._p[7] = 1.0 if self.ideal else 0.0
         self._p[10] = 1.0 if self.attitude_model else 0.0
         self._imu_normals = self.imu._normals if self.imu is not None and not self.ideal else None
         self._draw_att = self.attitude_model and not self.ideal
+        if self.mocap is not None:
+            c = self.mocap.config
+            st[_S_MOCAP : _S_MOCAP + 5] = (self.sample_period, c.rate, c.position_std, self.mocap._sigma_R,
+                                          self.mocap.ideal)
+            st[_S_TAKE + 2] = 1.0
+        # the suite's streams are its own, so drawing their blocks ahead of need changes nothing in them
+        mocap = self.mocap._normals if self.mocap is not None and not self.mocap.ideal else None
+        att = self._att_normals if self._draw_att else None
+        self._streams = ((REFILL_IMU, self._imu_normals), (REFILL_ATT, att), (REFILL_MOCAP, mocap))
+        for nb, width, at, cell in ((self._imu_normals, 12, _S_Z_IMU, 0), (att, 4, _S_Z_ATT, 1),
+                                    (mocap, 7, _S_Z_MOCAP, 3)):
+            if nb is not None:
+                nb.bind(self._cursor[cell : cell + 1], st[at : at + width * _BLOCK].reshape(_BLOCK, width))
+        st[_S_TAKE] = self._imu_normals is not None
+        st[_S_TAKE + 1] = self._draw_att
+        self._new_block()
+
+    def _new_block(self) -> None:
+        """Rows for the next _SAMPLE_BLOCK samples and their SensorSample objects, made at once (their
+        arrays are views of the rows, None for a sensor that is off; ``finish`` sets t and mocap)."""
+        block = np.empty((_SAMPLE_BLOCK, 7, 3, 3))
+        self._cursor[2] = 0
+        self._block = block
+        nones = [None] * _SAMPLE_BLOCK
+        fields = (
+            list(block[:, 5, 0]) if self.imu is not None else nones,
+            list(block[:, 5, 1]) if self.imu is not None else nones,
+            list(block[:, 1:4]) if self.encoders is not None else nones,
+            list(block[:, 4]) if self.encoders is not None else nones,
+            list(block[:, 0]) if self.attitude_model else nones,
+        )
+        self._samples = [SensorSample(0.0, *row, None) for row in zip(*fields, strict=True)]
+        self.sampler_args = (self._state, self._geom, self._cursor, block)
 
     def draw(self, n: int) -> tuple[np.ndarray, np.ndarray]:
         """Normals of the next n samples, (z_imu (n, 12), z_att (n, 4)), from the same streams and in
@@ -615,19 +803,27 @@ class SensorSuite:
         x0 (3,) [m], v0 (3,) [m/s] inertial; R0 (3, 3) ^I R_0; w0 (3,) ^0 omega_0 [rad/s];
         R (3, 3, 3) ^I R_i; w (3, 3) ^i omega_i [rad/s]; dv0 (3,) inertial acceleration of body 0's
         CM [m/s^2]. Call once per sensor instant, in time order (biases advance per call).
+        The arrays of a sample are its own (views of a row no other sample shares).
         """
-        z_imu = self._imu_normals.next() if self._imu_normals is not None else self._z12
-        z_att = self._att_normals.next() if self._draw_att else self._z4
-        gyro, accel, enc, ang, R0_est = _suite_kernel(
-            R0, w0, dv0, R, z_imu, z_att, self._p, self._bias, self._frames, self._offsets
-        )
-        pose = None
-        if self.mocap is not None and self.mocap.is_due(t, self.sample_period):
-            pose = self.mocap.measure(x0, R0)
-        if self.imu is None:
-            gyro = accel = None
-        if self.encoders is None:
-            enc = ang = None
-        if not self.attitude_model:
-            R0_est = None
-        return SensorSample(t, gyro, accel, enc, ang, R0_est, pose)
+        flags, row = sample_into(R0, w0, dv0, R, x0, float(t), *self.sampler_args)
+        return self.finish(t, flags, row)
+
+    def finish(self, t: float, flags: int, row: int) -> SensorSample:
+        """The SensorSample of the instant t [s] that ``sample_into(..., t, *sampler_args)`` wrote to
+        ``row`` (it returned ``flags``, ``row``); renews what the sampler used up, so
+        ``sampler_args`` may change here."""
+        smp = self._samples[row]
+        smp.t = t
+        if flags & HAS_POSE:
+            smp.mocap = (self._block[row, 5, 2], self._block[row, 6])
+        if flags & _REFILL_ANY:
+            self._refill(flags)
+        return smp
+
+    def _refill(self, flags: int) -> None:
+        """Renew what ``flags`` (REFILL_*) says may be used up (each part only if it is)."""
+        for bit, nb in self._streams:
+            if flags & bit and nb is not None:
+                nb.refill()
+        if flags & REFILL_BLOCK and self._cursor[2] >= _SAMPLE_BLOCK:
+            self._new_block()

@@ -394,6 +394,21 @@ def test_suite_reproducible_by_seed() -> None:
     np.testing.assert_array_equal(d, e)
 
 
+def test_suite_sample_and_draw_continue_one_stream_and_samples_keep_their_values() -> None:
+    """``draw`` takes the normals where ``sample`` left them, past a refill of the 2048-row blocks
+    (a compiled loop may switch from one to the other), and samples kept from before hold what
+    they held (each owns its arrays)."""
+    n = 2100
+    a = SensorSuite(9)
+    kept = _stream(a, n)
+    z_imu, z_att = a.draw(10)
+    zi_all, za_all = SensorSuite(9).draw(n + 10)
+    np.testing.assert_array_equal(z_imu, zi_all[n:])
+    np.testing.assert_array_equal(z_att, za_all[n:])
+    assert len({id(s.gyro.base) for s in kept}) > 1  # several sample blocks
+    np.testing.assert_array_equal(_flat(kept), _flat(_stream(SensorSuite(9), n)))
+
+
 def test_suite_streams_are_independent_per_sensor() -> None:
     full = _stream(SensorSuite(42))
     no_imu = _stream(SensorSuite(42, imu=None))
