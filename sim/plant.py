@@ -4,6 +4,10 @@
 actuators do (sim.actuators); drag comes from the wind model (``wind=None``: no air at all), the
 ground from sim.ground (``ground=False``: free space, as the paper's scenarios fly). Sensors, when
 given, are sampled at their own instants and the last sample is kept in ``plant.sample``.
+
+Cost: one compiled call (``_advance``) per stretch between sensor instants holds the command,
+integrates and samples a SensorSuite, on arguments bound once (the workspace below), so the
+2 kHz lockstep pays the interpreter once per period; other sensor objects are sampled after it.
 """
 
 from __future__ import annotations
@@ -11,15 +15,75 @@ from __future__ import annotations
 from typing import Any, Protocol
 
 import numpy as np
+from numba import njit
 
 from flightstack.model import XL430, ActuatorLimits, VehicleParams
 from sim.actuators import PhysicalActuators
-from sim.dynamics import PlantState, pack_params
+from sim.dynamics import N_PARAMS, PlantState, pack_params
 from sim.ground import GroundParams
 from sim.integrator import N_STATS, ST_ENVELOPE, ST_SATURATED, command_hold, rkmk4_steps
+from sim.sensors import SensorSuite, sample_into
 
 # Eq. (48): initial spin of every TA
 INITIAL_SPIN = 744.6001
+
+_F64 = np.dtype(np.float64)
+
+# The plant's kernel workspace, three arrays so that a compiled call takes three arguments instead
+# of twenty (numba unboxes each argument, ~0.07 us apiece), laid out so that the kernel gets every
+# part as a view without a reshape (~0.05 us each). The arrays the plant and its actuators expose
+# (plant._mp, plant.acc, plant.u_applied, actuators.hold, ...) are views of them.
+# ws (flat): the parameters mp, the actuator limits lim and act, drag (arm, rho), the ground's gp,
+#     dt, the flags mode, air, ground, then the state the kernels update: acc (15,), stats, wind now
+# m33 (4, 3, 3): the held command hold, the ground anchors, u_applied, the feet
+# m43 (3, 4, 3): drag's cda, the extra forces and moments of ``step`` (f_wind, n_wind)
+# (numba caches the offsets as constants: clear sim/__pycache__'s *.nbi/*.nbc if N_PARAMS or
+# N_STATS change.)
+_WS_PARTS = (("mp", N_PARAMS), ("lim", 3), ("act", 4), ("arm", 4), ("rho", 1), ("gp", 5), ("dt", 1),
+             ("mode", 1), ("air", 1), ("ground", 1), ("acc", 15), ("stats", N_STATS), ("wind", 3))
+_M33_HOLD, _M33_ANCHORS, _M33_UAPP, _M33_FEET = range(4)
+_M43_CDA, _M43_F, _M43_N = range(3)
+
+
+def _layout(parts: tuple[tuple[str, int], ...]) -> tuple[dict[str, tuple[int, int]], int]:
+    """({name: (start, end)}, total length) of parts laid end to end."""
+    spans, lo = {}, 0
+    for name, size in parts:
+        spans[name] = (lo, lo + size)
+        lo += size
+    return spans, lo
+
+
+_WS, _WS_LEN = _layout(_WS_PARTS)
+(_W_MP, _W_LIM, _W_ACT, _W_ARM, _W_RHO, _W_GP, _W_DT, _W_MODE, _W_AIR, _W_GROUND, _W_ACC, _W_STATS,
+ _W_WIND) = (_WS[name][0] for name, _ in _WS_PARTS)
+
+
+@njit(cache=True)
+def _advance(ws, m33, m43, y, u, nsteps, hold_u, sample, t, s_state, s_geom, cursor, block):
+    """One chunk of ``Plant.step`` in one compiled call: the actuators' hold of command u (when
+    hold_u), ``nsteps`` RKMK4 steps, and, when ``sample``, the SensorSuite sample of the final
+    state at its instant t [s] (``sim.sensors.sample_into`` with the suite's ``sampler_args``).
+
+    Returns (-1, -1) if u is not finite (nothing stepped), else the sample's (flags, row)
+    ((0, -1) without one).
+    """
+    mp = ws[_W_MP:_W_LIM]
+    lim = ws[_W_LIM:_W_ACT]
+    act = ws[_W_ACT:_W_ARM]
+    mode = int(ws[_W_MODE])
+    hold = m33[_M33_HOLD]
+    stats = ws[_W_STATS:_W_WIND]
+    if hold_u and not command_hold(mp, y, u, mode, lim, act, hold, stats):
+        return -1, -1
+    acc = ws[_W_ACC:_W_STATS]
+    rkmk4_steps(mp, y, hold, mode, act, nsteps, ws[_W_DT], m43[_M43_F], m43[_M43_N], ws[_W_WIND:_WS_LEN],
+                m43[_M43_CDA], ws[_W_ARM:_W_RHO], ws[_W_RHO], ws[_W_AIR] != 0.0, m33[_M33_FEET],
+                ws[_W_GP:_W_DT], m33[_M33_ANCHORS], ws[_W_GROUND] != 0.0, acc, m33[_M33_UAPP], stats)
+    if not sample:
+        return 0, -1
+    return sample_into(y[6:15].reshape((3, 3)), y[15:18], acc[0:3], y[18:45].reshape((3, 3, 3)), y[0:3], t,
+                       s_state, s_geom, cursor, block)
 
 
 class WindModel(Protocol):
@@ -70,21 +134,35 @@ class Plant:
             raise ValueError(f"dt: must be a positive number of seconds, got {dt}")
         self.params = params if params is not None else VehicleParams()
         self.dt = float(dt)
-        self._mp = pack_params(self.params)
+        self._ws = ws = np.zeros(_WS_LEN)
+        self._m33 = m33 = np.zeros((4, 3, 3))
+        self._m43 = m43 = np.zeros((3, 4, 3))
+        self._mp = self._ws_part("mp", pack_params(self.params))
         self.y = (state if state is not None else initial_state()).to_vector()
         self.ground = bool(ground)
         self.ground_params = ground_params or GroundParams()
-        self._feet = self.ground_params.feet(self.params)
-        self._gp = self.ground_params.as_array()
-        self._anchors = np.zeros((3, 3))
+        m33[_M33_FEET] = self.ground_params.feet(self.params)
+        self._feet = m33[_M33_FEET]
+        self._gp = self._ws_part("gp", self.ground_params.as_array())
+        self._anchors = m33[_M33_ANCHORS]
         self.wind = wind
         if aero is None:
             from sim.wind import AeroParams
 
             aero = AeroParams()
         self.aero = aero
-        self._cda, self._arm, self._rho = aero.as_arrays()
-        self.actuators = PhysicalActuators(actuators, limits or ActuatorLimits(), servo or XL430())
+        m43[_M43_CDA], arm, self._rho = aero.as_arrays()
+        self._cda = m43[_M43_CDA]
+        self._arm = self._ws_part("arm", arm)
+        self._wrench_set = False  # m43's extra wrenches hold a step's f_wind / n_wind
+        self.actuators = act = PhysicalActuators(actuators, limits or ActuatorLimits(), servo or XL430())
+        # the actuators' arrays move into the workspace (same values, the kernels' one state)
+        act.lim = self._ws_part("lim", act.lim)
+        act.act = self._ws_part("act", act.act)
+        m33[_M33_HOLD] = act.hold
+        act.hold = m33[_M33_HOLD]
+        ws[_W_RHO], ws[_W_DT], ws[_W_MODE] = self._rho, self.dt, act.mode
+        ws[_W_AIR], ws[_W_GROUND] = self.wind is not None, self.ground
         self.sensors = sensors
         self.sample: Any = None
         self.n = 0  # steps taken; t = n * dt
@@ -92,20 +170,28 @@ class Plant:
         self._sample_every = (
             max(1, round(1.0 / (sensors.rate * self.dt))) if sensors is not None else 0
         )
-        self.acc = np.zeros(15)  # accelerations at the current state: dv0, dw0, dw
-        self.u_applied = np.zeros((3, 3))  # torque acting on each TA now, frame i
-        self.stats = np.zeros(N_STATS)  # event counters, see sim.integrator ST_*
+        self.acc = self._ws_part("acc", 0.0)  # accelerations at the current state: dv0, dw0, dw
+        self.u_applied = m33[_M33_UAPP]  # torque acting on each TA now, frame i
+        self.stats = self._ws_part("stats", 0.0)  # event counters, see sim.integrator ST_*
+        self._wind_now = self._ws_part("wind", 0.0)
         self._zero43 = np.zeros((4, 3))
         self._view_of: np.ndarray | None = None
         self._view_cache: tuple[np.ndarray, ...] = ()
-        self._wind_now = np.zeros(3)
-        # the kernel's trailing arguments, fixed for the plant's life (arrays updated in place)
-        self._kernel_tail = (self._wind_now, self._cda, self._arm, self._rho, self.wind is not None,
-                             self._feet, self._gp, self._anchors, self.ground, self.acc, self.u_applied,
-                             self.stats)
+        # a SensorSuite (its own sample, not a subclass's) is sampled inside the stepping kernel;
+        # any other sensors by their ``sample`` after it
+        self._suite = sensors if getattr(type(sensors), "sample", None) is SensorSuite.sample else None
+        self._no_sampler = (np.zeros(1), np.zeros((4, 3, 3)), np.zeros(4, dtype=np.int64),
+                            np.zeros((1, 7, 3, 3)))
         self.step(np.zeros((3, 3)), steps=0)  # accelerations and applied torque at t = 0
         if sensors is not None:
             self._take_sample()
+
+    def _ws_part(self, name: str, value: Any) -> np.ndarray:
+        """The flat workspace's part ``name`` set to ``value``, as a view."""
+        lo, hi = _WS[name]
+        part = self._ws[lo:hi]
+        part[:] = value
+        return part
 
     # --- state access -----------------------------------------------------------------------
     @property
@@ -149,27 +235,44 @@ class Plant:
         steps = int(steps)
         if steps < 0:
             raise ValueError("steps must be non-negative")
-        if not (isinstance(u, np.ndarray) and u.dtype == np.float64 and u.shape == (3, 3)
-                and u.flags.c_contiguous):
+        if not (type(u) is np.ndarray and u.dtype is _F64 and u.shape == (3, 3) and u.flags.c_contiguous):
             u = np.ascontiguousarray(u, dtype=float).reshape(3, 3)
-        f_user = self._zero43 if f_wind is None else np.ascontiguousarray(f_wind, dtype=float).reshape(4, 3)
-        n_user = self._zero43 if n_wind is None else np.ascontiguousarray(n_wind, dtype=float).reshape(4, 3)
-        act = self.actuators
-        mp, y, hold, mode, a = self._mp, self.y, act.hold, act.mode, act.act
-        if not command_hold(mp, y, u, mode, act.lim, a, hold, self.stats):
-            raise ValueError(f"actuator command is not finite: {u.tolist()}")
-        wind, every, tail = self.wind, self._sample_every, self._kernel_tail
-        first = True
-        while steps > 0 or first:
-            first = False
-            chunk = min(steps, self._next_sample_n - self.n) if every else steps
+        if f_wind is not None or n_wind is not None or self._wrench_set:
+            self._set_wrench(f_wind, n_wind)
+        wind, every, dt, suite = self.wind, self._sample_every, self.dt, self._suite
+        hold = True  # the command is held once, before the first chunk
+        while True:
+            # chunks end at the sensor instants
+            n = self.n
+            chunk = steps
+            if every and self._next_sample_n - n < steps:
+                chunk = self._next_sample_n - n
             if wind is not None:
-                self._wind_now[:] = wind.velocity(self.n * self.dt)
-            rkmk4_steps(mp, y, hold, mode, a, chunk, self.dt, f_user, n_user, *tail)
-            self.n += chunk
+                self._wind_now[:] = wind.velocity(n * dt)
+            due = every > 0 and n + chunk >= self._next_sample_n
+            fused = due and suite is not None
+            t = (n + chunk) * dt
+            flags, row = _advance(self._ws, self._m33, self._m43, self.y, u, chunk, hold, fused, t,
+                                  *(suite.sampler_args if fused else self._no_sampler))
+            if flags < 0:
+                raise ValueError(f"actuator command is not finite: {u.tolist()}")
+            hold = False
+            self.n = n = n + chunk
             steps -= chunk
-            if every and self.n >= self._next_sample_n:
+            if fused:
+                self.sample = suite.finish(t, flags, row)
+                self._next_sample_n = n + every
+            elif due:
                 self._take_sample()
+            if steps <= 0:
+                break
+
+    def _set_wrench(self, f_wind: np.ndarray | None, n_wind: np.ndarray | None) -> None:
+        """The extra wrenches of this step (zero where None) into the workspace."""
+        fw = [None if w is None else np.asarray(w, dtype=float).reshape(4, 3) for w in (f_wind, n_wind)]
+        for k, w in zip((_M43_F, _M43_N), fw, strict=True):
+            self._m43[k] = 0.0 if w is None else w
+        self._wrench_set = f_wind is not None or n_wind is not None
 
     def _views(self) -> tuple[np.ndarray, ...]:
         """(x0, v0, R0, w0, R, w, dv0) views into the state vector (valid while y is updated in place)."""

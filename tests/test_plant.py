@@ -155,3 +155,73 @@ def test_bad_configuration_is_refused() -> None:
         Plant(dt=0.0)
     with pytest.raises(ValueError, match="actuators"):
         Plant(actuators="magic")
+
+
+class _Delegating:
+    """Sensors that are not a SensorSuite: the plant samples them after stepping, by ``sample``."""
+
+    def __init__(self, suite) -> None:
+        self.suite, self.rate = suite, suite.rate
+
+    def sample(self, *args):
+        return self.suite.sample(*args)
+
+
+def _flown(sensors, n: int = 300, steps=(5,)) -> tuple[list, Plant]:
+    from sim.wind import DefaultGust
+
+    p = VehicleParams()
+    plant = Plant(p, initial_state(p.hover_spin(), z0=1.0), ground=False, wind=DefaultGust(), sensors=sensors)
+    rng = np.random.default_rng(2)
+    samples = [plant.sample]
+    for k in range(n):
+        u = np.zeros((3, 3))
+        u[:, 2] = p.b_m * p.b_T * p.hover_spin() ** 2
+        u[:, :2] = rng.normal(scale=1e-3, size=(3, 2))
+        plant.step(u, steps=steps[k % len(steps)])
+        samples.append(plant.sample)
+    return samples, plant
+
+
+def _fields(s) -> list:
+    out = [s.t, s.gyro, s.accel, s.encoders, s.encoder_angles, s.R0_est]
+    return out + ([None] if s.mocap is None else list(s.mocap))
+
+
+def test_suite_sampled_inside_the_step_equals_sampling_after_it() -> None:
+    """The stepping kernel's fused SensorSuite sample is the suite's own ``sample`` of the same state,
+    bit for bit, also with steps that do not line up with the sensor instants; the samples kept
+    from earlier steps keep their values (each owns its arrays)."""
+    from sim.sensors import SensorSuite
+
+    for steps in ((5,), (1, 3, 7, 0, 5, 12, 2, 4)):
+        fused, plant_a = _flown(SensorSuite(seed=3), steps=steps)
+        later, plant_b = _flown(_Delegating(SensorSuite(seed=3)), steps=steps)
+        assert plant_a._suite is not None and plant_b._suite is None
+        np.testing.assert_array_equal(plant_a.y, plant_b.y)
+        assert len({id(s) for s in fused}) == len({s.t for s in fused})  # one object per instant
+        assert sum(s.mocap is not None for s in fused) >= 7
+        for a, b in zip(fused, later, strict=True):
+            for x, z in zip(_fields(a), _fields(b), strict=True):
+                np.testing.assert_array_equal(x, z)
+
+
+def test_extra_wrench_applies_to_its_step_only() -> None:
+    """f_wind / n_wind act in their own call only; a refused one changes nothing."""
+    zero = np.zeros((3, 3))
+    nw = np.zeros((4, 3))
+    nw[0, 2] = 0.5  # a yaw moment on body 0
+    a, b = Plant(ground=False), Plant(ground=False)
+    a.step(zero, steps=5, n_wind=nw)
+    b.step(zero, steps=5, f_wind=np.zeros((4, 3)), n_wind=nw.tolist())
+    np.testing.assert_array_equal(a.y, b.y)
+    assert a.y[17] > 0.0  # body 0 turns in yaw
+    with pytest.raises(ValueError):
+        b.step(zero, steps=5, f_wind=np.ones((4, 3)), n_wind=np.ones(5))
+    np.testing.assert_array_equal(a.y, b.y)
+    after = Plant(ground=False)
+    after.state = a.state
+    for p in (a, b, after):
+        p.step(zero, steps=5)
+    np.testing.assert_array_equal(a.y, after.y)
+    np.testing.assert_array_equal(b.y, after.y)
