@@ -239,7 +239,8 @@ class Plant:
             u = np.ascontiguousarray(u, dtype=float).reshape(3, 3)
         if f_wind is not None or n_wind is not None or self._wrench_set:
             self._set_wrench(f_wind, n_wind)
-        wind, every, dt, suite = self.wind, self._sample_every, self.dt, self._suite
+        wind, every, dt = self.wind, self._sample_every, self.dt
+        suite = self._suite if self.sensors is self._suite else None  # (sensors replaced: by sample)
         hold = True  # the command is held once, before the first chunk
         while True:
             # chunks end at the sensor instants

@@ -225,3 +225,15 @@ def test_extra_wrench_applies_to_its_step_only() -> None:
         p.step(zero, steps=5)
     np.testing.assert_array_equal(a.y, after.y)
     np.testing.assert_array_equal(b.y, after.y)
+
+
+def test_replaced_sensors_are_sampled() -> None:
+    from sim.sensors import SensorSuite
+
+    plant = Plant(ground=False, sensors=SensorSuite(seed=1))
+    other = SensorSuite(seed=1)
+    plant.sensors = other
+    plant.step(np.zeros((3, 3)), steps=5)
+    assert plant.sample is not None and plant.sample.t == pytest.approx(5e-4)
+    # the new suite took the sample: one row of its IMU stream is used
+    np.testing.assert_array_equal(other.draw(1)[0], SensorSuite(seed=1).draw(2)[0][1:])
