@@ -124,7 +124,9 @@ class PlantNode:
     def run(self) -> dict:
         """Run until the duration, a stop request or a lost stack; return the report."""
         cfg = self.cfg
-        mb = self.bus.mailbox(ACTUATOR_COMMAND, depth=256)
+        # real time polls between plant steps: a Poller (zenoh's ring channel, no GIL on the receiving
+        # side); lockstep replaces this mailbox by its callback or poller once the stack is there
+        mb = (self.bus.poller if cfg.realtime else self.bus.mailbox)(ACTUATOR_COMMAND, depth=256)
         if hasattr(self.bus, "wait_subscribed"):
             if not self.bus.wait_subscribed(SENSORS, timeout=cfg.startup_timeout):
                 log.error("no flight stack subscribed to %r within %.0f s", SENSORS, cfg.startup_timeout)
@@ -222,22 +224,36 @@ class PlantNode:
             sub.close()
 
     def _run_realtime(self, mb, wall0: float) -> None:
+        """Real time: each 1e-4 s plant step runs at its wall-clock instant, so a command is applied
+        from the next plant step after its arrival (not from the next period); the sensor bundle goes
+        out at the start of each period without waiting for an answer."""
         cfg = self.cfg
-        period = 1.0 / cfg.vectoring_hz
+        dt = cfg.dt
         last_cmd_wall = time.perf_counter()
         sent_ns: dict[int, int] = {}
+        j = 0  # plant steps so far
         while not self._done():
             k = self.k
             sent_ns[k] = time.perf_counter_ns()
             self.bus.publish(SENSORS, self.bundle())
             for _ in range(self.steps):
-                while (cmd := mb.poll()) is not None:
-                    t_sent = sent_ns.pop(cmd.step, None)
-                    if t_sent is not None:
-                        self.latency_ns.append(time.perf_counter_ns() - t_sent)
-                    self._apply(cmd)
-                    last_cmd_wall = time.perf_counter()
+                target = wall0 + j * dt
+                while True:
+                    while (cmd := mb.poll()) is not None:
+                        t_sent = sent_ns.pop(cmd.step, None)
+                        if t_sent is not None:
+                            self.latency_ns.append(time.perf_counter_ns() - t_sent)
+                        self._apply(cmd)
+                        last_cmd_wall = time.perf_counter()
+                    now = time.perf_counter()
+                    if now >= target:
+                        break
+                    if cfg.spin:
+                        os.sched_yield()
+                    elif target - now > 0.0002:
+                        time.sleep(target - now - 0.0001)
                 self.plant.step(self._u, steps=1)
+                j += 1
             if len(sent_ns) > 64:
                 for old in sorted(sent_ns)[:-64]:
                     del sent_ns[old]
@@ -246,12 +262,6 @@ class PlantNode:
                 self.stack_lost = True
                 self._u[:] = 0.0
             self.k += 1
-            target = wall0 + self.k * period
-            while (now := time.perf_counter()) < target:
-                if cfg.spin:
-                    os.sched_yield()
-                elif target - now > 0.0003:
-                    time.sleep(target - now - 0.0002)
 
     def report(self, wall: float) -> dict:
         lat = np.array(self.latency_ns, dtype=float) * 1e-9
