@@ -34,9 +34,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, help="simulated seconds, then stop")
     p.add_argument("--realtime", action="store_true", help="wall clock, no lockstep")
     p.add_argument("--report", default=None, help="write a JSON report here")
-    p.add_argument("--spin", action=argparse.BooleanOptionalAction, default=None,
-                   help="busy-wait for each exchange instead of blocking: a CPU at 100 %%, no idle wake-ups "
-                        "(default: on for sitl --speed max and --realtime, else off)")
+    p.add_argument("--spin", action=argparse.BooleanOptionalAction, default=False,
+                   help="busy-wait for each exchange instead of blocking: a CPU at 100 %%, no idle wake-ups; "
+                        "the process' other threads (the MAVLink bridge) then wait for the GIL (default off)")
 
 
 def add_parsers(sub) -> None:
@@ -172,7 +172,7 @@ def cmd_sitl(args) -> int:
     cfg = SitlConfig(speed=args.speed, realtime=args.realtime, seed=args.seed, ideal=args.ideal,
                      hover=args.hover, duration=args.duration, endpoint=args.endpoint, vehicle=args.vehicle,
                      report=args.report, paper_laws=args.paper_laws, low_latency=args.low_latency,
-                     spin=(args.speed is None or args.realtime) if args.spin is None else args.spin,
+                     spin=bool(args.spin),
                      extra_stack_args=["--log-dir", args.log_dir, *_mavlink_argv(args)])
     report = run_sitl(cfg)
     if not args.report:
