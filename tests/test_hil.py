@@ -121,7 +121,8 @@ def test_hardware_in_the_loop_bench(tmp_path) -> None:
         hover=0.25, duration=3.0, seed=1, injections=[f"silent:12@{t_fault}"], out_dir=str(tmp_path),
         # a loaded 2-core machine (the suite on both cores) stalls processes by 50-400 ms at times:
         # wall-clock timeouts above that (simulated time is unaffected)
-        stack_args=["--servo-latency-ms", "100", "--esc-link-timeout", "2", "--esc-command-timeout", "1"],
+        stack_args=["--servo-latency-ms", "100", "--esc-link-timeout", "2", "--esc-command-timeout", "1",
+                    "--hal-hold-max", "30"],
         timeout_s=200.0))
     print(f"\nHIL bench: wall {rep['wall_seconds']:.1f} s, CPU {rep['cpu_seconds']}")
     assert rep["exit_codes"] == {"devices": 0, "plant": 0, "stack": 0}
@@ -144,7 +145,7 @@ def test_hardware_in_the_loop_bench(tmp_path) -> None:
     # armed, took off, held
     msgs = stack["messages"]
     assert msgs[:4] == ["Armed", "Mode TAKEOFF", "Takeoff detected", "Mode HOLD"], msgs
-    assert stack["hold_seconds"] > 0.2 and stack["position_error_max_m"] < 0.1
+    assert stack["hold_seconds"] > 0.2 and stack["position_error_max_m"] < 0.1, (hal["faults"], msgs)
     # read back: servo positions (2 pi / 4096 counts) and velocities, ESC speeds of the plant's motion
     rb = hal["readback_error"]
     assert rb["servo_angle_rad"]["rms"] < 2 * 2 * math.pi / 4096 and rb["servo_angle_rad"]["n"] > 1000

@@ -48,6 +48,8 @@ def add_hal_args(p: argparse.ArgumentParser) -> None:
                    help="an ESC without telemetry this long [wall s] is faulted (link lost)")
     g.add_argument("--esc-command-timeout", type=float, default=0.05,
                    help="armed ESCs stop when no command came this long [wall s] (driver watchdog)")
+    g.add_argument("--hal-hold-max", type=float, default=2.0,
+                   help="lockstep: no command this long [wall s] stops the motors (COMMAND_TIMEOUT)")
     g.add_argument("--hal-rate", type=float, default=2000.0,
                    help="real time: the I/O thread's cycle-rate cap [Hz]")
 
@@ -69,8 +71,9 @@ def make_hal(args: argparse.Namespace):
             args.servo_port, args.esc_port, esc_can_ids=can_ids, servo_baud=args.servo_baud,
             esc_baud=args.esc_baud, read_every=args.servo_read_every, servo_every=args.servo_every,
             mode="periodic" if args.realtime else "command", rate_hz=args.hal_rate,
-            latency_ms=args.servo_latency_ms, esc_kw={"link_timeout_s": args.esc_link_timeout,
-                                                  "command_timeout_s": args.esc_command_timeout}).start()
+            latency_ms=args.servo_latency_ms, hold_max_s=args.hal_hold_max,
+            esc_kw={"link_timeout_s": args.esc_link_timeout,
+                    "command_timeout_s": args.esc_command_timeout}).start()
     except (HardwareError, ValueError) as exc:
         print(f"tricopter stack --hal hardware: {exc}", file=sys.stderr)
         raise SystemExit(2) from exc

@@ -38,6 +38,16 @@ def warm() -> None:
         node._apply(cmd)
         node.plant.step(node._u, node.steps)
         node.k += 1
+    # the report's Psi_0 (first called when the hold starts), the hardware HAL's gimbal geometry
+    from flightstack.geometry import psi0
+    from flightstack.hal.hardware import axis_torques, gimbal_rates
+    from flightstack.model import gimbal_angles
+
+    eye = np.stack([np.eye(3)] * 3)
+    psi0(eye[0], eye[0])
+    axis_torques(np.zeros((3, 3)), eye, np.asarray(p.r, dtype=float))
+    gimbal_rates(eye, np.zeros((3, 3)), np.asarray(p.r, dtype=float))
+    gimbal_angles(np.asarray(p.r[0], dtype=float), eye[0])
     # the mission feasibility check (a mission upload's validation)
     from flightstack.mission.feasibility import warm as warm_feasibility
 
