@@ -3,7 +3,9 @@
 ``LogHistogram``: a fixed histogram with logarithmic bins (default 64 per decade from 10 ns to 10 s,
 576 bins plus an underflow and an overflow bin), exact count, sum, min and max, and quantiles
 interpolated inside a bin (relative error under 1.8 %, the half-width of a bin), clamped to the exact
-[min, max]. Its memory is fixed: hours of 2 kHz samples cost the same as one.
+[min, max]. Its memory is fixed: hours of 2 kHz samples cost the same as one. Counts are kept per bin
+and per block of ``BLOCK`` bins, so a quantile walks ~20 blocks and one block's bins, not all 578
+(the 1 Hz status task reads 16 histograms inside one 2 kHz period).
 
 ``TaskStats``: the per-task snapshot ``Scheduler.stats()`` returns; its field names include those of
 ``flightstack.msg`` ``TaskStatus`` and of the SITL report's ``tasks`` entries.
@@ -17,6 +19,7 @@ from dataclasses import asdict, dataclass
 __all__ = ["LogHistogram", "TaskStats"]
 
 _log = math.log
+BLOCK = 32  # bins per block of the coarse counts
 
 
 class LogHistogram:
@@ -25,7 +28,7 @@ class LogHistogram:
     Values below lo (zero and negative values included) fall in an underflow bin, values >= hi in an
     overflow bin; both report through the exact min/max."""
 
-    __slots__ = ("lo", "hi", "bins_per_decade", "counts", "n", "total", "min", "max",
+    __slots__ = ("lo", "hi", "bins_per_decade", "counts", "blocks", "n", "total", "min", "max",
                  "_loglo", "_scale", "_nb", "_ratio", "_off")
 
     def __init__(self, lo: float = 1e-8, hi: float = 10.0, bins_per_decade: int = 64) -> None:
@@ -39,11 +42,7 @@ class LogHistogram:
         self._scale = bins_per_decade / math.log(10.0)
         self._ratio = 10.0 ** (1.0 / bins_per_decade)
         self._off = self._loglo * self._scale - 1.0  # bin i = int(log(x) * scale - off)
-        self.counts = [0] * (self._nb + 2)
-        self.n = 0
-        self.total = 0.0
-        self.min = math.inf
-        self.max = -math.inf
+        self.reset()
 
     def add(self, x: float) -> None:
         """Count one value."""
@@ -58,6 +57,7 @@ class LogHistogram:
             elif i < 1:
                 i = 1
         self.counts[i] += 1
+        self.blocks[i // BLOCK] += 1
         self.n += 1
         self.total += x
         if x < self.min:
@@ -68,6 +68,7 @@ class LogHistogram:
     def reset(self) -> None:
         """Forget every value."""
         self.counts = [0] * (self._nb + 2)
+        self.blocks = [0] * -(-(self._nb + 2) // BLOCK)
         self.n = 0
         self.total = 0.0
         self.min = math.inf
@@ -88,14 +89,20 @@ class LogHistogram:
         n = self.n
         if n == 0:
             return [0.0 for _ in qs]
-        counts = list(self.counts)  # a snapshot: another thread may be adding
-        order = sorted(range(len(qs)), key=lambda j: qs[j])
+        counts = list(self.counts)  # snapshots: another thread may be adding
+        blocks = list(self.blocks)
         out = [0.0] * len(qs)
-        cum = 0
-        i = 0
         nbins = len(counts)
-        for j in order:
-            target = min(max(qs[j], 0.0), 1.0) * n
+        nblocks = len(blocks)
+        for j, q in enumerate(qs):
+            target = min(max(q, 0.0), 1.0) * n
+            # the first non-empty block that reaches rank target, then its first such bin
+            cum = 0
+            b = 0
+            while b < nblocks and (blocks[b] == 0 or cum + blocks[b] < target):
+                cum += blocks[b]
+                b += 1
+            i = b * BLOCK
             while i < nbins and (counts[i] == 0 or cum + counts[i] < target):
                 cum += counts[i]
                 i += 1
