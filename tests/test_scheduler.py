@@ -27,6 +27,7 @@ from flightstack.scheduler import (
     TaskStats,
     configure_realtime,
     current_scheduling,
+    spread_phases,
 )
 
 BIN = 10.0 ** (1.0 / 64)  # one bin of the default LogHistogram: its quantile error bound
@@ -616,3 +617,18 @@ def test_bench_runs_and_reports():
         print(f"\nbench {phase}: {r[phase]}")
     t = bench_trigger(0.1, mode="inline")
     assert t["samples"] == 200 and t["runs"] + t["skipped"] == 200
+
+
+def test_spread_phases_keeps_decimated_groups_on_distinct_events() -> None:
+    """The stack's slow groups (pose every 4th sample, status every 2000th, telemetry 200th, commander
+    40th, logger 8th) get phases so that no 2 kHz sample releases two of them; where no phase avoids
+    a group (divider 1) the phase is 0."""
+    dividers = [4, 2000, 200, 40, 8]
+    phases = spread_phases(dividers)
+    assert phases[0] == 0
+    hits = np.zeros(40000, dtype=int)
+    for d, p in zip(dividers, phases, strict=True):
+        assert 0 <= p < d
+        hits[p::d] += 1
+    assert hits.max() == 1
+    assert spread_phases([1, 4]) == [0, 0] and spread_phases([2, 2, 2]) == [0, 1, 0]

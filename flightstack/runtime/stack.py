@@ -44,7 +44,7 @@ from flightstack.msg.topics import (
 )
 from flightstack.navigator.manager import Navigator
 from flightstack.params import build_param_store, commander_params_from_store, gains_from_store
-from flightstack.scheduler import LockstepClock, MonotonicClock, Scheduler, Task
+from flightstack.scheduler import LockstepClock, MonotonicClock, Scheduler, Task, spread_phases
 
 log = logging.getLogger("flightstack.runtime")
 
@@ -114,6 +114,10 @@ class FlightStack:
         self.clock = MonotonicClock() if cfg.realtime else LockstepClock()
         f = self.gains.rates.vectoring_hz
         div = self.chain.pose_every
+        # the slow groups on distinct samples where their rates allow (none shares a period with the
+        # pose group or another slow group), the costly ones placed first
+        d_cmd, d_tel, d_st, d_log = round(f / 50), round(f / 10), round(f), round(f / 250)
+        _, ph_st, ph_tel, ph_cmd, ph_log = spread_phases([div, d_st, d_tel, d_cmd, d_log])
         self.scheduler = Scheduler(self.clock, [
             Task("estimator", self._task_estimator, f, trigger=SENSORS, priority=40),
             Task("vectoring", self._task_vectoring, f, trigger=SENSORS, priority=30),
@@ -123,12 +127,13 @@ class FlightStack:
             # the pose group (Eq. (37), allocation) from this sample sets the shaper's target for the
             # vectoring periods that follow (as PX4's rate loop takes the latest attitude setpoint)
             Task("pose", self._task_pose, f / div, trigger=SENSORS, divider=div, priority=15),
-            Task("commander", self._task_commander, 50.0, trigger=SENSORS, divider=round(f / 50),
+            Task("commander", self._task_commander, 50.0, trigger=SENSORS, divider=d_cmd, phase=ph_cmd,
                  priority=10),
-            Task("telemetry", self._task_telemetry, 10.0, trigger=SENSORS, divider=round(f / 10),
+            Task("telemetry", self._task_telemetry, 10.0, trigger=SENSORS, divider=d_tel, phase=ph_tel,
                  priority=5),
-            Task("status", self._task_status, 1.0, trigger=SENSORS, divider=round(f), priority=0),
-            Task("logger", self._task_logger, 250.0, trigger=SENSORS, divider=round(f / 250), priority=1),
+            Task("status", self._task_status, 1.0, trigger=SENSORS, divider=d_st, phase=ph_st, priority=0),
+            Task("logger", self._task_logger, 250.0, trigger=SENSORS, divider=d_log, phase=ph_log,
+                 priority=1),
         ], on_error=self._task_error)
         self.logger = None
         if cfg.log_dir:

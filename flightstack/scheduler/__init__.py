@@ -11,13 +11,13 @@
 """
 
 from flightstack.scheduler.clock import Clock, LockstepClock, ManualClock, MonotonicClock
-from flightstack.scheduler.core import SAME_INSTANT_S, Scheduler, Task
+from flightstack.scheduler.core import SAME_INSTANT_S, Scheduler, Task, spread_phases
 from flightstack.scheduler.realtime import configure_realtime, current_scheduling
 from flightstack.scheduler.stats import LogHistogram, TaskStats
 
 __all__ = [
     "Clock", "MonotonicClock", "LockstepClock", "ManualClock",
-    "Task", "Scheduler", "SAME_INSTANT_S",
+    "Task", "Scheduler", "SAME_INSTANT_S", "spread_phases",
     "TaskStats", "LogHistogram",
     "configure_realtime", "current_scheduling",
 ]

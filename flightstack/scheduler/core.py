@@ -54,7 +54,7 @@ from dataclasses import dataclass
 from flightstack.scheduler.clock import Clock, MonotonicClock
 from flightstack.scheduler.stats import LogHistogram, TaskStats
 
-__all__ = ["Task", "Scheduler", "SAME_INSTANT_S"]
+__all__ = ["Task", "Scheduler", "SAME_INSTANT_S", "spread_phases"]
 
 SAME_INSTANT_S = 1e-6
 """Releases closer than this [s] are one instant, and a release this close after ``t`` counts as due at
@@ -110,6 +110,19 @@ class Task:
     def period_s(self) -> float:
         """1 / rate_hz [s]."""
         return 1.0 / self.rate_hz
+
+
+def spread_phases(dividers: Iterable[int]) -> list[int]:
+    """Phases for decimated groups on one event stream, so that no two share an event where that can
+    be avoided (PX4 staggers its slow work the same way): groups n % d1 == p1 and n % d2 == p2 meet iff
+    p1 == p2 (mod gcd(d1, d2)). Each group in turn gets the smallest phase that meets none of the
+    groups before it (0 when every phase does, e.g. divider 1). Returns one phase per divider."""
+    out: list[tuple[int, int]] = []
+    for d in dividers:
+        d = int(d)
+        phase = next((p for p in range(d) if all((p - q) % math.gcd(d, e) for e, q in out)), 0)
+        out.append((d, phase))
+    return [q for _, q in out]
 
 
 class _State:

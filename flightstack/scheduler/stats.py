@@ -89,8 +89,8 @@ class LogHistogram:
         n = self.n
         if n == 0:
             return [0.0 for _ in qs]
-        counts = list(self.counts)  # snapshots: another thread may be adding
-        blocks = list(self.blocks)
+        counts = self.counts  # (another thread adding meanwhile moves a rank by a count: harmless)
+        blocks = self.blocks
         out = [0.0] * len(qs)
         nbins = len(counts)
         nblocks = len(blocks)
