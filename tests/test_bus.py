@@ -537,14 +537,17 @@ def test_router_process_with_two_clients():
 
 
 @pytest.mark.timeout(120)
-def test_subprocess_peer_answers_every_bundle():
+@pytest.mark.parametrize("mode", ["mailbox", "spin"])
+def test_subprocess_peer_answers_every_bundle(mode):
+    """The exchange benchmark's two sides in two processes: every bundle answered with its content
+    (u = 2 w_rel), blocking on a Mailbox or both sides busy-waiting on Pollers."""
     ep = free_endpoint()
     with ZenohBus("proc", listen=[ep]) as bus:
         proc = subprocess.Popen([sys.executable, "-m", "flightstack.bus.bench", "pong", "--connect", ep,
-                                 "--vehicle", "proc", "--idle-timeout", "30"],
+                                 "--vehicle", "proc", "--idle-timeout", "30", "--mode", mode],
                                 stdout=subprocess.PIPE, text=True, env=_env(), cwd=ROOT)
         try:
-            res = ping(bus, n=300, warmup=20, timeout=WAIT)
+            res = ping(bus, n=300, warmup=20, timeout=WAIT, spin=mode == "spin")
             out, _ = proc.communicate(timeout=30)
         finally:
             if proc.poll() is None:

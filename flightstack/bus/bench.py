@@ -8,6 +8,8 @@
 ``ping`` publishes a SensorBundle on ``sensors`` and waits (Mailbox, no spinning) for the
 ActuatorCommand with the same ``step`` on ``actuator_command``; ``pong`` answers each bundle with
 u = 2 w_rel (so the content is checked end to end). A bundle with step ``STOP_STEP`` stops pong.
+``--mode spin``: both sides busy-wait on a Poller (as ``tricopter sitl --spin``): with
+``--low-latency`` this is the floor of the SITL's exchange over zenoh, no plant or stack work in it.
 """
 
 from __future__ import annotations
@@ -77,7 +79,8 @@ def codec_costs(n: int = 20000) -> dict[str, dict[str, float]]:
 def pong(bus: Any, idle_timeout: float = 10.0, mode: str = "mailbox") -> dict[str, Any]:
     """Answer every SensorBundle with an ActuatorCommand (u = 2 w_rel) until STOP_STEP or
     ``idle_timeout`` s without a bundle. mode "mailbox": the answering thread waits on a Mailbox
-    (as the stack's scheduler would); "callback": answer inside the subscriber callback."""
+    (as the stack's scheduler would); "callback": answer inside the subscriber callback; "spin":
+    busy-wait on a Poller (as the stack with ``--spin``)."""
     answered = 0
     bus.wait_subscribed(ACTUATOR_COMMAND, timeout=idle_timeout)  # else the first answer may be lost
     if mode == "callback":
@@ -101,9 +104,10 @@ def pong(bus: Any, idle_timeout: float = 10.0, mode: str = "mailbox") -> dict[st
             last = answered
         sub.close()
     else:
-        mb = bus.mailbox(SENSORS, depth=16)
+        mb = bus.poller(SENSORS, depth=16) if mode == "spin" else bus.mailbox(SENSORS, depth=16)
+        wait = mb.spin_for if mode == "spin" else mb.wait_for
         while True:
-            b = mb.wait_for(timeout=idle_timeout)
+            b = wait(timeout=idle_timeout)
             if b is None or b.step == STOP_STEP:
                 break
             bus.publish(ACTUATOR_COMMAND, ActuatorCommand(b.t, b.step, 2.0 * b.w_rel, True))
@@ -113,10 +117,12 @@ def pong(bus: Any, idle_timeout: float = 10.0, mode: str = "mailbox") -> dict[st
 
 
 def ping(bus: Any, n: int = 5000, warmup: int = 200, timeout: float = 1.0,
-         check: bool = True) -> dict[str, Any]:
+         check: bool = True, spin: bool = False) -> dict[str, Any]:
     """``n`` timed SensorBundle -> ActuatorCommand round trips (after ``warmup`` untimed ones);
-    returns the latency percentiles [s], the lost exchanges and the content mismatches."""
-    mb = bus.mailbox(ACTUATOR_COMMAND, depth=16)
+    returns the latency percentiles [s], the lost exchanges and the content mismatches. ``spin``:
+    busy-wait for each answer on a Poller instead of blocking on a Mailbox."""
+    mb = bus.poller(ACTUATOR_COMMAND, depth=16) if spin else bus.mailbox(ACTUATOR_COMMAND, depth=16)
+    wait = mb.spin_for if spin else mb.wait_for
     if not bus.wait_subscribed(SENSORS, timeout=10.0):
         raise RuntimeError("no subscriber on 'sensors' (is pong running?)")
     rng = np.random.default_rng(0)
@@ -128,7 +134,7 @@ def ping(bus: Any, n: int = 5000, warmup: int = 200, timeout: float = 1.0,
         b = sample_bundle(k, rng)
         t0 = time.perf_counter()
         bus.publish(SENSORS, b)
-        cmd = mb.wait_for(lambda c, k=k: c.step == k, timeout)
+        cmd = wait(lambda c, k=k: c.step == k, timeout)
         t1 = time.perf_counter()
         if cmd is None:
             lost += 1
@@ -168,7 +174,8 @@ def main(argv: list[str] | None = None) -> int:
         s.add_argument("--low-latency", action="store_true", help="zenoh's low-latency transport")
         s.add_argument("-n", type=int, default=5000)
         s.add_argument("--warmup", type=int, default=200)
-        s.add_argument("--mode", choices=("mailbox", "callback"), default="mailbox", help="pong's answering")
+        s.add_argument("--mode", choices=("mailbox", "callback", "spin"), default="mailbox",
+                       help="pong's answering (spin: ping spins for the answer too)")
         s.add_argument("--idle-timeout", type=float, default=10.0)
     args = p.parse_args(argv)
     if args.cmd == "codec":
@@ -185,7 +192,7 @@ def main(argv: list[str] | None = None) -> int:
         args.listen, args.connect = [ep], []
         try:
             with _zbus(args) as bus:
-                res = ping(bus, args.n, args.warmup)
+                res = ping(bus, args.n, args.warmup, spin=args.mode == "spin")
         finally:
             proc.wait(timeout=20)
         res.update(mode=args.mode, direct_callbacks=not args.indirect, low_latency=args.low_latency)
@@ -193,7 +200,7 @@ def main(argv: list[str] | None = None) -> int:
         return 0 if res["lost"] == 0 and res["mismatched"] == 0 else 1
     with _zbus(args) as bus:
         if args.cmd == "ping":
-            res = ping(bus, args.n, args.warmup)
+            res = ping(bus, args.n, args.warmup, spin=args.mode == "spin")
         else:
             res = pong(bus, args.idle_timeout, args.mode)
     print(json.dumps(res))
