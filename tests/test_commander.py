@@ -55,3 +55,40 @@ def test_estimator_fault_lands_and_saturation_held_too_long_lands() -> None:
         c2.update(0.2 + 0.02 * k, np.array([0.0, 0.0, 1.0]), np.zeros(3), saturated=True)
     assert c2.nav == NavState.LAND and c2.failsafe & Failsafe.ACTUATOR
     assert any("saturated" in s for s in c2.text)
+
+
+@pytest.mark.parametrize("climbs", [True, False])
+def test_takeoff_that_never_leaves_the_ground_lands_and_disarms(climbs: bool) -> None:
+    """The navigator's takeoff climb ends: HOLD when the land detector saw the takeoff; a vehicle
+    still on its gear (it could not climb) is not left holding a setpoint 1 m up: "Takeoff failed",
+    LAND, then the auto-disarm."""
+    from flightstack.commander import CommanderParams
+    from flightstack.control.gains import load_gains
+    from flightstack.mission import MissionStore
+    from flightstack.mission.feasibility import VehicleModel
+    from flightstack.navigator.manager import Navigator
+    from flightstack.params import build_param_store
+
+    store = build_param_store(load_gains(), CommanderParams())
+    c = Commander()
+    nav = Navigator(c, store, MissionStore(VehicleModel(), params=store))
+    x, still = np.array([0.0, 0.0, Z_GROUND]), np.zeros(3)
+    nav.observe(0.0, x, still, np.eye(3))
+    c.arm(0.0, {"ok": True})
+    ok, why = nav.takeoff(1.0)
+    assert ok, why
+    t = 0.0
+    while t < 12.0:
+        sp = nav.setpoint(t)
+        if climbs:
+            x = np.array(sp.x)  # flies its setpoint
+        nav.observe(t, x, still, np.eye(3))
+        c.update(t, x, still)
+        nav.update(t)
+        t += 0.02
+    if climbs:
+        assert c.nav == NavState.HOLD and c.armed and "Takeoff detected" in c.text
+        assert not any(m.startswith("Takeoff failed") for m in c.text)
+    else:
+        assert "Takeoff failed: still on the ground, landing" in c.text and "Mode LAND" in c.text
+        assert not c.armed and "Disarmed" in c.text

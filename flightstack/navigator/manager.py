@@ -16,7 +16,7 @@ import threading
 
 import numpy as np
 
-from flightstack.commander import ArmingDeniedError, Commander
+from flightstack.commander import ArmingDeniedError, Commander, LandState
 from flightstack.mission import MissionError, MissionProgress, MissionStore, StartPose
 from flightstack.msg.messages import ArmingState, Failsafe, NavState
 from flightstack.navigator.modes import hold_setpoint, transition
@@ -44,6 +44,7 @@ class Navigator:
         self.R0 = np.eye(3)
         self.traj: PoseTrajectory | None = None
         self.after = "hold"  # what follows the trajectory: hold / land / landed
+        self.takeoff_climb = 0.0  # [m] the climb the latest takeoff asked for
         self.hold_x = np.zeros(3)
         self.hold_R = np.eye(3)
         self.offboard = None  # the latest OffboardSetpoint
@@ -106,6 +107,7 @@ class Navigator:
             home = self.mission_store.geo.home_enu
             x1 = np.array([self.x[0], self.x[1], home[2] + alt_m])
             self.commander.takeoff(self.t)
+            self.takeoff_climb = float(x1[2] - self.x[2])
             self.fly_to(x1, float(self.params["MPC_TKO_SPEED"]), "hold")
             return True, ""
 
@@ -225,6 +227,12 @@ class Navigator:
                     self.land()
                 elif after == "landed":
                     pass  # on the ground: the commander's auto-disarm follows
+                elif (c.nav == NavState.TAKEOFF and c.land == LandState.ON_GROUND
+                      and self.takeoff_climb > 2.0 * c.params.LNDMC_ALT_MAX):
+                    # the climb is over and the land detector never saw the vehicle leave the ground:
+                    # do not hold a setpoint in the air it cannot reach; land (then auto-disarm)
+                    c.say("Takeoff failed: still on the ground, landing")
+                    self.land()
                 elif c.nav in (NavState.TAKEOFF, NavState.MISSION, NavState.RTL):
                     c.set_mode(t, NavState.HOLD)
             if not self.armed:
