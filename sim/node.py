@@ -19,6 +19,7 @@ import resource
 import signal
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -26,6 +27,7 @@ import numpy as np
 from flightstack.model import VehicleParams
 from flightstack.msg import messages as msg
 from flightstack.msg.topics import ACTUATOR_COMMAND, SENSORS
+from sim.delay import CommandDelay
 from sim.dynamics import w_rel_from_state
 from sim.plant import Plant, initial_state
 from sim.sensors import SensorSuite
@@ -47,7 +49,9 @@ class PlantNodeConfig:
     stopped); peer_timeout: wall seconds without an answer before the stack counts as lost;
     startup_timeout: wall seconds to wait for the stack to subscribe; spin0: initial TA spin
     (0: on the ground, motors stopped); spin: busy-wait for each lockstep answer instead of
-    blocking (keeps this process' CPU out of idle; see flightstack.bus.Poller).
+    blocking (keeps this process' CPU out of idle; see flightstack.bus.Poller); command_delay:
+    lockstep only, each answer reaches the actuators this much after its sample (sim.delay; None:
+    at the sample, the answer held for the whole period).
     """
 
     seed: int = 0
@@ -65,6 +69,7 @@ class PlantNodeConfig:
     startup_timeout: float = 30.0
     spin0: float = 0.0
     spin: bool = False
+    command_delay: CommandDelay | None = None
 
 
 class PlantNode:
@@ -88,6 +93,9 @@ class PlantNode:
         self._u = np.zeros((3, 3))
         self.commands = 0
         self.resent = 0
+        self.unanswered = 0  # exchanges the command delay model left unanswered
+        self._draw_delay = None if cfg.command_delay is None else cfg.command_delay.sampler(cfg.seed, cfg.dt)
+        self._in_flight: deque[tuple[int, msg.ActuatorCommand]] = deque()  # (plant step of arrival, command)
 
     # --- messages ----------------------------------------------------------------------------
     def bundle(self) -> msg.SensorBundle:
@@ -119,6 +127,34 @@ class PlantNode:
         else:
             self._u[:] = 0.0  # disarmed (or a broken command): no torque, motors brake by drag
         self.commands += 1
+
+    def period(self, cmd: msg.ActuatorCommand) -> None:
+        """Integrate one exchange period answered by ``cmd`` and advance the exchange index.
+
+        Without a command delay: cmd is applied and held for the whole period. With one: cmd reaches
+        the actuators the drawn delay after the sample (0.1 ms resolution: the period's steps are split
+        at each arrival; a delay beyond the period lands in a later one), or never (unanswered)."""
+        if self._draw_delay is None:
+            self._apply(cmd)
+            self.plant.step(self._u, steps=self.steps)
+        else:
+            self._period_delayed(cmd)
+        self.k += 1
+
+    def _period_delayed(self, cmd: msg.ActuatorCommand) -> None:
+        plant, q = self.plant, self._in_flight
+        n, end = plant.n, plant.n + self.steps
+        d = self._draw_delay()
+        if d is None:
+            self.unanswered += 1
+        else:  # in the order sent: never before the command sent earlier
+            q.append((max(n + d, q[-1][0]) if q else n + d, cmd))
+        while n < end:
+            while q and q[0][0] <= n:
+                self._apply(q.popleft()[1])
+            nxt = min(end, q[0][0]) if q else end
+            plant.step(self._u, steps=nxt - n)
+            n = nxt
 
     # --- loops -----------------------------------------------------------------------------------
     def run(self) -> dict:
@@ -171,9 +207,7 @@ class PlantNode:
                 return  # a late or repeated answer
             self.latency_ns.append(time.perf_counter_ns() - state["t_pub"])
             state["last"] = time.perf_counter()
-            self._apply(cmd)
-            self.plant.step(self._u, steps=self.steps)
-            self.k += 1
+            self.period(cmd)
             if speed is not None:
                 ahead = (self.k * period) / speed - (time.perf_counter() - wall0)
                 if ahead > 0.002:
