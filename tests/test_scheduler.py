@@ -27,6 +27,7 @@ from flightstack.scheduler import (
     TaskStats,
     configure_realtime,
     current_scheduling,
+    freeze_gc,
     spread_phases,
 )
 
@@ -632,3 +633,22 @@ def test_spread_phases_keeps_decimated_groups_on_distinct_events() -> None:
         hits[p::d] += 1
     assert hits.max() == 1
     assert spread_phases([1, 4]) == [0, 0] and spread_phases([2, 2, 2]) == [0, 1, 0]
+
+
+def test_freeze_gc_moves_the_heap_out_of_the_collectors_walks() -> None:
+    """freeze_gc: the thresholds set, every live object frozen (no later collection walks it), young
+    garbage still collected."""
+    old = gc.get_threshold()
+    try:
+        walked = len(gc.get_objects())
+        g = freeze_gc((12345, 7, 9))
+        assert g["threshold"] == [12345, 7, 9] and g["enabled"] == gc.isenabled()
+        assert g["frozen"] == gc.get_freeze_count() > 1000
+        assert len(gc.get_objects()) < walked // 10
+        cycle: list = []
+        cycle.append(cycle)
+        del cycle
+        assert gc.collect() >= 1
+    finally:
+        gc.unfreeze()
+        gc.set_threshold(*old)

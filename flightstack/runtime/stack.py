@@ -44,7 +44,7 @@ from flightstack.msg.topics import (
 )
 from flightstack.navigator.manager import Navigator
 from flightstack.params import build_param_store, commander_params_from_store, gains_from_store
-from flightstack.scheduler import LockstepClock, MonotonicClock, Scheduler, Task, spread_phases
+from flightstack.scheduler import LockstepClock, MonotonicClock, Scheduler, Task, freeze_gc, spread_phases
 
 log = logging.getLogger("flightstack.runtime")
 
@@ -160,6 +160,7 @@ class FlightStack:
         self._chain_ready = False
         self.exchanges = 0
         self.repeats = 0
+        self.gc_config: dict | None = None  # run(): the garbage collector's settings for the loop
         self.skipped_bundles = 0  # real time, busy-waiting: samples older than a newer queued one
         self._last_cmd: msg.ActuatorCommand | None = None
         # report accumulators (truth only for metrics)
@@ -464,7 +465,9 @@ class FlightStack:
 
         Each bundle is handled in the bus' delivery thread and answered at once (no hand-off on
         the hot path) while this thread watches for a silent plant; with ``spin`` this thread
-        busy-waits for each bundle (flightstack.bus.Poller) and does both."""
+        busy-waits for each bundle (flightstack.bus.Poller) and does both. Before the loop the heap
+        built so far is frozen out of the garbage collector's walks (``freeze_gc``)."""
+        self.gc_config = freeze_gc()
         wall0 = time.perf_counter()
         done = threading.Event()
         state = {"last": None}
@@ -580,4 +583,5 @@ class FlightStack:
             "bus": self.bus.stats.snapshot(),
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "realtime": self.scheduler.realtime_config,
+            "gc": self.gc_config,
         }

@@ -12,12 +12,17 @@
 
 from flightstack.scheduler.clock import Clock, LockstepClock, ManualClock, MonotonicClock
 from flightstack.scheduler.core import SAME_INSTANT_S, Scheduler, Task, spread_phases
-from flightstack.scheduler.realtime import configure_realtime, current_scheduling
+from flightstack.scheduler.realtime import (
+    LOOP_GC_THRESHOLD,
+    configure_realtime,
+    current_scheduling,
+    freeze_gc,
+)
 from flightstack.scheduler.stats import LogHistogram, TaskStats
 
 __all__ = [
     "Clock", "MonotonicClock", "LockstepClock", "ManualClock",
     "Task", "Scheduler", "SAME_INSTANT_S", "spread_phases",
     "TaskStats", "LogHistogram",
-    "configure_realtime", "current_scheduling",
+    "configure_realtime", "current_scheduling", "freeze_gc", "LOOP_GC_THRESHOLD",
 ]
