@@ -27,6 +27,7 @@ import numpy as np
 from flightstack.model import VehicleParams
 from flightstack.msg import messages as msg
 from flightstack.msg.topics import ACTUATOR_COMMAND, SENSORS
+from flightstack.scheduler import freeze_gc
 from sim.delay import CommandDelay
 from sim.dynamics import w_rel_from_state
 from sim.plant import Plant, initial_state
@@ -89,6 +90,7 @@ class PlantNode:
         self.k = 0
         self.latency_ns: list[int] = []
         self.stack_lost = False
+        self.gc_config: dict | None = None  # run(): the garbage collector's settings for the loop
         self.stop_event = threading.Event()
         self._u = np.zeros((3, 3))
         self.commands = 0
@@ -168,6 +170,7 @@ class PlantNode:
                 log.error("no flight stack subscribed to %r within %.0f s", SENSORS, cfg.startup_timeout)
                 self.stack_lost = True
                 return self.report(0.0)
+        self.gc_config = freeze_gc()  # the heap built so far out of the collector's walks
         wall0 = time.perf_counter()
         try:
             if cfg.realtime:
@@ -315,6 +318,7 @@ class PlantNode:
             "final_position_m": self.plant.y[0:3].tolist(),
             "saturated": self.plant.saturated,
             "envelope_exceeded": self.plant.envelope_exceeded,
+            "gc": self.gc_config,
         }
 
 

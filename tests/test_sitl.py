@@ -34,6 +34,8 @@ def test_lockstep_hover_across_two_processes(tmp_path) -> None:
     assert set(rep["tasks"]) >= {"estimator", "pose", "vectoring", "commander"}
     assert rep["tasks"]["vectoring"]["runs"] == 24_000 and rep["tasks"]["pose"]["runs"] == 6_000
     assert json.loads((tmp_path / "r.json").read_text())["real_time_factor"] > 0
+    # both loops ran with the start-up heap frozen out of the garbage collector's walks
+    assert stack["gc"]["frozen"] > 1000 and plant["gc"]["frozen"] > 1000
 
 
 @pytest.mark.slow

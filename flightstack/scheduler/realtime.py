@@ -145,7 +145,8 @@ def freeze_gc(threshold: tuple[int, int, int] | None = LOOP_GC_THRESHOLD, freeze
     then with ``freeze`` ``gc.collect()`` and ``gc.freeze()``, so every object alive now moves to a
     permanent generation no later collection traverses. Measured in the SITL's two processes over
     10 s of lockstep: without it 2 full collections of 130-175 ms and ~30 middle ones of 0.3-14 ms
-    each; with it none above 1 ms. Returns {'frozen', 'threshold', 'enabled'}."""
+    each in each process; with it (and this threshold) no collection at all in either.
+    Returns {'frozen', 'threshold', 'enabled'}."""
     if threshold is not None:
         gc.set_threshold(*(int(x) for x in threshold))
     if freeze:
