@@ -214,6 +214,8 @@ _GAIN_PARAMS: list[tuple[str, str, str, float, float, str, str, bool]] = [
     ("TRI_KQ", "vectoring", "k_q", 1.0, 1e6, "", "Pointing gain k_q, Eq. (28a)", False),
     ("TRI_KW", "vectoring", "k_omega", 0.1, 1e4, "", "Pointing-rate gain k_omega, Eq. (28a)", False),
     ("TRI_GAMMA", "vectoring", "gamma", 1.0, 1e5, "1/s", "Sliding-surface gain gamma, Eq. (28a)", False),
+    ("TRI_VEC_DLY", "vectoring", "delay_comp", 0.0, 0.005, "s", "Vectoring delay compensation",
+     False),
     (
         "TRI_INT_LX",
         "integral",

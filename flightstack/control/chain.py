@@ -10,7 +10,7 @@ stack's estimates of the vehicle parameters (the paper's hat quantities).
 from __future__ import annotations
 
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass, field, replace
 
 import numpy as np
 from numba import njit
@@ -19,6 +19,7 @@ from flightstack.control.allocation import allocate, allocation_matrix, allocati
 from flightstack.control.filters import Butterworth2, QdShaper, _bw_step, _shaper_step
 from flightstack.control.gains import Gains
 from flightstack.control.pose import PoseController
+from flightstack.control.prediction import DelayPredictor
 from flightstack.control.vectoring import vectoring_law
 from flightstack.model import ActuatorLimits, VehicleParams, saturate
 from flightstack.navigator.trajectory import PoseSetpoint
@@ -37,6 +38,7 @@ class Measurement:
     gyro (3,) [rad/s], accel (3,) [m/s^2]: IMU samples, body 0 (specific force)
     R0i (3,3,3): measured ^0 R_i (encoders)
     w_rel (3,3) [rad/s]: ^i omega_{i/0}, TA rates relative to body 0, frame i
+    ta_gain (3,): the TA observer's torque gains kap = J_hat / J (the delay compensation's model)
     """
 
     x0: np.ndarray
@@ -46,6 +48,7 @@ class Measurement:
     accel: np.ndarray
     R0i: np.ndarray
     w_rel: np.ndarray
+    ta_gain: np.ndarray = field(default_factory=lambda: np.ones(3))
 
 
 @dataclass
@@ -114,6 +117,8 @@ class ControlChain:
                           params_hat.b_T, params_hat.b_m, params_hat.g)
         vg = gains.vectoring
         self._vec_gains = (vg.k_q, vg.k_omega, vg.gamma)
+        # the command delay compensated by predicting the TA states (0: off, Eq. (28a) on the sample)
+        self.predictor = DelayPredictor(params_hat, vg.delay_comp, self.dt)
 
     # --- start ---------------------------------------------------------------------------------
     def hover_allocation(self, R0: np.ndarray,
@@ -141,6 +146,7 @@ class ControlChain:
         self._sig_f.reset(init)
         self._have_prev = gyro is not None
         self.pose.reset()
+        self.predictor.reset()
         self.k = 0
         self._pose_k = -1
 
@@ -183,17 +189,23 @@ class ControlChain:
         self._pose_k = self.k
 
     def vectoring_group(self, m: Measurement) -> ChainOutput:
-        """The vectoring rate group: Section 5.1.2's filters, the shaper, Eq. (28a) x3, Eq. (46)."""
+        """The vectoring rate group: Section 5.1.2's filters, the shaper, Eq. (28a) x3, Eq. (46).
+        With a compensated delay, Eq. (28a) runs on the TA states predicted to the instant the
+        command acts (flightstack.control.prediction)."""
         self.k += 1
         sh, bw = self.shaper, self._sig_f
         o = self._out
+        pr = self.predictor
+        R0i, w_rel = (m.R0i, m.w_rel) if pr.tau <= 0.0 else pr.predict(m.R0i, m.w_rel, m.gyro, m.ta_gain)
         n_sat = _vectoring_group(
-            m.gyro, m.accel, m.R0, m.R0i, m.w_rel, self._gyro_prev, self._have_prev, self.gE3, self.dt,
+            m.gyro, m.accel, m.R0, R0i, w_rel, self._gyro_prev, self._have_prev, self.gE3, self.dt,
             self._sig_x, bw._z1, bw._z2, bw._c, bw._y,
             sh.q, sh.w, sh.spin, sh.spin_rate, sh.q_t, sh.w_t, sh.spin_t, sh.wn, sh.wn_s, sh.spin_slew,
             self._q_d, self._W_d, self._dW_d, *self._vec_args, *self._vec_gains, self._lim,
             o.u, o.u_raw, o.psi, o.saturated, o.vectoring_fault,
         )
+        if pr.tau > 0.0:
+            pr.push(o.u)
         self._have_prev = True
         self.samples += 1
         if n_sat:
@@ -203,6 +215,12 @@ class ControlChain:
         o.psi0 = self.psi0
         o.pose_fault = self.pose_fault
         return o
+
+    @property
+    def u_acting(self) -> np.ndarray:
+        """(3, 3) the torque acting on the TAs over the coming period: the last command, or with a
+        compensated delay the mean of the commands sent earlier that act then (``DelayPredictor``)."""
+        return self._out.u if self.predictor.tau <= 0.0 else self.predictor.acting()
 
     @property
     def signals(self) -> np.ndarray:

@@ -1,7 +1,8 @@
 """Loader of ``flightstack/params/gains.toml``: rates and gains of the control laws.
 
 ``load_gains(path=None) -> Gains`` (frozen dataclasses). Every number must be finite and positive
-(switches are booleans); unknown sections or keys are refused by name, and so is a vectoring rate
+(switches are booleans; a field with a "min" in its metadata may go down to that, e.g. delay_comp
+= 0); unknown sections or keys are refused by name, and so is a vectoring rate
 that is not a whole multiple of the pose rate. ``vectoring_conditions`` evaluates Eqs. (28d)-(28f)
 where the paper's bounds can be evaluated (see its docstring).
 """
@@ -61,11 +62,13 @@ class PoseGains:
 
 @dataclass(frozen=True)
 class VectoringGains:
-    """Eq. (28a): k_q, k_omega, gamma."""
+    """Eq. (28a): k_q, k_omega, gamma; delay_comp [s]: the command delay compensated by predicting
+    the TA states (flightstack.control.prediction; 0: off)."""
 
     k_q: float = 40000.0
     k_omega: float = 100.0
     gamma: float = 1000.0
+    delay_comp: float = field(default=0.0, metadata={"min": 0.0})
 
 
 @dataclass(frozen=True)
@@ -118,7 +121,10 @@ def _build(cls, data: dict[str, Any], where: str):
             if isinstance(value, bool) or not isinstance(value, int | float):
                 raise GainsError(f"{where}.{key}: expected a number, got {value!r}")
             value = float(value)
-            if not math.isfinite(value) or value <= 0.0:
+            lo = fields[key].metadata.get("min")
+            if lo is not None and not (math.isfinite(value) and value >= lo):
+                raise GainsError(f"{where}.{key}: must be finite and >= {lo:g}, got {value}")
+            if lo is None and (not math.isfinite(value) or value <= 0.0):
                 raise GainsError(f"{where}.{key}: must be positive and finite, got {value}")
         kwargs[key] = value
     return cls(**kwargs)

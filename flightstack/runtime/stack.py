@@ -218,6 +218,7 @@ class FlightStack:
         # flies on the bundle's ESC/servo velocity feedback instead
         m.R0i = est.R0i
         m.w_rel = b.w_rel if self.cfg.w_rel_source == "bundle" else est.w_rel
+        m.ta_gain = est.ta_torque_gain
 
     def _estimator_ok(self) -> bool:
         return self.est is not None and int(self.est.faults) == 0
@@ -237,7 +238,9 @@ class FlightStack:
             self.chain.pose_group(self.meas, self._setpoint(t))
         out = self.chain.vectoring_group(self.meas)
         self.u[:] = out.u
-        self.estimator.on_command(self.bundle.t, out.u)
+        # the TA observer integrates the torque that acts until the next sample (with a compensated
+        # command delay: the commands sent earlier)
+        self.estimator.on_command(self.bundle.t, self.chain.u_acting)
 
     def _setpoint(self, t: float):
         return self.navigator.setpoint(t)
@@ -457,6 +460,8 @@ class FlightStack:
         ch.gains = g
         ch.pose.gains = g
         ch._vec_gains = (g.vectoring.k_q, g.vectoring.k_omega, g.vectoring.gamma)
+        if g.vectoring.delay_comp != ch.predictor.tau:
+            ch.predictor.set_delay(g.vectoring.delay_comp)
         self.commander.params = commander_params_from_store(self.param_store, self.commander.params)
 
     # --- process loop ---------------------------------------------------------------------------
