@@ -109,3 +109,19 @@ def test_malformed_message_on_a_topic_is_counted_and_dropped(tmp_path) -> None:
     rep = json.loads(open(stack_rep).read())
     assert rep["bus"]["sensors"]["decode_errors"] >= 1
     assert rep["exchanges"] == 12000 and not rep["plant_lost"]
+
+
+def test_parameters_set_at_start_up(tmp_path) -> None:
+    """``--param NAME=VALUE`` (PX4's ``param set`` at start-up) reaches the stack through ``sitl``
+    and shows in its report; an unknown name or a value out of range is refused before flying."""
+    rep = run_sitl(SitlConfig(speed=None, duration=0.5, seed=1, report=str(tmp_path / "r.json"),
+                              extra_stack_args=[*QUIET, "--param", "TRI_VEC_DLY=5e-4", "--param=TRI_KW=90"]))
+    assert rep["exit_codes"] == {"plant": 0, "stack": 0}
+    changed = rep["stack"]["params_changed"]
+    assert set(changed) == {"TRI_VEC_DLY", "TRI_KW"}
+    assert changed["TRI_VEC_DLY"] == pytest.approx(5e-4) and changed["TRI_KW"] == pytest.approx(90.0)
+    for bad, why in (("NOPE=1", "unknown parameter 'NOPE'"), ("TRI_VEC_DLY=1", "outside"),
+                     ("TRI_KW", "expected NAME=VALUE")):
+        r = subprocess.run([*CLI, "stack", *QUIET, "--param", bad, "--connect", free_endpoint()],
+                           capture_output=True, text=True, timeout=60)
+        assert r.returncode == 2 and why in r.stderr, (bad, r.returncode, r.stderr)

@@ -589,4 +589,7 @@ class FlightStack:
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "realtime": self.scheduler.realtime_config,
             "gc": self.gc_config,
+            # the parameters that differ from their defaults (set at start-up or by a ground station)
+            "params_changed": {n: v for n, v in self.param_store.items()
+                               if v != self.param_store.definition(n).default},
         }

@@ -59,6 +59,7 @@ def add_parsers(sub) -> None:
     p.add_argument("--hover", type=float, default=None, help="take off to this height [m] and hold")
     p.add_argument("--paper-laws", action="store_true", help="no integral action")
     p.add_argument("--log-dir", default="logs", help="ULog folder, one file per flight ('' to disable)")
+    _param_args(p)
     _mavlink_args(p)
     from sim.harness.hil import add_hal_args
 
@@ -74,7 +75,24 @@ def add_parsers(sub) -> None:
     p.add_argument("--low-latency", action=argparse.BooleanOptionalAction, default=True,
                    help="zenoh's low-latency transport between the two (default on)")
     p.add_argument("--log-dir", default="logs", help="ULog folder, one file per flight ('' to disable)")
+    _param_args(p)
     _mavlink_args(p)
+
+
+def _param(text: str) -> tuple[str, float]:
+    name, sep, value = text.partition("=")
+    try:
+        if not sep or not name:
+            raise ValueError
+        return name.strip(), float(value)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected NAME=VALUE, got {text!r}") from None
+
+
+def _param_args(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--param", type=_param, action="append", default=[], metavar="NAME=VALUE",
+                   help="set a parameter at start-up, as PX4's 'param set' (repeatable; e.g. "
+                        "TRI_VEC_DLY=6e-4); an unknown name or a value out of range is refused")
 
 
 def _mavlink_args(p: argparse.ArgumentParser) -> None:
@@ -156,6 +174,13 @@ def cmd_stack(args) -> int:
     hal = make_hal(args)  # None: the "sim" HAL (commands on the bus)
     with _bus(args) as bus:
         stack = FlightStack(bus, cfg, hal=hal)
+        for name, value in args.param:
+            ok, why = stack.param_store.set(name, value)
+            if not ok:
+                print(f"tricopter stack: --param {name}={value}: {why}", file=sys.stderr)
+                if hal is not None:
+                    hal.close()
+                return 2
         if hal is not None:
             hal.attach(stack)
         install_signal_handlers(stack.stop_event)
@@ -173,7 +198,8 @@ def cmd_sitl(args) -> int:
                      hover=args.hover, duration=args.duration, endpoint=args.endpoint, vehicle=args.vehicle,
                      report=args.report, paper_laws=args.paper_laws, low_latency=args.low_latency,
                      spin=bool(args.spin),
-                     extra_stack_args=["--log-dir", args.log_dir, *_mavlink_argv(args)])
+                     extra_stack_args=["--log-dir", args.log_dir, *_mavlink_argv(args),
+                                       *(f"--param={n}={v!r}" for n, v in args.param)])
     report = run_sitl(cfg)
     if not args.report:
         print(json.dumps({k: v for k, v in report.items() if k not in ("plant", "stack")}, indent=2))
