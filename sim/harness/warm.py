@@ -48,6 +48,10 @@ def warm() -> None:
     axis_torques(np.zeros((3, 3)), eye, np.asarray(p.r, dtype=float))
     gimbal_rates(eye, np.zeros((3, 3)), np.asarray(p.r, dtype=float))
     gimbal_angles(np.asarray(p.r[0], dtype=float), eye[0])
+    # the vectoring loop's delay compensation (TRI_VEC_DLY > 0; first called at arming)
+    from flightstack.control.prediction import DelayPredictor
+
+    DelayPredictor(p, 6e-4, 5e-4).predict(eye, np.zeros((3, 3)), np.zeros(3), np.ones(3))
     # the mission feasibility check (a mission upload's validation)
     from flightstack.mission.feasibility import warm as warm_feasibility
 
