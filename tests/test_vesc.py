@@ -170,19 +170,29 @@ def test_watchdog_stops_the_motors_when_commands_stop(escs) -> None:
 
 
 @pytest.mark.timeout(60)
-def test_hold_keeps_commands_alive(escs) -> None:
+def test_hold_keeps_commands_alive() -> None:
+    """COMM_ALIVE every 5 ms keeps the ESCs' own command watchdog (1 s here) from releasing the motors
+    over 2.5 s without a new command. (The devices share this process' GIL with the driver: a
+    watchdog of 1 s rather than 0.5 s, so a loaded machine's stall of this thread is not taken for
+    a missing keep-alive; the largest gap between two holds is in the message.)"""
+    escs = serve_devices(0, 3, esc_timeout_s=1.0)
     d = _driver(escs.esc_ports)
     try:
         assert d.arm()
         d.cycle([0.08] * 3)
-        t0 = time.monotonic()
-        while time.monotonic() - t0 < 1.2:  # longer than the ESCs' own 0.5 s timeout
+        t0 = last = time.monotonic()
+        gap = 0.0
+        while time.monotonic() - t0 < 2.5:  # longer than the ESCs' own timeout
             d.hold()
+            now = time.monotonic()
+            gap, last = max(gap, now - last), now
             time.sleep(0.005)
         assert d.armed and not d.faults()
-        assert all(e.mode == "current" and e.timeouts == 0 for e in escs.escs)
+        assert all(e.mode == "current" and e.timeouts == 0 for e in escs.escs), (
+            gap, [(e.mode, e.timeouts) for e in escs.escs])
     finally:
         d.close()
+        escs.close()
 
 
 @pytest.mark.timeout(60)
