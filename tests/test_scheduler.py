@@ -620,6 +620,31 @@ def test_bench_runs_and_reports():
     assert t["samples"] == 200 and t["runs"] + t["skipped"] == 200
 
 
+def test_host_stalls_sees_a_thread_that_did_not_run():
+    """host_stalls counts the time its thread did not run: a second thread holding the GIL for 3 ms
+    at a time (a numpy-free busy loop) shows as gaps above 1 ms."""
+    from flightstack.scheduler.bench import host_stalls
+
+    stop = threading.Event()
+
+    def hog() -> None:  # the GIL switch interval (5 ms) lets it hold the interpreter for a while
+        while not stop.is_set():
+            t_end = time.perf_counter() + 0.003
+            while time.perf_counter() < t_end:
+                pass
+            time.sleep(0.01)
+
+    th = threading.Thread(target=hog, daemon=True)
+    th.start()
+    try:
+        r = host_stalls(0.3)
+    finally:
+        stop.set()
+        th.join()
+    assert r["gaps_over_1ms"] >= 5 and r["gap_max_ms"] >= 1.0
+    assert r["periods_with_a_stall_longer_than_a_period_pct"] > 0.0
+
+
 def test_spread_phases_keeps_decimated_groups_on_distinct_events() -> None:
     """The stack's slow groups (pose every 4th sample, status every 2000th, telemetry 200th, commander
     40th, logger 8th) get phases so that no 2 kHz sample releases two of them; where no phase avoids

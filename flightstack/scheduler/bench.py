@@ -9,7 +9,12 @@ a producer thread stamps and triggers an event at ``rate_hz``; the latency from 
 start is the task's jitter. ``mode='thread'``: the run loop of another thread serves the trigger (a
 thread wake-up); ``mode='inline'``: the producer runs it with ``step`` in its own thread.
 
+``host_stalls``: the floor under any deadline: one thread busy-reading the clock for ``duration_s``
+counts the gaps in which it did not run (the host or the kernel took the CPU), and the share of
+``rate_hz`` periods that hold a gap longer than a period (a deadline no code could have met).
+
 ``python -m flightstack.scheduler.bench [--duration S] [--rate HZ] [--work-us US] [--spin-us US] [--json]``
+``python -m flightstack.scheduler.bench --stalls [--duration S] [--rate HZ]``
 """
 
 from __future__ import annotations
@@ -24,7 +29,7 @@ from flightstack.scheduler.clock import MonotonicClock
 from flightstack.scheduler.core import Scheduler, Task
 from flightstack.scheduler.realtime import configure_realtime
 
-__all__ = ["bench_realtime", "bench_trigger", "main"]
+__all__ = ["bench_realtime", "bench_trigger", "host_stalls", "main"]
 
 
 def _busy(work_us: float):
@@ -156,6 +161,31 @@ def bench_trigger(duration_s: float, rate_hz: float = 2000.0, work_us: float = 5
     return out
 
 
+def host_stalls(duration_s: float = 20.0, rate_hz: float = 2000.0) -> dict:
+    """Busy-read perf_counter for ``duration_s`` in this thread: the gaps > 100 us between two reads
+    (time the thread did not run), counted above 0.1/0.3/0.5/1 ms, the longest, and the share of
+    ``rate_hz`` periods with a gap longer than one period in them."""
+    pc = time.perf_counter_ns
+    period_ns = int(1e9 / rate_hz)
+    t_end = pc() + int(duration_s * 1e9)
+    gaps: list[int] = []
+    last = pc()
+    while last < t_end:
+        now = pc()
+        if now - last > 100_000:
+            gaps.append(now - last)
+        last = now
+    periods = int(duration_s * rate_hz)
+
+    def over(ns: int) -> int:
+        return sum(1 for g in gaps if g > ns)
+
+    return {"duration_s": duration_s, "rate_hz": rate_hz, "machine": _machine(),
+            "gaps_over_100us": len(gaps), "gaps_over_300us": over(300_000), "gaps_over_500us": over(500_000),
+            "gaps_over_1ms": over(1_000_000), "gap_max_ms": max(gaps, default=0) / 1e6,
+            "periods_with_a_stall_longer_than_a_period_pct": 100.0 * over(period_ns) / max(periods, 1)}
+
+
 def _fmt(name: str, r: dict) -> str:
     if "error" in r:
         return f"{name:28s} error {r['error']}"
@@ -174,7 +204,11 @@ def main(argv: list[str] | None = None) -> None:
     ap.add_argument("--work-us", type=float, default=50.0)
     ap.add_argument("--spin-us", type=float, default=200.0)
     ap.add_argument("--json", action="store_true", help="print the dicts as JSON")
+    ap.add_argument("--stalls", action="store_true", help="only host_stalls (one JSON line)")
     a = ap.parse_args(argv)
+    if a.stalls:
+        print(json.dumps(host_stalls(a.duration, a.rate)))
+        return
     spin = a.spin_us * 1e-6
     res = {"periodic": bench_realtime(a.duration, a.rate, a.work_us, spin_s=spin)}
     for mode in ("thread", "inline"):
