@@ -25,6 +25,10 @@ from flightstack.hal.dynamixel import (
 )
 from sim.devices import serve_devices
 
+# wall-clock tests of devices served by threads of this process: never beside tests/test_sitl.py, whose
+# processes starve these threads on a 2-core machine (one xdist worker runs the group in turn)
+pytestmark = pytest.mark.xdist_group("wall_clock")
+
 ROOT = Path(__file__).resolve().parents[1]
 RAD = 2.0 * math.pi / xt.PULSES_PER_REV
 # In-process devices share the GIL with the test on a loaded 2-core machine (the suite runs on

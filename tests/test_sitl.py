@@ -14,7 +14,8 @@ import pytest
 from flightstack.bus import free_endpoint
 from sim.harness.sitl import SitlConfig, run_sitl
 
-pytestmark = pytest.mark.timeout(300)
+# in the "wall_clock" group: not beside the in-process device tests (tests/test_vesc.py)
+pytestmark = [pytest.mark.timeout(300), pytest.mark.xdist_group("wall_clock")]
 
 CLI = [sys.executable, "-m", "sim.harness.cli"]
 QUIET = ["--no-mavlink", "--log-dir", ""]  # no fixed MAVLink ports (tests run in parallel), no log folder

@@ -15,6 +15,10 @@ from flightstack.hal import vesc
 from flightstack.hal.vesc import FrameDecoder, SpinMotor, VescError, VescEscDriver
 from sim.devices import serve_devices
 
+# wall-clock tests of devices served by threads of this process: never beside tests/test_sitl.py, whose
+# processes starve these threads on a 2-core machine (one xdist worker runs the group in turn)
+pytestmark = pytest.mark.xdist_group("wall_clock")
+
 
 def _driver(ports, **kw) -> VescEscDriver:
     """A driver with timeouts loose enough for in-process devices on a loaded 2-core machine,

@@ -247,6 +247,11 @@ class Mailbox:
 _yield = getattr(os, "sched_yield", lambda: time.sleep(0))  # gives the CPU (and the GIL) to waiting threads
 
 
+# a Poller's busy wait: hot (sched_yield between polls) for this long, then asleep between polls
+SPIN_HOT_S = 0.02
+SPIN_BACKOFF_S = 1e-4
+
+
 class Poller:
     """The messages of one topic, taken without blocking.
 
@@ -255,7 +260,9 @@ class Poller:
     transport's threads and this process' other threads still run. A spinning thread keeps its
     CPU out of idle: on these virtual machines a blocking wait between 2 kHz exchanges made every
     wake-up slow and the code after it 3-4x slower (cold caches; DESIGN.md). It costs a CPU at
-    100 % while it waits. ``depth`` payloads are kept; when full the oldest is dropped.
+    100 % while it waits, for the first ``SPIN_HOT_S`` of a wait; a wait that lasts longer (a slow
+    or dead peer) polls every ``SPIN_BACKOFF_S`` asleep, giving the CPU back to the machine's other
+    work. ``depth`` payloads are kept; when full the oldest is dropped.
     Malformed payloads are counted in ``bus.stats[topic].decode_errors`` and skipped.
     """
 
@@ -293,7 +300,9 @@ class Poller:
         """Busy-wait up to ``timeout`` s (None: forever) for the oldest message with
         ``predicate(msg)`` true (any when None); earlier ones that fail it are discarded (counted in
         ``skipped``). None on timeout; BusClosedError once the poller or its bus is closed."""
-        deadline = None if timeout is None else time.perf_counter() + timeout
+        now = time.perf_counter()
+        deadline = None if timeout is None else now + timeout
+        hot_until = now + SPIN_HOT_S
         while True:
             msg = self.poll()
             if msg is not None:
@@ -301,9 +310,13 @@ class Poller:
                     return msg
                 self.skipped += 1
                 continue
-            if deadline is not None and time.perf_counter() >= deadline:
+            now = time.perf_counter()
+            if deadline is not None and now >= deadline:
                 return None
-            _yield()
+            if now < hot_until:
+                _yield()
+            else:
+                time.sleep(SPIN_BACKOFF_S)
 
     @property
     def closed(self) -> bool:
