@@ -31,6 +31,7 @@ def test_lockstep_hover_across_two_processes(tmp_path) -> None:
     assert rep["position_error_max_m"] < 0.05  # hover under noise, wind and parameter errors
     assert rep["psi0_max_pct"] < 0.5
     assert rep["attitude_estimate_error_rms_deg"] < 0.1582
+    assert stack["estimator"]["latched_faults"] == [] and stack["estimator"]["counters"]["mocap_used"] > 1000
     assert plant["exchanges"] == 24_000 and not plant["stack_lost"]
     assert set(rep["tasks"]) >= {"estimator", "pose", "vectoring", "commander"}
     assert rep["tasks"]["vectoring"]["runs"] == 24_000 and rep["tasks"]["pose"]["runs"] == 6_000

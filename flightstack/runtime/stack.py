@@ -15,6 +15,7 @@ one) only feeds the report's estimation and tracking errors.
 
 from __future__ import annotations
 
+import enum
 import logging
 import math
 import resource
@@ -85,6 +86,11 @@ class BusActuators:
 
     def close(self) -> None:
         pass
+
+
+def _flag_names(flags: enum.IntFlag) -> list[str]:
+    """The names of the bits set in an IntFlag."""
+    return [f.name for f in type(flags) if f.value and f in flags]
 
 
 class FlightStack:
@@ -589,6 +595,9 @@ class FlightStack:
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "realtime": self.scheduler.realtime_config,
             "gc": self.gc_config,
+            # the estimator's latched faults (by name) and counters: why a failsafe said "estimator fault"
+            "estimator": {"latched_faults": _flag_names(self.estimator.health().latched),
+                          "counters": dict(self.estimator.counters)},
             # the parameters that differ from their defaults (set at start-up or by a ground station)
             "params_changed": {n: v for n, v in self.param_store.items()
                                if v != self.param_store.definition(n).default},
