@@ -720,3 +720,31 @@ def test_starts_from_the_first_pose_when_no_attitude_is_given() -> None:
     assert not s.faults & Fault.NOT_INITIALISED
     assert rotation_angle(s.R0.T @ R_true) < 1e-12
     np.testing.assert_allclose(s.x0, [1.0, 2.0, 3.0])
+
+
+def test_navigation_restarts_after_an_impact_the_imu_could_not_measure() -> None:
+    """A fall the motion capture does not see (0.3 s of free fall, markers occluded), then an impact
+    beyond the IMU's range (refused samples: its velocity change is never integrated), then rest at
+    the pose it fell from: the estimate believes in a fall at ~3 m/s. The position fixes are gated,
+    the divergence restarts the navigation states from the pose (velocity and accelerometer bias
+    re-learned), and the estimate settles at the pose; the fault clears."""
+    est = Estimator(P)
+    est.reset(0.0, np.eye(3), np.zeros(3), position_sigma=0.005, velocity_sigma=0.01)
+    t = _static_run(est, 0.0, 2000)
+    R0i, z = np.stack([np.eye(3)] * 3), np.zeros((3, 3))
+    for _ in range(600):  # free fall: zero specific force, no poses
+        est.on_imu(t, np.zeros(3), np.zeros(3))
+        est.on_encoders(t, R0i, z)
+        t += DT
+    for _ in range(20):  # the impact: beyond the accelerometer's range, refused
+        est.on_imu(t, np.zeros(3), np.array([0.0, 0.0, 1e4]))
+        est.on_encoders(t, R0i, z)
+        t += DT
+    assert est.health().counters["imu_refused"] >= 20
+    assert est.state().v0[2] < -2.5  # what the filter believes
+    t = _static_run(est, t, 2 * 2000)  # at rest, poses back
+    h, s = est.health(), est.state()
+    assert h.counters["position_reinit"] >= 1 and h.latched & Fault.POSITION_INNOVATION
+    assert not h.faults & Fault.POSITION_INNOVATION, h.counters
+    assert np.linalg.norm(s.x0) < 0.005 and np.linalg.norm(s.v0) < 0.01, (s.x0, s.v0, h.counters)
+    assert h.counters["position_reinit"] <= 3, h.counters

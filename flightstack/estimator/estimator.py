@@ -684,11 +684,27 @@ class Estimator:
                 self._raise(_POSITION_INNOVATION)
                 if c.reinit_on_divergence:
                     self.counters["position_reinit"] += 1
-                    self._nav[:, 0] += x - x_ref
-                    self._start_from_pose(self._nav[:, 0].copy(), self._R, False, True)
+                    self._restart_navigation(self._nav[:, 0] + x - x_ref)
                     self._pos_rejects = 0
         if self._pos_nis_avg > c.nis_average_limit:
             self._raise(_POSITION_INNOVATION)
+        self._refresh_sigmas()
+
+    def _restart_navigation(self, x_now: np.ndarray) -> None:
+        """After persistent position rejections: position from the pose (carried to now), velocity
+        zero, and velocity and accelerometer bias at their start-up uncertainty. A velocity or bias
+        gone wrong (an impact beyond the IMU's range is refused, so its velocity change is never
+        integrated) is then re-learned from the next fixes, instead of carrying the position away
+        again between them and getting every fix gated."""
+        c = self.config
+        P = self._P
+        self._nav[:, 0] = x_now
+        self._nav[:, 1] = 0.0
+        P[6:, :] = 0.0
+        P[:, 6:] = 0.0
+        P[6:9, 6:9] = np.eye(3) * self._var_pos
+        P[9:12, 9:12] = np.eye(3) * self._init_sigmas[3] ** 2
+        P[12:, 12:] = np.eye(3) * c.init_accel_bias_sigma**2
         self._refresh_sigmas()
 
     def _restart_attitude(self, R_meas: np.ndarray, R_ref: np.ndarray) -> None:
