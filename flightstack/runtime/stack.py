@@ -15,7 +15,6 @@ one) only feeds the report's estimation and tracking errors.
 
 from __future__ import annotations
 
-import enum
 import logging
 import math
 import resource
@@ -28,7 +27,7 @@ import numpy as np
 from flightstack.commander import Commander, CommanderParams, LandState
 from flightstack.control.chain import ControlChain, Measurement
 from flightstack.control.gains import Gains, load_gains
-from flightstack.estimator import Estimator
+from flightstack.estimator import Estimator, fault_names
 from flightstack.geometry import psi0 as psi0_fn
 from flightstack.geometry import rotation_angle
 from flightstack.mavlink.vehicle import OffboardSetpoint, Result, Telemetry
@@ -86,11 +85,6 @@ class BusActuators:
 
     def close(self) -> None:
         pass
-
-
-def _flag_names(flags: enum.IntFlag) -> list[str]:
-    """The names of the bits set in an IntFlag."""
-    return [f.name for f in type(flags) if f.value and f in flags]
 
 
 class FlightStack:
@@ -596,7 +590,7 @@ class FlightStack:
             "realtime": self.scheduler.realtime_config,
             "gc": self.gc_config,
             # the estimator's latched faults (by name) and counters: why a failsafe said "estimator fault"
-            "estimator": {"latched_faults": _flag_names(self.estimator.health().latched),
+            "estimator": {"latched_faults": fault_names(self.estimator.health().latched),
                           "counters": dict(self.estimator.counters)},
             # the parameters that differ from their defaults (set at start-up or by a ground station)
             "params_changed": {n: v for n, v in self.param_store.items()
