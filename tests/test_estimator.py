@@ -522,10 +522,7 @@ def test_flight_stack_position_estimate_rms_from_the_first_pose_is_at_most_2_mm(
     node = PlantNode(bus, PlantNodeConfig(seed=1))
     stack = FlightStack(bus, StackConfig(hover=1.0, log_dir=None))
     for _ in range(round(10.0 * RATE)):
-        cmd = stack.on_bundle(node.bundle())
-        node._apply(cmd)
-        node.plant.step(node._u, node.steps)
-        node.k += 1
+        node.period(stack.on_bundle(node.bundle()))
     rep = stack.report(1.0)
     pos = rep["position_estimate_error_rms_m"]
     pred = start_up(seconds=10.0)

@@ -13,10 +13,7 @@ from sim.node import PlantNode, PlantNodeConfig
 
 def _fly(stack: FlightStack, node: PlantNode, seconds: float, each=None) -> None:
     for _ in range(round(seconds * 2000)):
-        cmd = stack.on_bundle(node.bundle())
-        node._apply(cmd)
-        node.plant.step(node._u, node.steps)
-        node.k += 1
+        node.period(stack.on_bundle(node.bundle()))
         if each is not None:
             each()
 

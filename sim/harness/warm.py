@@ -34,10 +34,7 @@ def warm() -> None:
     node = PlantNode(bus, PlantNodeConfig(seed=0))
     stack = FlightStack(bus, StackConfig(hover=0.5, log_dir=None, arm_delay=0.02))
     for _ in range(200):
-        cmd = stack.on_bundle(node.bundle())
-        node._apply(cmd)
-        node.plant.step(node._u, node.steps)
-        node.k += 1
+        node.period(stack.on_bundle(node.bundle()))
     # the report's Psi_0 (first called when the hold starts), the hardware HAL's gimbal geometry
     from flightstack.geometry import psi0
     from flightstack.hal.hardware import axis_torques, gimbal_rates
