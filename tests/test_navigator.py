@@ -431,3 +431,57 @@ def test_evaluate_many_matches_evaluate_in_any_order():
         one = tr.evaluate(t)
         for name in ("x", "v", "a", "j", "R_d", "w_d", "dw_d", "h", "h_dot", "h_ddot"):
             np.testing.assert_allclose(getattr(one, name), getattr(many, name)[i], atol=1e-10, err_msg=name)
+
+
+def test_determinacy_is_decided_from_the_fixed_pairs_not_from_a_pivot():
+    """The snap cost's null space is the global cubics: determined exactly when the fixed (knot, order)
+    pairs pin a cubic (rank 4), whatever the knot spacing."""
+    from flightstack.navigator.minsnap import fixes_global_cubics
+
+    t = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
+    vals = np.zeros((5, 4))
+    cases = {  # fixed pairs -> determined?
+        ((0, 0), (1, 0), (2, 0), (3, 0)): True,  # values at four knots: cubic interpolation
+        ((0, 0), (1, 0), (2, 0)): False,  # three values leave a cubic through three points free
+        ((0, 0), (0, 1), (0, 2), (0, 3)): True,  # all four derivatives at one knot
+        ((0, 1), (1, 1), (2, 1), (3, 1), (4, 1)): False,  # velocities only: the constant is free
+        ((0, 0), (4, 0), (0, 1), (4, 1)): True,  # both ends' value and velocity
+        ((0, 0), (0, 1)): False,
+        ((0, 3), (1, 3), (2, 3), (3, 3), (4, 3)): False,  # jerks leave the quadratics free
+    }
+    for pairs, determined in cases.items():
+        fixed = np.zeros((5, 4), dtype=bool)
+        for j, n in pairs:
+            fixed[j, n] = True
+        assert fixes_global_cubics(t, fixed) is determined, pairs
+        if determined:
+            solve_min_snap(t, vals, fixed)
+        else:
+            with pytest.raises(ValueError, match="undetermined"):
+                solve_min_snap(t, vals, fixed)
+
+
+def test_well_posed_problems_with_durations_1_to_1000_solve():
+    """Rest-to-rest through pinned values, segment durations in a ratio of 1:1000 (the structural
+    determinacy test admits them; a pivot-ratio test would not have to): the spline meets its values
+    and is C^3 at the knots; a cubic pinned at four values over knots 1:10 apart is reproduced."""
+    for t in (np.array([0.0, 1e-3, 1.001, 1.002]), np.array([0.0, 1.0, 1001.0, 1002.0])):
+        vals = np.zeros((4, 4))
+        vals[:, 0] = [0.0, 0.5, -1.0, 2.0]
+        fixed = np.zeros((4, 4), dtype=bool)
+        fixed[:, 0] = True
+        fixed[[0, -1], :] = True
+        sp = solve_min_snap(t, vals, fixed)
+        np.testing.assert_allclose(sp.evaluate(t, 0)[0], vals[:, 0], atol=1e-9)
+        for tk in t[1:-1]:
+            eps = 1e-9 * tk
+            left, right = sp.evaluate(tk - eps, 3), sp.evaluate(tk + eps, 3)
+            assert np.all(np.isfinite(left)) and np.all(np.isfinite(right))
+            np.testing.assert_allclose(left, right, rtol=1e-4, atol=1e-6 * np.abs(left).max())
+    t = np.array([0.0, 0.1, 1.0, 1.1, 2.0])
+    cubic = np.polynomial.Polynomial([0.3, -1.2, 0.7, 0.25])
+    vals = np.stack([cubic.deriv(n)(t) if n else cubic(t) for n in range(4)], axis=1)
+    fixed = np.zeros((5, 4), dtype=bool)
+    fixed[[0, 1, 3, 4], 0] = True
+    tt = np.linspace(0.0, 2.0, 41)
+    np.testing.assert_allclose(solve_min_snap(t, vals, fixed).evaluate(tt, 0)[0], cubic(tt), atol=1e-8)

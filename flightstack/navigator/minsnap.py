@@ -31,11 +31,13 @@ from __future__ import annotations
 import bisect
 import math
 from dataclasses import dataclass, field
+from fractions import Fraction
 
 import numpy as np
 import scipy.linalg
 
-__all__ = ["DEGREE", "N_KNOT_DERIVS", "MinSnapSpline", "solve_min_snap", "validate_knots"]
+__all__ = ["DEGREE", "N_KNOT_DERIVS", "MinSnapSpline", "fixes_global_cubics", "solve_min_snap",
+           "validate_knots"]
 
 DEGREE = 7
 N_COEF = DEGREE + 1
@@ -172,6 +174,36 @@ class MinSnapSpline:
         return float(np.einsum("ki,ij,kj,k->", self.coef, _Q, self.coef, self._T**-7.0))
 
 
+def fixes_global_cubics(t: np.ndarray, fixed: np.ndarray) -> bool:
+    """True when the fixed (knot, derivative) pairs determine the minimum-snap spline uniquely.
+
+    The snap cost vanishes exactly on the global cubics (a cubic on every segment with derivatives
+    0..3 shared at the knots is one cubic), so the free derivatives are determined exactly when no
+    cubic other than zero has all its fixed derivatives zero: the matrix of rows
+    d^n/dt^n [1, t, t^2, t^3] at the fixed pairs has rank 4. Decided in exact rational arithmetic on the
+    knot times as given (an affine change of time, e.g. normalising to [0, 1], does not change the
+    rank), so the answer does not depend on a pivot tolerance or a LAPACK release.
+    """
+    t = validate_knots(t)
+    rows = []
+    for j, n in zip(*np.nonzero(np.asarray(fixed, dtype=bool)), strict=True):
+        tj = Fraction(float(t[j])) - Fraction(float(t[0]))
+        rows.append([Fraction(math.perm(m, int(n))) * tj ** (m - int(n)) if m >= n else Fraction(0)
+                     for m in range(N_KNOT_DERIVS)])
+    rank = 0
+    for col in range(N_KNOT_DERIVS):  # Gaussian elimination, exact
+        piv = next((i for i in range(rank, len(rows)) if rows[i][col] != 0), None)
+        if piv is None:
+            continue
+        rows[rank], rows[piv] = rows[piv], rows[rank]
+        for i in range(rank + 1, len(rows)):
+            if rows[i][col] != 0:
+                f = rows[i][col] / rows[rank][col]
+                rows[i] = [a - f * b for a, b in zip(rows[i], rows[rank], strict=True)]
+        rank += 1
+    return rank == N_KNOT_DERIVS
+
+
 def solve_min_snap(t: np.ndarray, values: np.ndarray, fixed: np.ndarray) -> MinSnapSpline:
     """Minimum-snap spline of one scalar axis by Richter, Bry & Roy's unconstrained closed form.
 
@@ -184,7 +216,7 @@ def solve_min_snap(t: np.ndarray, values: np.ndarray, fixed: np.ndarray) -> MinS
 
     Returns the spline minimising the integrated squared snap subject to the fixed derivatives.
     Raises ValueError on bad shapes, non-finite fixed values, or when the free derivatives are not
-    determined (R_PP singular, e.g. a free value with no fixed value anywhere).
+    determined (``fixes_global_cubics`` is False, e.g. a free value with no fixed value anywhere).
     """
     t = validate_knots(t)
     n_knots = t.size
@@ -199,6 +231,11 @@ def solve_min_snap(t: np.ndarray, values: np.ndarray, fixed: np.ndarray) -> MinS
         raise ValueError("fixed must be a boolean array")
     if not np.all(np.isfinite(values[fixed])):
         raise ValueError("fixed knot derivatives must be finite")
+
+    if not fixes_global_cubics(t, fixed):
+        raise ValueError("free knot derivatives are undetermined: the fixed derivatives leave a global cubic "
+                         "free (fix at least four independent knot derivatives, e.g. a value at two knots "
+                         "and the velocity at both ends)")
 
     T = np.diff(t)
     n_seg = T.size
@@ -232,21 +269,17 @@ def solve_min_snap(t: np.ndarray, values: np.ndarray, fixed: np.ndarray) -> MinS
         R_PP = R[np.ix_(free_idx, free_idx)]
         R_FP = R[np.ix_(fix_idx, free_idx)]
         rhs = -R_FP.T @ y.ravel()[fix_idx]
-        # symmetric diagonal (Jacobi) equilibration, then Cholesky: d_P* = -R_PP^-1 R_FP^T d_F
+        # symmetric diagonal (Jacobi) equilibration, then Cholesky: d_P* = -R_PP^-1 R_FP^T d_F. R_PP is
+        # positive definite here (determinacy was decided above, from the structure); a Cholesky that
+        # still fails is a numerical breakdown, solved by least squares instead
         diag = np.diag(R_PP)
-        if np.any(diag <= 0.0):
-            raise ValueError("free knot derivatives are undetermined (a free derivative has no cost)")
         g = 1.0 / np.sqrt(diag)
         R_eq = g[:, None] * R_PP * g[None, :]
         try:
-            cf = scipy.linalg.cho_factor(R_eq)
+            z = scipy.linalg.cho_solve(scipy.linalg.cho_factor(R_eq), g * rhs)
         except np.linalg.LinAlgError:
-            raise ValueError("free knot derivatives are undetermined (R_PP not positive definite)") from None
-        # a singular-but-factorisable R_PP shows up as a tiny pivot
-        piv = np.abs(np.diag(cf[0]))
-        if piv.min() < 1e-7 * piv.max():
-            raise ValueError("free knot derivatives are undetermined (R_PP is singular)")
-        d_P = g * scipy.linalg.cho_solve(cf, g * rhs)
+            z = scipy.linalg.lstsq(R_eq, g * rhs)[0]
+        d_P = g * z
         yf = y.ravel().copy()
         yf[free_idx] = d_P
         y = yf.reshape(n_knots, N_KNOT_DERIVS)
