@@ -48,7 +48,7 @@ class PlantNodeConfig:
     vectoring_hz: exchange rate; dt: plant step [s]; speed: simulated seconds per wall second in
     lockstep (None = unpaced); realtime: wall-clock mode; duration: simulated seconds (None: until
     stopped); peer_timeout: wall seconds without an answer before the stack counts as lost;
-    startup_timeout: wall seconds to wait for the stack to subscribe; spin0: initial TA spin
+    startup_timeout: wall seconds to wait for a stack never heard from; spin0: initial TA spin
     (0: on the ground, motors stopped); spin: busy-wait for each lockstep answer instead of
     blocking (keeps this process' CPU out of idle; see flightstack.bus.Poller); command_delay:
     lockstep only, each answer reaches the actuators this much after its sample (sim.delay; None:
@@ -67,7 +67,7 @@ class PlantNodeConfig:
     duration: float | None = None
     publish_truth: bool = True
     peer_timeout: float = 2.0
-    startup_timeout: float = 30.0
+    startup_timeout: float = 60.0
     spin0: float = 0.0
     spin: bool = False
     command_delay: CommandDelay | None = None
@@ -90,6 +90,9 @@ class PlantNode:
         self.k = 0
         self.latency_ns: list[int] = []
         self.stack_lost = False
+        # set once the stack's starting heartbeat said READY (flightstack.runtime.startup): from then
+        # on the dead-peer timeout holds from the first exchange
+        self.peer_ready = False
         self.gc_config: dict | None = None  # run(): the garbage collector's settings for the loop
         self.stop_event = threading.Event()
         self._u = np.zeros((3, 3))
@@ -219,8 +222,8 @@ class PlantNode:
 
         def watch() -> None:
             silent = time.perf_counter() - state["last"]
-            # the first answer may wait for the stack's start-up (imports, numba's cache)
-            limit = self.cfg.peer_timeout if self.k > 0 else self.cfg.startup_timeout
+            # without the start-up handshake the first answer may wait for the stack's imports
+            limit = self.cfg.peer_timeout if self.k > 0 or self.peer_ready else self.cfg.startup_timeout
             if self.stop_event.is_set():
                 done.set()
             elif silent > limit:

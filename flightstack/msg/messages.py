@@ -23,7 +23,7 @@ __all__ = [
     "ActuatorFault",
     "Clock", "ImuSample", "EncoderSample", "PoseMeasurement", "TruthState", "SensorBundle",
     "VehicleStateEstimate", "PoseSetpoint", "WrenchSetpoint", "TaSetpoints", "ActuatorCommand",
-    "ActuatorStatus", "TaskStatus", "SchedulerStatus", "CommanderStatus",
+    "ActuatorStatus", "TaskStatus", "SchedulerStatus", "CommanderStatus", "StartupState", "StartupStatus",
 ]
 
 
@@ -130,6 +130,14 @@ class ActuatorFault(enum.IntFlag):
     ESC_FAULT = 4096        # an ESC reports a fault code or under-voltage
     SERIAL_ERROR = 8192     # a serial port failed
     ARMING = 16384          # the drivers refused to arm (torque enable or ESC arm failed)
+
+
+class StartupState(enum.IntEnum):
+    """Where a process of the SITL (plant or stack) is in its start-up."""
+
+    STARTING = 0    # importing, loading or compiling its kernels, opening its links
+    READY = 1       # nothing left to compile: the lockstep exchange may begin
+    FAILED = 2      # it gave up (the stage says where)
 
 
 # --- plant -> stack ------------------------------------------------------------------------------
@@ -328,3 +336,17 @@ class CommanderStatus(Message):
     failsafe: Failsafe = scalar("u4", "bitfield", "-", "failsafe conditions acted on", enum=Failsafe)
     faults: Fault = scalar("u4", "bitfield", "-", "active faults", enum=Fault)
     text: str = text_field("human-readable status line")
+
+
+@message(id=42, version=1)
+class StartupStatus(Message):
+    """A process' starting heartbeat (about 2 Hz from its start, also after it is ready): the plant
+    begins the lockstep exchange only once both sides say READY, and a side whose heartbeat stops
+    for 10 s during the start is reported as failed in the stage it last named."""
+
+    t: float = scalar("f8", "s", "-", "wall seconds since the process started")
+    process: str = text_field("'plant' or 'stack'")
+    state: StartupState = scalar("u1", "enum", "-", "start-up state", enum=StartupState)
+    stage: str = text_field("the warm-up stage running (or why it failed)")
+    k: int = scalar("u2", "count", "-", "warm-up stages begun")
+    n: int = scalar("u2", "count", "-", "warm-up stages in all")

@@ -15,7 +15,7 @@ from flightstack.msg.schema import Message
 
 __all__ = ["Topic", "TOPICS", "topic_type", "SENSORS", "ACTUATOR_COMMAND", "CLOCK", "TRUTH", "IMU",
            "ENCODERS", "MOCAP", "ESTIMATE", "POSE_SETPOINT", "WRENCH_SETPOINT", "TA_SETPOINTS",
-           "ACTUATOR_STATUS", "SCHEDULER_STATUS", "COMMANDER_STATUS"]
+           "ACTUATOR_STATUS", "SCHEDULER_STATUS", "COMMANDER_STATUS", "STARTUP"]
 
 
 @dataclass(frozen=True)
@@ -44,6 +44,7 @@ TA_SETPOINTS = "ta_setpoints"
 ACTUATOR_STATUS = "actuator_status"
 SCHEDULER_STATUS = "scheduler_status"
 COMMANDER_STATUS = "commander_status"
+STARTUP = "startup"
 
 TOPICS: dict[str, Topic] = {t.name: t for t in (
     Topic(SENSORS, m.SensorBundle, "plant", True, "one lockstep sensor exchange per vectoring period"),
@@ -60,6 +61,7 @@ TOPICS: dict[str, Topic] = {t.name: t for t in (
     Topic(ACTUATOR_STATUS, m.ActuatorStatus, "actuator layer", False, "saturation and envelope"),
     Topic(SCHEDULER_STATUS, m.SchedulerStatus, "scheduler", False, "task timing"),
     Topic(COMMANDER_STATUS, m.CommanderStatus, "commander", False, "arming, modes, failsafes, faults"),
+    Topic(STARTUP, m.StartupStatus, "plant and stack", False, "starting heartbeat: warm-up progress, ready"),
 )}
 
 

@@ -537,15 +537,20 @@ class FlightStack:
             finally:
                 sub.close()
                 done.set()
+        with lock:
+            return self.close(time.perf_counter() - wall0)
+
+    def close(self, wall: float = 0.0) -> dict:
+        """Stop the bridge, the HAL and the logger; the report (``run`` ends with it, and a process
+        whose plant never became ready calls it instead of ``run``)."""
         if self.bridge is not None:
             self.bridge.stop()
         self.hal.close()
-        with lock:
-            rep = self.report(time.perf_counter() - wall0)
-            if self.logger is not None:
-                self.logger.close()
-                rep["log_file"] = str(getattr(self.logger, "path", "")) or None
-            return rep
+        rep = self.report(wall)
+        if self.logger is not None:
+            self.logger.close()
+            rep["log_file"] = str(getattr(self.logger, "path", "")) or None
+        return rep
 
     # --- report -------------------------------------------------------------------------------------
     def _accumulate(self, b: msg.SensorBundle) -> None:

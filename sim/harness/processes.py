@@ -7,6 +7,7 @@ import argparse
 import json
 import logging
 import sys
+import time
 from pathlib import Path
 
 
@@ -146,47 +147,136 @@ def _write(report: dict, path: str | None) -> None:
         print(text)
 
 
-def cmd_sim(args) -> int:
-    from sim.node import PlantNode, PlantNodeConfig, install_signal_handlers
+class _ProcessFormatter(logging.Formatter):
+    """``<process>: message``, with ``error:`` / ``warning:`` before the message at those levels (so a
+    launcher can pick the last error out of the process' stderr)."""
 
-    logging.basicConfig(level=logging.INFO, format="sim: %(message)s")
+    def __init__(self, process: str) -> None:
+        super().__init__("%(message)s")
+        self.process = process
+
+    def format(self, record: logging.LogRecord) -> str:
+        level = f"{record.levelname.lower()}: " if record.levelno >= logging.WARNING else ""
+        return f"{self.process}: {level}{super().format(record)}"
+
+
+def _log_setup(process: str) -> None:
+    handler = logging.StreamHandler()
+    handler.setFormatter(_ProcessFormatter(process))
+    logging.basicConfig(level=logging.INFO, handlers=[handler])
+
+
+def _start_up(bus, process: str, peer: str, stages):
+    """Open this process' start-up on the bus: its heartbeat, the watch on the peer's, and the warm-up
+    (``flightstack.jit``: nothing compiles after it)."""
+    from flightstack.jit import compile_stages
+    from flightstack.runtime.startup import PeerStartup, StartupBeacon
+
+    beacon = StartupBeacon(bus, process)
+    watch = PeerStartup(bus, peer)
+    try:
+        warm = compile_stages(stages, who="sim" if process == "plant" else process, progress=beacon.stage)
+    except BaseException as exc:
+        beacon.failed(f"warm-up failed: {exc!r}"[:200])
+        time.sleep(0.6)  # one more heartbeat carries the failure to the peer
+        beacon.close()
+        watch.close()
+        raise
+    return beacon, watch, warm
+
+
+def _wait_for_peer(watch, beacon, never_seen_s: float, stop, who: str) -> tuple[float, str | None]:
+    """Announce READY and wait for the peer's READY; (seconds waited, None) or (seconds, why it failed)."""
+    from flightstack.runtime.startup import PeerStartupError
+
+    beacon.ready()
+    t0 = time.monotonic()
+    if watch.last is None or watch.last.state.name != "READY":
+        logging.getLogger(who).info("ready; waiting for the %s (%s)", watch.peer, watch.describe())
+    try:
+        watch.wait_ready(never_seen_s, stop=stop)
+    except PeerStartupError as exc:
+        return time.monotonic() - t0, str(exc)
+    return time.monotonic() - t0, None
+
+
+def _startup_report(warm, counter, waited: float, why: str | None) -> dict:
+    return {"warm_up": warm.as_dict(), "peer_wait_s": waited, "peer_failed": why, "jit": counter.report()}
+
+
+def cmd_sim(args) -> int:
+    from flightstack.jit import compile_counter
+    from sim.node import PlantNode, PlantNodeConfig, install_signal_handlers
+    from sim.warmup import plant_stages
+
+    _log_setup("sim")
+    counter = compile_counter()
     cfg = PlantNodeConfig(seed=args.seed, ideal=args.ideal, speed=args.speed, realtime=args.realtime,
                           duration=args.duration, publish_truth=not args.no_truth, spin=bool(args.spin),
                           actuators=args.actuators or ("gimbal" if args.gimbal else "paper"))
     with _bus(args) as bus:
+        beacon, watch, warm = _start_up(bus, "plant", "stack", plant_stages())
         node = PlantNode(bus, cfg)
+        counter.mark_ready()
         install_signal_handlers(node.stop_event)
-        report = node.run()
+        waited, why = _wait_for_peer(watch, beacon, cfg.startup_timeout, node.stop_event, "sim")
+        if why is None:
+            node.peer_ready = True  # the stack is ready: the dead-peer timeout holds from exchange 0
+            report = node.run()
+        else:
+            if not node.stop_event.is_set():
+                logging.getLogger("sim").error("%s", why)
+                node.stack_lost = True
+            report = node.report(0.0)
+        report["startup"] = _startup_report(warm, counter, waited, why)
+        beacon.close()
+        watch.close()
     _write(report, args.report)
     return 1 if report["stack_lost"] else 0
 
 
 def cmd_stack(args) -> int:
+    from flightstack.jit import compile_counter
     from flightstack.runtime import FlightStack, StackConfig
+    from flightstack.runtime.warmup import stack_stages
+    from sim.harness.hil import make_hal
     from sim.node import install_signal_handlers
 
-    logging.basicConfig(level=logging.INFO, format="stack: %(message)s")
+    _log_setup("stack")
+    counter = compile_counter()
     cfg = StackConfig(vehicle=args.vehicle, hover=args.hover, ideal=args.ideal, paper_laws=args.paper_laws,
                       realtime=args.realtime, duration=args.duration, log_dir=args.log_dir or None,
                       mavlink=_mavlink_cfg(args), spin=bool(args.spin))
-    from sim.harness.hil import make_hal
-
-    hal = make_hal(args)  # None: the "sim" HAL (commands on the bus)
     with _bus(args) as bus:
+        beacon, watch, warm = _start_up(bus, "stack", "plant", stack_stages())
+        hal = make_hal(args)  # None: the "sim" HAL (commands on the bus); after the warm-up (its I/O runs)
         stack = FlightStack(bus, cfg, hal=hal)
         for name, value in args.param:
             ok, why = stack.param_store.set(name, value)
             if not ok:
                 print(f"tricopter stack: --param {name}={value}: {why}", file=sys.stderr)
+                beacon.failed(f"--param {name}={value}: {why}")
                 if hal is not None:
                     hal.close()
+                stack.close()
                 return 2
         if hal is not None:
             hal.attach(stack)
+        counter.mark_ready()
         install_signal_handlers(stack.stop_event)
-        report = stack.run()
+        waited, why = _wait_for_peer(watch, beacon, cfg.startup_timeout, stack.stop_event, "stack")
+        if why is None:
+            report = stack.run()
+        else:
+            if not stack.stop_event.is_set():
+                logging.getLogger("stack").error("%s", why)
+                stack.plant_lost = True
+            report = stack.close()
         if hal is not None:
             report["hal"] = hal.report()
+        report["startup"] = _startup_report(warm, counter, waited, why)
+        beacon.close()
+        watch.close()
     _write(report, args.report)
     return 1 if report["plant_lost"] else 0
 

@@ -3,7 +3,12 @@
 The launcher picks a free loopback port (unless endpoints are given), starts ``tricopter sim``
 listening on it and ``tricopter stack`` connecting to it, waits for both, and merges their reports
 into one JSON summary. Ctrl-C or SIGTERM stops both cleanly (SIGTERM to the children, then kill
-after a grace period). A child that dies is reported; its peer detects the loss by its timeout.
+after a grace period). A child that dies is reported with its last error (its traceback or the
+last error it logged), here and in the report; its peer detects the loss by its timeout.
+
+Each child compiles what it needs of numba's kernels before it says it is ready (``flightstack.jit``,
+under one lock per cache: the first compiles, the other waits and loads); the plant begins the
+lockstep exchange once both are ready (``flightstack.runtime.startup``).
 """
 
 from __future__ import annotations
@@ -14,13 +19,54 @@ import signal
 import subprocess
 import sys
 import tempfile
+import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 from pathlib import Path
 
 from flightstack.bus.net import free_endpoint
 
-__all__ = ["SitlConfig", "run_sitl", "process_args"]
+__all__ = ["SitlConfig", "run_sitl", "process_args", "ErrorTail"]
+
+
+class ErrorTail:
+    """Passes a child's stderr through to ours and keeps its end, to name its last error."""
+
+    def __init__(self, stream, sink=None, keep: int = 400) -> None:
+        self.lines: deque[str] = deque(maxlen=keep)
+        self._sink = sink if sink is not None else sys.stderr
+        self._thread = threading.Thread(target=self._pump, args=(stream,), daemon=True)
+        self._thread.start()
+
+    def _pump(self, stream) -> None:
+        for raw in iter(stream.readline, b""):
+            line = raw.decode(errors="replace")
+            self.lines.append(line.rstrip("\n"))
+            try:
+                self._sink.write(line)
+                self._sink.flush()
+            except (OSError, ValueError):
+                pass
+        stream.close()
+
+    def join(self, timeout: float = 2.0) -> None:
+        self._thread.join(timeout)
+
+    def last_error(self) -> str | None:
+        """The last traceback (from 'Traceback' to its exception line), else the last line logged at
+        error level (``<process>: error: ...``), else the last line."""
+        lines = list(self.lines)
+        for i in range(len(lines) - 1, -1, -1):
+            if lines[i].startswith("Traceback (most recent call last)"):
+                end = i + 1
+                while end < len(lines) and (lines[end].startswith((" ", "\t")) or not lines[end].strip()):
+                    end += 1
+                return "\n".join(lines[i:end + 1]).strip()
+        for line in reversed(lines):
+            if ": error: " in line or line.startswith("error: "):
+                return line.strip()
+        return lines[-1].strip() if lines else None
 
 
 @dataclass
@@ -75,6 +121,8 @@ def run_sitl(cfg: SitlConfig) -> dict:
     sim_cmd, stack_cmd = process_args(cfg, endpoint, sim_rep, stack_rep)
     env = dict(os.environ)
     procs: dict[str, subprocess.Popen] = {}
+    tails: dict[str, ErrorTail] = {}
+    errors: dict[str, str] = {}
     stopping = {"flag": False}
 
     def stop(signum=None, frame=None) -> None:  # noqa: ARG001
@@ -86,15 +134,19 @@ def run_sitl(cfg: SitlConfig) -> dict:
     old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     wall0 = time.perf_counter()
     try:
-        procs["plant"] = subprocess.Popen(sim_cmd, env=env)
-        procs["stack"] = subprocess.Popen(stack_cmd, env=env)
+        for name, cmd in (("plant", sim_cmd), ("stack", stack_cmd)):
+            procs[name] = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE)
+            tails[name] = ErrorTail(procs[name].stderr)
         exited: dict[str, int] = {}
         while len(exited) < 2:
             for name, p in procs.items():
                 if name not in exited and (rc := p.poll()) is not None:
                     exited[name] = rc
                     if rc != 0 and not stopping["flag"]:
-                        print(f"tricopter sitl: the {name} process exited with code {rc}", file=sys.stderr)
+                        tails[name].join()
+                        errors[name] = tails[name].last_error() or ""
+                        print(f"tricopter sitl: the {name} process exited with code {rc}: {errors[name]}",
+                              file=sys.stderr)
             time.sleep(0.05)
     finally:
         deadline = time.perf_counter() + cfg.grace_s
@@ -103,11 +155,13 @@ def run_sitl(cfg: SitlConfig) -> dict:
                 time.sleep(0.05)
             if p.poll() is None:
                 p.kill()
+        for t in tails.values():
+            t.join()
         for s, h in old.items():
             signal.signal(s, h)
     wall = time.perf_counter() - wall0
     report: dict = {"endpoint": endpoint, "wall_seconds": wall,
-                    "exit_codes": {k: p.returncode for k, p in procs.items()}}
+                    "exit_codes": {k: p.returncode for k, p in procs.items()}, "errors": errors}
     for name, path in (("plant", sim_rep), ("stack", stack_rep)):
         try:
             report[name] = json.loads(Path(path).read_text())
@@ -126,6 +180,7 @@ def run_sitl(cfg: SitlConfig) -> dict:
         "peak_rss_mb": {"plant": plant.get("peak_rss_mb"), "stack": stack.get("peak_rss_mb")},
         "stack_lost": plant.get("stack_lost"),
         "plant_lost": stack.get("plant_lost"),
+        "startup": {"plant": plant.get("startup"), "stack": stack.get("startup")},
     })
     if cfg.report:
         Path(cfg.report).write_text(json.dumps(report, indent=2) + "\n")

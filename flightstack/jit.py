@@ -1,0 +1,206 @@
+"""Compiling the numba kernels before a process calls itself ready.
+
+Every kernel is compiled with ``cache=True``, so only the first run on a machine (a cold cache)
+compiles: about a minute and a quarter of one CPU for all of them. A process that compiled in the
+middle of a flight would stall its lockstep exchange or its command timeout for seconds, so each
+process runs its *warm-up stages* (named calls that exercise every kernel it will run, with the
+argument types it will run them with) before it reports ready, and ``CompileCounter`` watches
+numba's own ``numba:compile`` event to prove that nothing compiles afterwards.
+
+``compile_stages`` runs the stages under a lock file beside the cache, so two processes on one
+machine (the plant and the stack of a SITL) never compile the same kernels at once and race for
+the cache: the second waits, then loads what the first wrote. While a stage compiles it prints
+``compiling flight kernels (first run only) k/N: stage``; on a warm cache it prints nothing.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import fcntl
+import hashlib
+import os
+import sys
+import tempfile
+import threading
+import time
+from collections.abc import Callable, Iterator, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+
+__all__ = ["Stage", "CompileCounter", "compile_stages", "cache_lock", "compile_counter"]
+
+
+@dataclass(frozen=True)
+class Stage:
+    """One warm-up step: ``run()`` calls the kernels of one module with a flight's argument types."""
+
+    name: str
+    run: Callable[[], object]
+
+
+class CompileCounter:
+    """Counts numba compilations in this process (cache loads are not compilations).
+
+    ``mark_ready()`` splits the count: ``after_ready`` must stay 0 for the rest of the process' life
+    (``kernels_after_ready`` names the offenders)."""
+
+    def __init__(self) -> None:
+        from numba.core import event
+
+        self._lock = threading.Lock()
+        self.compiled = 0
+        self.after_ready = 0
+        self.kernels_after_ready: list[str] = []
+        self.ready_at: float | None = None
+        self._on_start: list[Callable[[str], None]] = []
+        counter = self
+
+        class _Listener(event.Listener):
+            def on_start(self, ev) -> None:
+                name = _kernel_name(ev.data)
+                with counter._lock:
+                    counter.compiled += 1
+                    if counter.ready_at is not None:
+                        counter.after_ready += 1
+                        counter.kernels_after_ready.append(name)
+                    hooks = list(counter._on_start)
+                for hook in hooks:
+                    hook(name)
+
+            def on_end(self, ev) -> None:
+                pass
+
+        self._listener = _Listener()
+        event.register("numba:compile", self._listener)
+
+    def mark_ready(self) -> None:
+        self.ready_at = time.monotonic()
+
+    @contextlib.contextmanager
+    def watching(self, hook: Callable[[str], None]) -> Iterator[None]:
+        """Call ``hook(kernel name)`` at the start of every compilation inside the block."""
+        with self._lock:
+            self._on_start.append(hook)
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._on_start.remove(hook)
+
+    def report(self) -> dict:
+        return {"compiled": self.compiled, "compiled_after_ready": self.after_ready,
+                "kernels_compiled_after_ready": sorted(set(self.kernels_after_ready))}
+
+
+def _kernel_name(data) -> str:
+    d = (data or {}).get("dispatcher")
+    f = getattr(d, "py_func", None)
+    return f"{f.__module__}.{f.__qualname__}" if f is not None else repr(d)
+
+
+_COUNTER: CompileCounter | None = None
+
+
+def compile_counter() -> CompileCounter:
+    """This process' counter (installed on first use, before any stage runs)."""
+    global _COUNTER
+    if _COUNTER is None:
+        _COUNTER = CompileCounter()
+    return _COUNTER
+
+
+def _cache_location() -> str:
+    env = os.environ.get("NUMBA_CACHE_DIR")
+    if env:
+        return os.path.abspath(env)
+    return str(Path(__file__).resolve().parent.parent)  # the kernels' __pycache__ folders live here
+
+
+@contextlib.contextmanager
+def cache_lock(on_wait: Callable[[], None] | None = None) -> Iterator[None]:
+    """An exclusive lock per numba cache location (a file in the temporary folder): while one process
+    compiles, another that wants the same cache waits and then loads what it wrote."""
+    key = hashlib.sha1(_cache_location().encode()).hexdigest()[:16]
+    path = Path(tempfile.gettempdir()) / f"tricopter-kernels-{key}.lock"
+    with open(path, "a+") as fh:
+        t0, told = time.monotonic(), False
+        while True:
+            try:
+                fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
+                break
+            except BlockingIOError:
+                # a holder that only loads from the cache lets go within a second: say nothing then
+                if not told and on_wait is not None and time.monotonic() - t0 > 1.0:
+                    told = True
+                    on_wait()
+                time.sleep(0.05)
+        try:
+            yield
+        finally:
+            fcntl.flock(fh, fcntl.LOCK_UN)
+
+
+@dataclass
+class StageTiming:
+    name: str
+    seconds: float
+    compiled: int
+
+
+@dataclass
+class WarmReport:
+    seconds: float = 0.0
+    compiled: int = 0
+    waited_for_lock_s: float = 0.0
+    stages: list[StageTiming] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return {"seconds": self.seconds, "compiled": self.compiled,
+                "waited_for_lock_s": self.waited_for_lock_s,
+                "stages": [{"name": s.name, "seconds": s.seconds, "compiled": s.compiled}
+                           for s in self.stages]}
+
+
+def compile_stages(stages: Sequence[Stage], *, who: str = "",
+                   progress: Callable[[int, int, str], None] | None = None, out=None) -> WarmReport:
+    """Run ``stages`` in order under the cache lock; print the compile progress to ``out`` (stderr)
+    and call ``progress(k, n, stage name)`` before each stage (k counts from 1) and ``(n, n, "done")``
+    at the end. An exception in a stage propagates: a process that cannot run its kernels is not ready."""
+    out = sys.stderr if out is None else out
+    counter = compile_counter()
+    n = len(stages)
+    prefix = f"{who}: " if who else ""
+    rep = WarmReport()
+    t0 = time.perf_counter()
+
+    def waiting() -> None:
+        print(f"{prefix}waiting for another process compiling the flight kernels (first run only) ...",
+              file=out, flush=True)
+        if progress is not None:
+            progress(0, n, "waiting for another process compiling the kernels")
+
+    with cache_lock(waiting):
+        rep.waited_for_lock_s = time.perf_counter() - t0
+        for k, st in enumerate(stages, 1):
+            if progress is not None:
+                progress(k, n, st.name)
+            shown = {"done": False}
+
+            def hook(kernel: str, k=k, st=st, shown=shown) -> None:
+                if not shown["done"]:
+                    shown["done"] = True
+                    print(f"{prefix}compiling flight kernels (first run only) {k}/{n}: {st.name} ...",
+                          file=out, flush=True)
+
+            c0, ts = counter.compiled, time.perf_counter()
+            with counter.watching(hook):
+                st.run()
+            rep.stages.append(StageTiming(st.name, time.perf_counter() - ts, counter.compiled - c0))
+    rep.seconds = time.perf_counter() - t0
+    rep.compiled = sum(s.compiled for s in rep.stages)
+    if rep.compiled:
+        print(f"{prefix}flight kernels compiled ({rep.compiled} in {rep.seconds:.0f} s; "
+              "cached for later runs)", file=out, flush=True)
+    if progress is not None:
+        progress(n, n, "done")
+    return rep
