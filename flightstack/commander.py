@@ -37,7 +37,11 @@ class CommanderParams:
     COM_DISARM_LAND [s] auto-disarm after landing; LNDMC_Z_VEL_MAX [m/s] land-detector vertical speed;
     LNDMC_ALT_MAX [m] height above the ground estimate counted as landed; MIS_TAKEOFF_ALT [m];
     MPC_TKO_SPEED [m/s] takeoff climb rate; MPC_LAND_SPEED [m/s]; COM_OF_LOSS_T [s]; COM_DL_LOSS_T [s];
-    SAT_HOLD_T [s] saturation held this long triggers a land; GF_MAX_HOR_DIST, GF_MAX_VER_DIST [m].
+    SAT_HOLD_T [s] saturation held this long triggers a land; GF_MAX_HOR_DIST, GF_MAX_VER_DIST [m];
+    COM_POS_FS_DELAY [s] an estimator fault must persist this long before its failsafe (PX4's delay of
+    the position-loss failsafe): the estimator flags an impact beyond the IMU's range (refused
+    samples) or a burst of gated fixes, and restarts itself from the next fixes within ~0.1 s; a
+    vehicle that touched down hard or is recovering from saturation is not lost.
     """
 
     COM_DISARM_LAND: float = 2.0
@@ -49,6 +53,7 @@ class CommanderParams:
     COM_OF_LOSS_T: float = 1.0
     COM_DL_LOSS_T: float = 10.0
     SAT_HOLD_T: float = 2.0
+    COM_POS_FS_DELAY: float = 1.0
     GF_MAX_HOR_DIST: float = 20.0
     GF_MAX_VER_DIST: float = 10.0
     ground_z: float = 0.0965  # body-0 CM height standing on the gear [m]
@@ -66,6 +71,7 @@ class Commander:
     text: list[str] = field(default_factory=list)  # STATUSTEXT-like announcements, drained by the caller
     _landed_since: float | None = None
     _sat_since: float | None = None
+    _est_bad_since: float | None = None
     _changed_at: float = 0.0
 
     # --- requests -------------------------------------------------------------------------
@@ -128,11 +134,17 @@ class Commander:
             if self.nav in (NavState.LAND, NavState.RTL) and grace:
                 self.disarm(t)
         # failsafes
-        if not estimator_ok and not (self.failsafe & Failsafe.ESTIMATOR):
-            self.failsafe |= Failsafe.ESTIMATOR
-            if self.arming == ArmingState.ARMED:
-                self.set_mode(t, NavState.LAND)
-                self.say("Failsafe: estimator fault, landing")
+        if estimator_ok:
+            self._est_bad_since = None
+            self.failsafe &= ~Failsafe.ESTIMATOR
+        else:
+            self._est_bad_since = t if self._est_bad_since is None else self._est_bad_since
+            held = t - self._est_bad_since >= P.COM_POS_FS_DELAY
+            if held and not (self.failsafe & Failsafe.ESTIMATOR):
+                self.failsafe |= Failsafe.ESTIMATOR
+                if self.arming == ArmingState.ARMED and self.nav != NavState.LAND:
+                    self.set_mode(t, NavState.LAND)
+                    self.say("Failsafe: estimator fault, landing")
         if not plant_ok and not (self.failsafe & Failsafe.PLANT_LOST):
             self.failsafe |= Failsafe.PLANT_LOST
             self.say("Failsafe: actuator link lost")

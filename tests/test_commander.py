@@ -45,8 +45,15 @@ def test_estimator_fault_lands_and_saturation_held_too_long_lands() -> None:
     c.arm(0.0, {"ok": True})
     c.update(1.0, np.array([0.0, 0.0, 1.0]), np.zeros(3))
     c.set_mode(1.0, NavState.HOLD)
-    c.update(1.1, np.array([0.0, 0.0, 1.0]), np.zeros(3), estimator_ok=False)
+    # a fault that clears within COM_POS_FS_DELAY (the estimator restarted itself) is not a failsafe
+    for k in range(40):
+        c.update(1.1 + 0.02 * k, np.array([0.0, 0.0, 1.0]), np.zeros(3), estimator_ok=k >= 30)
+    assert c.nav == NavState.HOLD and not c.failsafe & Failsafe.ESTIMATOR
+    # held longer: land
+    for k in range(60):
+        c.update(2.0 + 0.02 * k, np.array([0.0, 0.0, 1.0]), np.zeros(3), estimator_ok=False)
     assert c.nav == NavState.LAND and c.failsafe & Failsafe.ESTIMATOR
+    assert c.text.count("Failsafe: estimator fault, landing") == 1
     c2 = Commander()
     c2.arm(0.0, {"ok": True})
     c2.update(0.1, np.array([0.0, 0.0, 1.0]), np.zeros(3))
