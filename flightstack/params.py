@@ -3,6 +3,8 @@
 The MAVLink parameter protocol (flightstack.mavlink.bridge) serves this store; the stack reads its
 gains, rates, failsafe timeouts and mission limits from it. Names follow PX4 where the meaning matches
 (COM_OF_LOSS_T, COM_DL_LOSS_T, MIS_TAKEOFF_ALT, MPC_XY_VEL_MAX, GF_MAX_HOR_DIST, NAV_ACC_RAD, ...);
+parameters read by one module are declared beside it (its ``PARAMS`` list, e.g.
+flightstack.navigator.shaper) and collected here (``_module_params``);
 the tricopter's own laws use the prefix ``TRI_`` (the gains of flightstack/params/gains.toml).
 Names are at most 16 characters (MAVLink's param_id).
 
@@ -256,6 +258,8 @@ _COMMANDER_PARAMS: list[tuple[str, str, str, float, float, str, str]] = [
     ("COM_OF_LOSS_T", "COM_OF_LOSS_T", REAL32, 0.1, 60.0, "s", "Offboard setpoints lost after this long"),
     ("COM_DL_LOSS_T", "COM_DL_LOSS_T", REAL32, 1.0, 300.0, "s", "GCS link lost after this long"),
     ("SAT_HOLD_T", "SAT_HOLD_T", REAL32, 0.1, 60.0, "s", "Actuator saturation held this long: land"),
+    ("COM_POS_FS_DELAY", "COM_POS_FS_DELAY", REAL32, 0.0, 60.0, "s",
+     "Estimator fault held this long: failsafe"),
     ("GF_MAX_HOR_DIST", "GF_MAX_HOR_DIST", REAL32, 0.0, 10000.0, "m", "Geofence radius from home (0: off)"),
     ("GF_MAX_VER_DIST", "GF_MAX_VER_DIST", REAL32, 0.0, 10000.0, "m", "Geofence height above home (0: off)"),
 ]
@@ -283,22 +287,10 @@ _OTHER_PARAMS: list[ParamDef] = [
         "Offboard loss action: 0 position hold, 1 land, 2 return",
         group="failsafe",
     ),
-    ParamDef(
-        "MPC_XY_VEL_MAX",
-        REAL32,
-        1.0,
-        0.05,
-        20.0,
-        "m/s",
-        "Horizontal speed for mission timing",
-        group="mission",
-    ),
-    ParamDef(
-        "MPC_Z_VEL_MAX_UP", REAL32, 0.5, 0.05, 8.0, "m/s", "Climb speed for mission timing", group="mission"
-    ),
-    ParamDef(
-        "MPC_Z_VEL_MAX_DN", REAL32, 0.5, 0.05, 4.0, "m/s", "Descent speed for mission timing", group="mission"
-    ),
+    ParamDef("MPC_XY_CRUISE", REAL32, 1.0, 0.05, 20.0, "m/s", "Horizontal cruise speed of missions",
+             group="mission"),
+    ParamDef("MPC_Z_V_AUTO_UP", REAL32, 0.5, 0.05, 8.0, "m/s", "Climb speed of missions", group="mission"),
+    ParamDef("MPC_Z_V_AUTO_DN", REAL32, 0.5, 0.05, 4.0, "m/s", "Descent speed of missions", group="mission"),
     ParamDef(
         "MPC_ACC_HOR", REAL32, 1.0, 0.05, 10.0, "m/s^2", "Acceleration for mission timing", group="mission"
     ),
@@ -326,6 +318,13 @@ _OTHER_PARAMS: list[ParamDef] = [
         group="mission",
     ),
 ]
+
+
+def _module_params() -> list[ParamDef]:
+    """The parameters declared beside the module that reads them (each module's ``PARAMS``)."""
+    from flightstack.navigator import shaper
+
+    return list(shaper.PARAMS)
 
 
 def _gains_validator(candidate: dict[str, float]) -> str | None:
@@ -371,6 +370,8 @@ def build_param_store(gains: Any = None, commander: Any = None) -> ParamStore:
     for d in _OTHER_PARAMS:
         if d.name == "TRI_INT_EN":
             d = dataclasses.replace(d, default=int(bool(G.integral.enabled)))
+        store.define(d)
+    for d in _module_params():
         store.define(d)
     store.add_validator(_gains_validator)
     return store

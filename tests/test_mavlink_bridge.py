@@ -538,7 +538,9 @@ def test_offboard_pairing_and_loss_fallback_on_the_vehicle_clock(manual) -> None
     assert (
         c.recv("COMMAND_ACK", lambda m: m.command == 176).result == 0 and V.commander.nav == NavState.OFFBOARD
     )
-    for _ in range(5):  # 2 s of flight with the position stream going on: to the paired pose
+    # 5 s of flight with the position stream going on: to the paired pose (the 1.9 m climb is shaped:
+    # MPC_Z_VEL_MAX_UP, MPC_ACC_UP_MAX, MPC_JERK_MAX)
+    for _ in range(12):
         _send_pose(c, pos=(0.0, 0.0, -2.0), yaw=0.0)
         settle(tick, 0.05)
         tick(0.02, 19)

@@ -24,8 +24,9 @@ Supported items (anything else is refused with MAV_MISSION_UNSUPPORTED):
             sqrt(7.513 d / a_max), 2.1875 max|dh| / w_max)
 
 where 2.1875 = 35/16 and 7.513 are the peak speed and acceleration of a rest-to-rest minimum-snap
-segment of length 1 and duration 1 (speeds MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN, MPC_ACC_HOR, angle
-rate MPC_YAWRAUTO_MAX). The run starts at the vehicle's pose at the start time; a timed item at t = 0
+segment of length 1 and duration 1 (speeds: PX4's cruise speeds MPC_XY_CRUISE, MPC_Z_V_AUTO_UP/DN,
+each capped by its MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP/DN; MPC_ACC_HOR; angle rate MPC_YAWRAUTO_MAX).
+The run starts at the vehicle's pose at the start time; a timed item at t = 0
 must coincide with it (within NAV_ACC_RAD and 10 deg).
 """
 
@@ -87,7 +88,8 @@ class MissionError(ValueError):
 class MissionLimits:
     """Limits for timing and checking (PX4 parameter names in brackets).
 
-    v_xy [MPC_XY_VEL_MAX], v_up [MPC_Z_VEL_MAX_UP], v_down [MPC_Z_VEL_MAX_DN] m/s; acc [MPC_ACC_HOR]
+    v_xy [MPC_XY_CRUISE], v_up [MPC_Z_V_AUTO_UP], v_down [MPC_Z_V_AUTO_DN] m/s (each capped by
+    MPC_XY_VEL_MAX, MPC_Z_VEL_MAX_UP / _DN, as PX4); acc [MPC_ACC_HOR]
     m/s^2; ang_rate [MPC_YAWRAUTO_MAX] deg/s; acc_rad [NAV_ACC_RAD] m; gf_hor [GF_MAX_HOR_DIST],
     gf_ver [GF_MAX_VER_DIST] m (0: off); margin [TRI_MIS_MARGIN] fraction of the actuator limits a
     mission may use; min_segment s; max_items.
@@ -109,9 +111,9 @@ class MissionLimits:
     def from_params(cls, p: object) -> MissionLimits:
         """From a ParamStore (or any mapping with the PX4 names)."""
         return cls(
-            v_xy=float(p["MPC_XY_VEL_MAX"]),
-            v_up=float(p["MPC_Z_VEL_MAX_UP"]),
-            v_down=float(p["MPC_Z_VEL_MAX_DN"]),
+            v_xy=min(float(p["MPC_XY_CRUISE"]), float(p["MPC_XY_VEL_MAX"])),
+            v_up=min(float(p["MPC_Z_V_AUTO_UP"]), float(p["MPC_Z_VEL_MAX_UP"])),
+            v_down=min(float(p["MPC_Z_V_AUTO_DN"]), float(p["MPC_Z_VEL_MAX_DN"])),
             acc=float(p["MPC_ACC_HOR"]),
             ang_rate=float(p["MPC_YAWRAUTO_MAX"]),
             acc_rad=float(p["NAV_ACC_RAD"]),

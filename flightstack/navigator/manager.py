@@ -6,6 +6,14 @@ the pose setpoint of the moment (``setpoint(t)``). It holds the trajectory being
 follows it, the offboard setpoint, and the mission run's progress (MISSION_CURRENT /
 MISSION_ITEM_REACHED). The vehicle's estimated pose comes in through ``observe``; everything runs
 on the stack's clock. Frames: ENU, body RFU.
+
+Every setpoint leaves through the shaper (flightstack.navigator.shaper): hold points, offboard
+setpoints, takeoff / land / return / mission trajectories are its references, and what the pose law
+flies is the shaped, feasible pose (limits min(parameter, derived envelope)). A mode change in flight
+starts from the shaped pose, with its velocity; a hold in flight holds the shaped braking point.
+Offboard setpoints outside the geofence or the reachable attitude set (tilt above TRI_TILT_MAX) are
+refused: the last accepted one stays, and a STATUSTEXT says why (at most one per
+``REFUSE_TEXT_PERIOD`` seconds per reason, so a 20 Hz stream does not flood the link).
 """
 
 from __future__ import annotations
@@ -20,12 +28,16 @@ from flightstack.commander import ArmingDeniedError, Commander, LandState
 from flightstack.mission import MissionError, MissionProgress, MissionStore, StartPose
 from flightstack.msg.messages import ArmingState, Failsafe, NavState
 from flightstack.navigator.modes import hold_setpoint, transition
+from flightstack.navigator.shaper import SetpointShaper, ShapeLimits, derived_limits, limits_from_params
 from flightstack.navigator.trajectory import PoseSetpoint, PoseTrajectory
 from flightstack.params import ParamStore
 
 __all__ = ["Navigator", "Result"]
 
 Result = tuple[bool, str]
+
+
+REFUSE_TEXT_PERIOD = 2.0  # [s] between two STATUSTEXTs of the same refusal
 
 
 class Navigator:
@@ -52,6 +64,32 @@ class Navigator:
         self.reached: list[int] = []
         self.mission_state = 0
         self.last: PoseSetpoint | None = None
+        self.shaper = SetpointShaper(self.effective_limits(), float(params["TRI_SP_BW"]))
+        self.refused = 0  # offboard setpoints refused
+        self._refuse_said: dict[str, float] = {}
+        params.on_change(self._on_param)
+
+    # --- shaping limits --------------------------------------------------------------------------
+    def derived_limits(self) -> ShapeLimits:
+        """The envelope of the vehicle model the mission check uses (TRI_MIS_MARGIN of its limits)."""
+        return derived_limits(self.mission_store.model, float(self.params["TRI_MIS_MARGIN"]))
+
+    def effective_limits(self) -> ShapeLimits:
+        """min(parameter, derived envelope), limit by limit."""
+        return limits_from_params(self.params).min(self.derived_limits())
+
+    def shaping_report(self) -> dict:
+        """The shaper's limits (parameter, derived, effective; SI units, None = unbounded) and the peaks
+        its references reached."""
+        return {"parameter": limits_from_params(self.params).as_dict(),
+                "derived": self.derived_limits().as_dict(),
+                "effective": self.shaper.limits.as_dict(), "peaks": dict(self.shaper.peak),
+                "refused_setpoints": self.refused}
+
+    def _on_param(self, name: str, old: float, value: float) -> None:
+        with self.lock:
+            self.shaper.limits = self.effective_limits()
+            self.shaper.set_bandwidth(float(self.params["TRI_SP_BW"]))
 
     # --- feedback ---------------------------------------------------------------------------------
     def observe(self, t: float, x: np.ndarray, v: np.ndarray, R0: np.ndarray) -> None:
@@ -86,16 +124,33 @@ class Navigator:
             self.traj = None
             return True, ""
 
+    @property
+    def _shaping(self) -> bool:
+        return self.armed and self.shaper.started and bool(self.params["TRI_SP_SHAPE"])
+
     def hold_here(self) -> None:
+        """Hold: in flight the shaped braking point and attitude (PX4's loiter brakes to a stop, no
+        step back to where the vehicle was); otherwise (disarmed, arming) the estimated pose, where the
+        shaper restarts."""
         with self.lock:
-            self.hold_x = self.x.copy()
-            self.hold_R = self.R0.copy()
+            if self._shaping and self.commander.land == LandState.IN_AIR:
+                self.hold_x = self.shaper.stopping_point()
+                self.hold_R = self.shaper.R.copy()
+            else:
+                self.hold_x = self.x.copy()
+                self.hold_R = self.R0.copy()
+                self.shaper.reset(self.t, self.x, self.R0)
             self.traj = None
 
     def fly_to(self, x1: np.ndarray, speed: float, after: str, R1: np.ndarray | None = None) -> None:
+        """A rest-to-rest transition from the shaped pose (the shaper blends in any motion left)."""
         with self.lock:
-            start = self.last.x if self.last is not None and self.armed else self.x
-            self.traj = transition(self.t, start, self.R0, x1, speed, R1=R1)
+            if self._shaping:
+                start, R_start = self.shaper.x, self.shaper.R
+            else:
+                start = self.last.x if self.last is not None and self.armed else self.x
+                R_start = self.R0
+            self.traj = transition(self.t, start, R_start, x1, speed, R1=R1)
             self.after = after
 
     def takeoff(self, alt_m: float) -> Result:
@@ -138,7 +193,7 @@ class Navigator:
             home = self.mission_store.geo.home_enu
             self.commander.set_mode(self.t, NavState.RTL)
             x1 = np.array([home[0], home[1], max(self.x[2], home[2] + 1.0)])
-            self.fly_to(x1, float(self.params["MPC_XY_VEL_MAX"]), "land", R1=self.level())
+            self.fly_to(x1, float(self.params["MPC_XY_CRUISE"]), "land", R1=self.level())
             self.progress = None
             return True, ""
 
@@ -163,15 +218,47 @@ class Navigator:
             return True, ""
 
     def offboard_setpoint(self, sp) -> None:
+        """Accept an offboard setpoint, or refuse it (see module doc) and keep the last accepted."""
         with self.lock:
+            why = self._refusal(sp)
+            if why:
+                self.refused += 1
+                last = self._refuse_said.get(why)
+                if last is None or self.t - last >= REFUSE_TEXT_PERIOD or self.t < last:
+                    self._refuse_said[why] = self.t
+                    self.commander.say(f"Offboard setpoint refused: {why}; holding the last one")
+                return
             self.offboard = sp
+
+    def _refusal(self, sp) -> str:
+        """Why an offboard setpoint is refused ('' when accepted): a position outside the geofence
+        (GF_MAX_HOR_DIST, GF_MAX_VER_DIST about home, 0 = off), or an attitude tilted beyond
+        TRI_TILT_MAX (the body's up axis from the inertial up axis)."""
+        home = self.mission_store.geo.home_enu
+        x = np.asarray(sp.x, dtype=float)
+        hor_lim, ver_lim = float(self.params["GF_MAX_HOR_DIST"]), float(self.params["GF_MAX_VER_DIST"])
+        if np.all(np.isfinite(x[:2])) and hor_lim > 0.0:
+            d = math.hypot(x[0] - home[0], x[1] - home[1])
+            if d > hor_lim:
+                return f"{d:.1f} m from home > GF_MAX_HOR_DIST {hor_lim:g} m"
+        if math.isfinite(x[2]) and ver_lim > 0.0 and x[2] - home[2] > ver_lim:
+            return f"{x[2] - home[2]:.1f} m above home > GF_MAX_VER_DIST {ver_lim:g} m"
+        if sp.R_d is not None:
+            tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(np.asarray(sp.R_d)[2, 2])))))
+            lim = float(self.params["TRI_TILT_MAX"])
+            if tilt > lim:
+                return f"attitude tilted {tilt:.0f} deg > TRI_TILT_MAX {lim:g} deg"
+        return ""
 
     def mission_start(self, first_item: int = 0) -> Result:
         with self.lock:
             if not self.armed:
                 return False, "Mission start denied: not armed"
             try:
-                plan = self.mission_store.start(StartPose(self.x.copy(), self.R0.copy()), self.t, first_item)
+                # from the shaped pose in flight (where the reference is), else the estimated one
+                x0, R0 = ((self.shaper.x.copy(), self.shaper.R.copy()) if self._shaping
+                          and self.commander.land == LandState.IN_AIR else (self.x.copy(), self.R0.copy()))
+                plan = self.mission_store.start(StartPose(x0, R0), self.t, first_item)
             except MissionError as exc:
                 return False, f"Mission start denied: {exc.text}"
             self.commander.set_mode(self.t, NavState.MISSION)
@@ -193,18 +280,28 @@ class Navigator:
         """The pose to fly at t."""
         with self.lock:
             nav = self.commander.nav
+            vel_only = None
+            shaping = self._shaping
             if nav == NavState.OFFBOARD and self.offboard is not None:
                 sp = self.offboard
                 v = np.where(np.isfinite(sp.v), sp.v, 0.0)
-                dt = max(t - self.t, 0.0) if self.last is not None else 0.0
-                # velocity-only axes integrate from the held position
-                self.hold_x = np.where(np.isfinite(sp.x), sp.x, self.hold_x + v * dt)
+                pos = np.isfinite(sp.x)
+                if shaping:
+                    # velocity-only axes: the shaper's own position follows the commanded velocity
+                    vel_only = ~pos
+                    self.hold_x = np.where(pos, sp.x, self.shaper.x)
+                else:
+                    dt = max(t - self.t, 0.0) if self.last is not None else 0.0
+                    # velocity-only axes integrate from the held position
+                    self.hold_x = np.where(pos, sp.x, self.hold_x + v * dt)
                 R = sp.R_d if sp.R_d is not None else self.hold_R
                 out = dataclasses.replace(hold_setpoint(t, self.hold_x, R), v=v)
             elif self.traj is not None:
                 out = self.traj.evaluate(t)
             else:
                 out = hold_setpoint(t, self.hold_x, self.hold_R)
+            if shaping:
+                out = self.shaper.step(t, out, vel_only)
             self.last = out
             return out
 

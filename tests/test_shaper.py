@@ -1,0 +1,157 @@
+"""The setpoint shaper (flightstack.navigator.shaper) and the navigator's use of it: limits held,
+no overshoot, a feasible trajectory passed through, jumps blended, refused offboard setpoints."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from flightstack.commander import Commander, CommanderParams
+from flightstack.control.gains import load_gains
+from flightstack.frames import R0_from_h_deg
+from flightstack.geometry import rotation_angle
+from flightstack.mavlink.vehicle import OffboardSetpoint
+from flightstack.mission import MissionStore
+from flightstack.mission.feasibility import VehicleModel
+from flightstack.navigator.manager import REFUSE_TEXT_PERIOD, Navigator
+from flightstack.navigator.modes import hold_setpoint, transition
+from flightstack.navigator.shaper import (
+    SetpointShaper,
+    derived_limits,
+    limits_from_params,
+    max_speed_from_distance,
+)
+from flightstack.params import build_param_store
+
+DT = 0.002  # the pose group's period
+
+
+def _store():
+    return build_param_store(load_gains(), CommanderParams())
+
+
+def _run(sh, ref_at, T, t0=0.0):
+    out = []
+    for k in range(1, int(round(T / DT)) + 1):
+        t = t0 + k * DT
+        out.append(sh.step(t, ref_at(t)))
+    return out
+
+
+@pytest.mark.parametrize("dist,yaw", [(0.5, 30.0), (1.5, 90.0), (3.0, -90.0)])
+def test_a_pose_step_is_shaped_within_every_limit_without_overshoot(dist: float, yaw: float) -> None:
+    L = limits_from_params(_store())
+    sh = SetpointShaper(L, 3.0)
+    x0 = np.array([0.0, 0.0, 1.5])
+    sh.reset(0.0, x0, np.eye(3))
+    d = np.array([0.8, -0.6, 0.5]) * dist
+    target, R_t = x0 + d, R0_from_h_deg(np.array([yaw, 20.0, -10.0]))
+    out = _run(sh, lambda t: hold_setpoint(t, target, R_t), 12.0)
+    x = np.array([o.x for o in out])
+    v = np.array([o.v for o in out])
+    a = np.array([o.a for o in out])
+    w = np.array([o.w_d for o in out])
+    dw = np.array([o.dw_d for o in out])
+    tol = 1.0 + 1e-6
+    assert np.hypot(v[:, 0], v[:, 1]).max() <= L.v_xy * tol
+    assert v[:, 2].max() <= L.v_up * tol and -v[:, 2].min() <= L.v_dn * tol
+    assert np.hypot(a[:, 0], a[:, 1]).max() <= L.a_xy * tol
+    assert a[:, 2].max() <= L.a_up * tol and -a[:, 2].min() <= L.a_dn * tol
+    jerk = np.linalg.norm(np.diff(a, axis=0), axis=1) / DT
+    assert jerk.max() <= L.j * tol
+    assert np.linalg.norm(w, axis=1).max() <= L.w * tol
+    assert np.linalg.norm(dw, axis=1).max() <= L.dw * tol
+    assert (np.linalg.norm(np.diff(dw, axis=0), axis=1) / DT).max() <= L.ddw * tol
+    # no overshoot along the step, and at rest on the target at the end
+    along = (x - x0) @ d / np.linalg.norm(d)
+    assert along.max() <= np.linalg.norm(d) + 1e-3
+    assert np.linalg.norm(x[-1] - target) < 1e-3 and math.degrees(rotation_angle(out[-1].R_d.T @ R_t)) < 0.05
+    assert np.linalg.norm(v[-1]) < 1e-3 and np.linalg.norm(w[-1]) < 1e-3
+    # ... and no faster than the limits allow either: the step takes about its distance over the speed cap
+    reached = next(k for k, o in enumerate(out) if np.linalg.norm(o.x - target) < 0.01) * DT
+    assert reached >= np.hypot(d[0], d[1]) / L.v_xy
+
+
+def test_a_feasible_trajectory_passes_through_and_a_jump_while_followed_is_blended() -> None:
+    L = limits_from_params(_store())
+    sh = SetpointShaper(L, 3.0)
+    x0, x1 = np.array([0.0, 0.0, 1.0]), np.array([1.0, 0.5, 1.5])
+    traj = transition(0.0, x0, np.eye(3), x1, 0.4, R1=R0_from_h_deg(np.array([45.0, 0.0, 0.0])))
+    sh.reset(0.0, x0, np.eye(3))
+    out = _run(sh, traj.evaluate, traj.t_end)
+    err = max(np.linalg.norm(o.x - traj.evaluate(o.t).x) for o in out)
+    att = max(rotation_angle(o.R_d.T @ traj.evaluate(o.t).R_d) for o in out)
+    assert err < 1e-3 and math.degrees(att) < 0.05  # the reference itself
+    # the reference jumps 2 m sideways and turns 60 deg while followed: continuous, within the limits
+    jump = x1 + np.array([2.0, 0.0, 0.0])
+    R_j = R0_from_h_deg(np.array([105.0, 0.0, 0.0]))
+    more = _run(sh, lambda t: hold_setpoint(t, jump, R_j), 8.0, traj.t_end)
+    seq = out + more
+    v = np.array([o.v for o in seq])
+    assert (np.linalg.norm(np.diff(v, axis=0), axis=1) / DT).max() <= max(L.a_xy, L.a_up) * 1.01
+    assert np.linalg.norm(more[-1].x - jump) < 1e-3
+
+
+def test_derived_envelope_and_effective_limits() -> None:
+    store = _store()
+    D = derived_limits(VehicleModel(), float(store["TRI_MIS_MARGIN"]))
+    P = VehicleModel().params
+    # thrust: 3 T margin / m - g upwards; the gimbals' speed budget bounds rates and jerk
+    T = 0.8 * VehicleModel().thrust_max
+    assert D.a_up == pytest.approx(3 * T / P.mass_total - P.g)
+    assert 0.0 < D.w < VehicleModel().servo.no_load_speed and D.j > 0.0 and math.isinf(D.v_xy)
+    nav = Navigator(Commander(), store, MissionStore(VehicleModel(), params=store))
+    eff = nav.effective_limits()
+    par = limits_from_params(store)
+    for name in ("v_xy", "a_xy", "j", "w", "dw"):
+        assert getattr(eff, name) == min(getattr(par, name), getattr(D, name))
+    assert store.set("MPC_JERK_MAX", 100.0)[0]  # above the envelope: the envelope wins
+    assert nav.shaper.limits.j == pytest.approx(D.j) and D.j < 100.0
+    rep = nav.shaping_report()
+    assert rep["parameter"]["j"] == 100.0 and rep["derived"]["v_xy"] is None
+
+
+def test_max_speed_from_distance_is_a_stop_that_fits() -> None:
+    """From v = max_speed_from_distance(j, a, d) the jerk-limited stop (jerk -j to -a, hold, jerk +j
+    to 0) fits in d, and uses most of it (the bound is not vacuous)."""
+    j, a = 4.0, 1.5
+    for d in (1.0, 2.0, 5.0):
+        v = max_speed_from_distance(j, a, d)
+        assert v >= a * a / j  # reaches a: the three phases below
+        t1 = a / j
+        v1 = v - a * a / (2 * j)
+        t2 = max(v1 - a * a / (2 * j), 0.0) / a
+        s1 = v * t1 - j * t1**3 / 6
+        s2 = v1 * t2 - a * t2**2 / 2
+        v2 = v1 - a * t2
+        s3 = v2 * t1 - a * t1**2 / 2 + j * t1**3 / 6
+        assert v2 >= -1e-9 and s1 + s2 + s3 <= d * (1 + 1e-9)
+        # PX4's bound is conservative (b = 4 a^2 / j: it leaves room for an acceleration still towards the
+        # target when braking starts) but not vacuous
+        assert s1 + s2 + s3 >= 0.4 * d
+
+
+def test_offboard_setpoints_outside_the_geofence_or_the_attitude_set_are_refused_rate_limited() -> None:
+    store = _store()
+    c = Commander()
+    nav = Navigator(c, store, MissionStore(VehicleModel(), params=store))
+    nav.observe(0.0, np.array([0.0, 0.0, 1.0]), np.zeros(3), np.eye(3))
+    nan3 = np.full(3, np.nan)
+    ok = OffboardSetpoint(t=0.0, x=np.array([1.0, 0.0, 1.5]), v=nan3, a=nan3)
+    nav.offboard_setpoint(ok)
+    far = OffboardSetpoint(t=0.0, x=np.array([30.0, 0.0, 1.5]), v=nan3, a=nan3)
+    tilted = OffboardSetpoint(t=0.0, x=np.array([1.0, 0.0, 1.5]), v=nan3, a=nan3,
+                              R_d=R0_from_h_deg(np.array([0.0, 0.0, 120.0])))
+    t = 0.0
+    for _k in range(100):  # 5 s of a 20 Hz stream of refused setpoints
+        t += 0.05
+        nav.observe(t, np.array([0.0, 0.0, 1.0]), np.zeros(3), np.eye(3))
+        nav.offboard_setpoint(far)
+        nav.offboard_setpoint(tilted)
+    assert nav.offboard is ok and nav.refused == 200
+    geo = [s for s in c.text if "GF_MAX_HOR_DIST" in s]
+    att = [s for s in c.text if "TRI_TILT_MAX" in s]
+    n = int(5.0 // REFUSE_TEXT_PERIOD) + 1
+    assert 1 <= len(geo) <= n and 1 <= len(att) <= n
