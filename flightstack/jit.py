@@ -52,6 +52,7 @@ class CompileCounter:
         self.after_ready = 0
         self.kernels_after_ready: list[str] = []
         self.ready_at: float | None = None
+        self.ready_unix_s: float | None = None
         self._on_start: list[Callable[[str], None]] = []
         counter = self
 
@@ -75,6 +76,7 @@ class CompileCounter:
 
     def mark_ready(self) -> None:
         self.ready_at = time.monotonic()
+        self.ready_unix_s = time.time()
 
     @contextlib.contextmanager
     def watching(self, hook: Callable[[str], None]) -> Iterator[None]:
@@ -89,6 +91,7 @@ class CompileCounter:
 
     def report(self) -> dict:
         return {"compiled": self.compiled, "compiled_after_ready": self.after_ready,
+                "ready_unix_s": self.ready_unix_s,
                 "kernels_compiled_after_ready": sorted(set(self.kernels_after_ready))}
 
 

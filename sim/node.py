@@ -93,6 +93,7 @@ class PlantNode:
         # set once the stack's starting heartbeat said READY (flightstack.runtime.startup): from then
         # on the dead-peer timeout holds from the first exchange
         self.peer_ready = False
+        self.first_exchange_unix_s: float | None = None  # when exchange 0 went out (wall clock)
         self.gc_config: dict | None = None  # run(): the garbage collector's settings for the loop
         self.stop_event = threading.Event()
         self._u = np.zeros((3, 3))
@@ -206,6 +207,8 @@ class PlantNode:
                 return
             state["bundle"] = b = self.bundle()
             state["t_pub"] = time.perf_counter_ns()
+            if self.first_exchange_unix_s is None:
+                self.first_exchange_unix_s = time.time()
             self.bus.publish(SENSORS, b)
 
         def exchange(cmd: msg.ActuatorCommand) -> None:
@@ -272,6 +275,7 @@ class PlantNode:
         last_cmd_wall = time.perf_counter()
         sent_ns: dict[int, int] = {}
         j = 0  # plant steps so far
+        self.first_exchange_unix_s = time.time()
         while not self._done():
             k = self.k
             sent_ns[k] = time.perf_counter_ns()
@@ -317,6 +321,7 @@ class PlantNode:
             "exchange_latency_p99_s": float(np.percentile(lat, 99)) if lat.size else None,
             "exchange_latency_max_s": float(lat.max()) if lat.size else None,
             "stack_lost": self.stack_lost,
+            "first_exchange_unix_s": self.first_exchange_unix_s,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "final_position_m": self.plant.y[0:3].tolist(),
             "saturated": self.plant.saturated,

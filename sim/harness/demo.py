@@ -28,6 +28,30 @@ def _free_udp() -> int:
         return s.getsockname()[1]
 
 
+def warm_up(who: str = ""):
+    """Compile (or load from numba's cache) the kernels of both SITL processes in this process."""
+    from flightstack.jit import compile_stages
+    from flightstack.runtime.warmup import stack_stages
+    from sim.warmup import plant_stages
+
+    return compile_stages([*plant_stages(), *stack_stages()], who=who)
+
+
+def _sitl_error(out: Path) -> str:
+    """The SITL's own account of its failure: the errors in its report, else the end of its log."""
+    try:
+        errors = json.loads((out / "sitl_report.json").read_text()).get("errors") or {}
+        if errors:
+            return "; ".join(f"{k}: {v}" for k, v in errors.items())
+    except (OSError, ValueError):
+        pass
+    try:
+        lines = (out / "sitl.log").read_text(errors="replace").splitlines()
+    except OSError:
+        return "(no log)"
+    return "\n".join(lines[-15:])
+
+
 def run_demo(out: Path | None = None, speed: float | None = 1.0, seed: int = 0, mission: Path = MISSION,
              progress: bool = True, timeout: float = 600.0) -> dict:
     """Fly the demo; return its summary (also written to ``out/summary.json``)."""
@@ -45,10 +69,13 @@ def run_demo(out: Path | None = None, speed: float | None = 1.0, seed: int = 0, 
            "--speed", "max" if speed is None else str(speed), "--log-dir", str(out / "logs"),
            "--report", str(out / "sitl_report.json"), "--gcs-port", str(gcs_port),
            "--api-port", str(api_port), "--gcs-listen", str(gl), "--api-listen", str(al)]
-    log = open(out / "sitl.log", "w")  # noqa: SIM115 - closed below
-    sitl = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
     summary: dict = {"folder": str(out), "mission": str(mission), "items": len(items)}
     t0 = time.monotonic()
+    # the kernels of both SITL processes, compiled here where the user sees the progress (a cold cache:
+    # the first run on a machine); the SITL's processes then load them from numba's cache
+    summary["warm_up"] = warm_up(who="demo").as_dict()
+    log = open(out / "sitl.log", "w")  # noqa: SIM115 - closed below
+    sitl = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT)
     try:
         with Vehicle(f"udpin:127.0.0.1:{gcs_port}", progress=progress) as v:
             say = (lambda s: tqdm.write(s)) if progress else (lambda s: None)
@@ -59,7 +86,10 @@ def run_demo(out: Path | None = None, speed: float | None = 1.0, seed: int = 0, 
                     v.wait_heartbeat(timeout=10)
                     break
                 except GcsTimeoutError:
-                    if sitl.poll() is not None or time.monotonic() - t0 > timeout:
+                    if sitl.poll() is not None:
+                        raise RuntimeError(f"the SITL exited with code {sitl.returncode} before the vehicle "
+                                           f"came up: {_sitl_error(out)}") from None
+                    if time.monotonic() - t0 > timeout:
                         raise
             say(f"demo: vehicle up, mode {v.mode}; uploading {len(items)} pose waypoints")
             v.upload_mission(items)
@@ -78,7 +108,7 @@ def run_demo(out: Path | None = None, speed: float | None = 1.0, seed: int = 0, 
                     reached.append(int(m.seq))
                     bar.update(1)
                 if sitl.poll() is not None:
-                    raise RuntimeError("the SITL stopped during the mission")
+                    raise RuntimeError(f"the SITL stopped during the mission: {_sitl_error(out)}")
             bar.close()
             summary["reached"] = reached
             say("demo: mission complete; landing")
@@ -103,6 +133,8 @@ def run_demo(out: Path | None = None, speed: float | None = 1.0, seed: int = 0, 
     try:
         rep = json.loads((out / "sitl_report.json").read_text())
         summary["real_time_factor"] = rep.get("real_time_factor")
+        summary["compiled_after_ready"] = {k: ((v or {}).get("jit") or {}).get("compiled_after_ready")
+                                           for k, v in (rep.get("startup") or {}).items()}
     except (OSError, ValueError):
         pass
     (out / "summary.json").write_text(json.dumps(summary, indent=2, default=str) + "\n")

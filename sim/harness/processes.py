@@ -254,7 +254,7 @@ def cmd_stack(args) -> int:
         for name, value in args.param:
             ok, why = stack.param_store.set(name, value)
             if not ok:
-                print(f"tricopter stack: --param {name}={value}: {why}", file=sys.stderr)
+                logging.getLogger("stack").error("--param %s=%s: %s", name, value, why)
                 beacon.failed(f"--param {name}={value}: {why}")
                 if hal is not None:
                     hal.close()
