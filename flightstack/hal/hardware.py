@@ -259,31 +259,7 @@ class HardwareActuators:
             self._legs = np.asarray(stack.vehicle_params.r, dtype=float).reshape(3, 3)
         if self.bus is None:
             self.bus = getattr(stack, "bus", None)
-        self._warm_chain(stack)
         return self
-
-    @staticmethod
-    def _warm_chain(stack) -> None:
-        """Run a throw-away copy of the stack's control chain once. Its compiled laws are loaded
-        from numba's cache on first call (~0.1 s holding the GIL); at arming that stall would
-        starve the I/O thread and trip the ESCs' 50 ms command watchdog."""
-        try:
-            from flightstack.control.chain import ControlChain, Measurement
-            from flightstack.navigator.modes import hold_setpoint
-
-            ch = ControlChain(stack.vehicle_params, stack.gains)
-            z, eye = np.zeros(3), np.eye(3)
-            g = stack.vehicle_params.g
-            ch.reset(eye, np.tile([0.0, 0.0, 1.0], (3, 1)), np.full(3, 700.0), gyro=z,
-                     accel_inertial=np.zeros(3))
-            m = Measurement(z.copy(), z.copy(), eye.copy(), z.copy(), np.array([0.0, 0.0, g]),
-                            np.stack([eye] * 3), np.tile([0.0, 0.0, 700.0], (3, 1)))
-            sp = hold_setpoint(0.0, np.array([0.0, 0.0, 1.0]), eye)
-            for _ in range(2):
-                ch.pose_group(m, sp)
-                ch.vectoring_group(m)
-        except Exception as exc:  # noqa: BLE001 - warming is an optimisation only
-            log.warning("control chain not warmed: %s", exc)
 
     @property
     def legs(self) -> np.ndarray:

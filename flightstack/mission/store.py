@@ -14,7 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightstack.mission.feasibility import FeasibilityReport, VehicleModel, check_plan, warm
+from flightstack.mission.feasibility import FeasibilityReport, VehicleModel, check_plan
 from flightstack.mission.geo import GeoFrame
 from flightstack.mission.items import MissionItem, MissionResult
 from flightstack.mission.plan import MissionError, MissionLimits, MissionPlan, StartPose, plan_mission
@@ -136,7 +136,6 @@ class MissionStore:
         self._id = 0
         self._current = 0
         self._report: FeasibilityReport | None = None
-        warm()  # the feasibility kernel, once per process
 
     def limits(self) -> MissionLimits:
         if self.params is None:

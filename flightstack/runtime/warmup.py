@@ -73,6 +73,14 @@ def _bundles(n: int, dt: float):
             w_rel=np.zeros((3, 3)), mocap=mocap, R0_est=None, truth=None)
 
 
+def _mission():
+    """Two plain waypoints in the local NED frame (the items a ground station uploads most)."""
+    from flightstack.mission.items import MavCmd, MavFrame, MissionItem
+
+    return [MissionItem(seq=i, frame=MavFrame.LOCAL_NED, command=MavCmd.NAV_WAYPOINT, x=x, y=0.0, z=-1.0)
+            for i, x in enumerate((0.0, 0.5))]
+
+
 def _flight(ideal: bool, delay_comp: float) -> None:
     from flightstack.bus import InProcessBus
     from flightstack.runtime.stack import FlightStack, StackConfig
@@ -83,9 +91,16 @@ def _flight(ideal: bool, delay_comp: float) -> None:
         if delay_comp:
             stack.param_store.set("TRI_VEC_DLY", delay_comp)
         f = stack.gains.rates.vectoring_hz
-        # 1.2 s: arming, pose and vectoring groups, logger, telemetry, and the 1 Hz status task once
-        for b in _bundles(round(1.2 * f), 1.0 / f):
+        # a mission upload's validation (the feasibility check, before its MISSION_ACK)
+        chk = stack.mission_store.replace(_mission())
+        if not chk.ok:
+            raise RuntimeError(f"the warm-up mission was refused: {chk.text}")
+        # 1.2 s: arming, pose and vectoring groups, logger, telemetry, and the 1 Hz status task once;
+        # then the mission's start (its plan from the vehicle's pose)
+        for k, b in enumerate(_bundles(round(1.5 * f), 1.0 / f)):
             stack.on_bundle(b)
+            if k == round(1.2 * f):
+                stack.mission_start(0)
         stack.disarm(True)
         for b in _bundles(20, 1.0 / f):
             stack.on_bundle(b)
