@@ -155,3 +155,40 @@ def test_offboard_setpoints_outside_the_geofence_or_the_attitude_set_are_refused
     att = [s for s in c.text if "TRI_TILT_MAX" in s]
     n = int(5.0 // REFUSE_TEXT_PERIOD) + 1
     assert 1 <= len(geo) <= n and 1 <= len(att) <= n
+
+
+def test_a_plain_waypoint_mission_started_on_the_ground_takes_off_in_place_first() -> None:
+    """PX4's mission start: first item not a takeoff, vehicle on the ground -> a vertical climb where it
+    stands, heading held, to max(first item's altitude, current + MIS_TAKEOFF_ALT), announced, then the
+    items (the kinematic stand-in flies the real navigator's shaped setpoints)."""
+    from flightstack.mavlink.standin import KinematicStandIn
+    from flightstack.mission.items import MavFrame, MissionItem
+
+    clock = {"t": 0.0}
+    V = KinematicStandIn(clock=lambda: clock["t"])
+    items = [MissionItem(seq=k, frame=int(MavFrame.LOCAL_NED), command=16, param4=float("nan"),
+                         x=n, y=e, z=-up)
+             for k, (n, e, up) in enumerate([(1.0, 0.0, 1.5), (1.0, 1.0, 2.0), (0.0, 1.0, 2.0)])]
+    chk = V.mission_store.replace(items)
+    assert chk.ok, chk.text
+    ok, why = V.arm(False)
+    assert ok, why
+    ok, why = V.mission_start(0)
+    assert ok, why
+    alt = max(1.5, float(V.x[2]) + float(V.params["MIS_TAKEOFF_ALT"]))
+    assert f"Takeoff to {alt:.1f} m above home" in V.commander.text
+    x0 = V.x.copy()
+    top = None
+    for _ in range(3000):  # 60 s at 50 Hz
+        clock["t"] += 0.02
+        V.step()
+        if top is None:
+            # climbing in place until the top of the climb
+            assert np.hypot(*(V.x[:2] - x0[:2])) < 0.02
+            if V.nav.progress is not None:
+                top = V.x.copy()
+        if V.nav.mission_status() == 5:
+            break
+    assert top is not None and top[2] == pytest.approx(alt, abs=0.05)
+    assert V.nav.mission_status() == 5  # flown to the end
+    assert np.linalg.norm(V.x - np.array([1.0, 0.0, 2.0])) < 0.1  # ENU of the last item (N 0, E 1)

@@ -26,6 +26,7 @@ import numpy as np
 
 from flightstack.commander import ArmingDeniedError, Commander, LandState
 from flightstack.mission import MissionError, MissionProgress, MissionStore, StartPose
+from flightstack.mission.items import MavCmd
 from flightstack.msg.messages import ArmingState, Failsafe, NavState
 from flightstack.navigator.modes import hold_setpoint, transition
 from flightstack.navigator.shaper import SetpointShaper, ShapeLimits, derived_limits, limits_from_params
@@ -38,6 +39,8 @@ Result = tuple[bool, str]
 
 
 REFUSE_TEXT_PERIOD = 2.0  # [s] between two STATUSTEXTs of the same refusal
+_NAV_COMMANDS = {int(MavCmd.NAV_WAYPOINT), int(MavCmd.NAV_LOITER_TIME), int(MavCmd.NAV_RETURN_TO_LAUNCH),
+                 int(MavCmd.NAV_LAND), int(MavCmd.NAV_TAKEOFF), int(MavCmd.WAYPOINT_USER_1)}
 
 
 class Navigator:
@@ -66,6 +69,7 @@ class Navigator:
         self.last: PoseSetpoint | None = None
         self.shaper = SetpointShaper(self.effective_limits(), float(params["TRI_SP_BW"]))
         self.refused = 0  # offboard setpoints refused
+        self._mission_first = 0  # the item a mission started on the ground flies after its takeoff
         self._refuse_said: dict[str, float] = {}
         params.on_change(self._on_param)
 
@@ -250,10 +254,46 @@ class Navigator:
                 return f"attitude tilted {tilt:.0f} deg > TRI_TILT_MAX {lim:g} deg"
         return ""
 
+    def _needs_takeoff(self, first_item: int) -> bool:
+        """PX4's mission start on the ground: the first navigation item from ``first_item`` is not a
+        takeoff."""
+        if self.commander.land != LandState.ON_GROUND:
+            return False
+        for it in self.mission_store.items[max(int(first_item), 0):]:
+            if int(it.command) in _NAV_COMMANDS:
+                # the tricopter's timed full-pose items (WAYPOINT_USER_1) start at the vehicle's pose on
+                # the ground and are their own takeoff; a landing or a return first has nothing to climb to
+                return int(it.command) in (int(MavCmd.NAV_WAYPOINT), int(MavCmd.NAV_LOITER_TIME))
+        return False
+
+    def _mission_takeoff(self, first_item: int) -> Result:
+        """A vertical takeoff where the vehicle stands, holding its heading, to max(first item's
+        altitude, current altitude + MIS_TAKEOFF_ALT) above home (PX4's
+        Mission::calculate_takeoff_altitude), then the items (planned at the top of the climb)."""
+        home_z = float(self.mission_store.geo.home_enu[2])
+        try:  # the run from here: validates the mission and gives the first item's altitude
+            plan = self.mission_store.start(StartPose(self.x.copy(), self.R0.copy()), self.t, first_item)
+        except MissionError as exc:
+            return False, f"Mission start denied: {exc.text}"
+        first_z = next((wp.x[2] for wp, seq in zip(plan.waypoints, plan.knot_seq, strict=False) if seq >= 0),
+                       self.x[2])
+        alt = max(float(first_z) - home_z, float(self.x[2]) - home_z + float(self.params["MIS_TAKEOFF_ALT"]))
+        x1 = np.array([self.x[0], self.x[1], home_z + alt])
+        self.commander.set_mode(self.t, NavState.MISSION)
+        self.commander.say(f"Takeoff to {alt:.1f} m above home")
+        self.takeoff_climb = float(x1[2] - self.x[2])
+        self.fly_to(x1, float(self.params["MPC_TKO_SPEED"]), "mission", R1=self.level())
+        self._mission_first = int(first_item)
+        self.progress = None
+        self.mission_state = 3
+        return True, ""
+
     def mission_start(self, first_item: int = 0) -> Result:
         with self.lock:
             if not self.armed:
                 return False, "Mission start denied: not armed"
+            if self._needs_takeoff(first_item):
+                return self._mission_takeoff(first_item)
             try:
                 # from the shaped pose in flight (where the reference is), else the estimated one
                 x0, R0 = ((self.shaper.x.copy(), self.shaper.R.copy()) if self._shaping
@@ -320,7 +360,15 @@ class Navigator:
                     self.reached.extend(self.progress.update(t + 10.0, self.x))
                     self.mission_state = 5
                     self.progress = None
-                if after == "land":
+                if after == "mission" and c.nav == NavState.MISSION and c.land == LandState.ON_GROUND:
+                    c.say("Takeoff failed: still on the ground, landing")
+                    self.land()
+                elif after == "mission" and c.nav == NavState.MISSION:
+                    ok, why = self.mission_start(self._mission_first)  # from the top of the climb
+                    if not ok:
+                        c.say(why)
+                        c.set_mode(t, NavState.HOLD)
+                elif after == "land":
                     self.land()
                 elif after == "landed":
                     pass  # on the ground: the commander's auto-disarm follows
