@@ -1,6 +1,6 @@
 """Flight stack of the holonomic tricopter: everything that would fly on the vehicle.
 
-Layers (DESIGN.md): pure computation (``geometry``, ``model``, ``control``, ``navigator``),
+Layers (docs/architecture.md): pure computation (``geometry``, ``model``, ``control``, ``navigator``),
 modules that own one computation each, and the edges (bus, MAVLink bridge, HAL, logger).
 """
 

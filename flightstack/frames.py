@@ -1,6 +1,6 @@
 """Frame conversions: the one module that converts between the paper's frames and MAVLink's.
 
-Inside the stack (DESIGN.md "Conventions") the paper's frames are used:
+Inside the stack (docs/frames.md) the paper's frames are used:
 
 - inertial frame I: East-North-Up (E1 east, E2 north, E3 up, gravity -g E3);
 - body-0 frame: Right-Forward-Up (^0e1 right, ^0e2 forward along leg 3, ^0e3 up);

@@ -1,7 +1,7 @@
 """Vehicle model shared by the plant (truth) and the flight stack (estimates, the paper's hats).
 
 ``VehicleParams`` holds Table 1 of the paper in its nomenclature; beside it are the actuator models
-both sides use (DESIGN.md, "Gimbal, servos and motors"): Eq. (46)'s command limits, the spin-motor
+both sides use (docs/architecture.md, "The plant's defaults"): Eq. (46)'s command limits, the spin-motor
 limit, the Dynamixel XL430-W250T torque-speed envelope and the optional two-axis gimbal geometry.
 """
 
@@ -180,10 +180,10 @@ PAPER_ERRORS: dict[str, float] = {"b_T": -0.10, "b_m": -0.32, "m0": -0.10, "m": 
 
 @dataclass(frozen=True)
 class ActuatorLimits:
-    """Command limits of one TA, frame i (Eq. (46a) and DESIGN.md's spin-motor limit).
+    """Command limits of one TA, frame i (Eq. (46a) and the spin-motor limit, docs/architecture.md).
 
     u_gimbal_max   |u_i1|, |u_i2| <= u_gimbal_max [N m]             (Eq. (46a))
-    u_spin_min/max u_spin_min <= u_i3 <= u_spin_max [N m]           (Eq. (46b), 0.3 Nm per DESIGN.md)
+    u_spin_min/max u_spin_min <= u_i3 <= u_spin_max [N m]           (Eq. (46b) cut off; docs/architecture.md)
     """
 
     u_gimbal_max: float = 0.8
@@ -266,7 +266,7 @@ class XL430:
 
 @njit(cache=True)
 def gimbal_axes(r_leg: np.ndarray, q: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
-    """Axes of the two-axis gimbal of one TA, body-0 frame (DESIGN.md, option ``gimbal``).
+    """Axes of the two-axis gimbal of one TA, body-0 frame (docs/architecture.md, option ``gimbal``).
 
     r_leg (3,) ^0 r_i; q (3,) ^0 q_i, the propeller axis. Returns (a_outer, a_inner, s) with the
     outer axis fixed along the leg, the inner axis perpendicular to it and to q, and
@@ -387,7 +387,7 @@ def gimbal_rotation_in_frame(G: np.ndarray, angles: np.ndarray) -> np.ndarray:
 
 @njit(cache=True)
 def _conj_T(G: np.ndarray, A: np.ndarray) -> np.ndarray:
-    """G^T A G for (3, 3) arrays, in scalar loops (numba's small matmuls cost ~0.2 us each)."""
+    """G^T A G for (3, 3) arrays, in scalar loops (numba's small matmuls cost more: docs/measured.md)."""
     T = np.zeros((3, 3))
     for j in range(3):
         for b in range(3):

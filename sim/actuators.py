@@ -1,6 +1,6 @@
 """The physical servos and spin motors of the plant: what the actuators can really produce.
 
-``paper`` (DESIGN.md default, the paper's input model): u_i acts on TA i in frame i, the gimbal
+``paper`` (default, docs/architecture.md; the paper's input model): u_i acts on TA i in frame i, the gimbal
 components clipped to Eq. (46a)'s 0.8 N m and the spin-motor torque to [0, 0.3] N m; the XL430
 torque-speed envelope is only evaluated (and counted) on (|u_ij|, |omega_i/0,j|), j = 1, 2.
 

@@ -1,10 +1,10 @@
 """Command delay of the plant side: when an actuator command reaches the actuators.
 
 ``CommandDelay`` models the sample-to-applied latency of one exchange (sensor sample at the period's
-start, command applied ``delay`` seconds later), as measured in real-time SITL (DESIGN.md: p50 0.45-0.5 ms,
-p99 1.6-1.8 ms, ~10 % of samples never answered): a constant delay (``p99`` None), or a lognormal one
-with the given median and 99th percentile; each exchange is left unanswered with probability ``skip``
-(the previous command stays). Commands arrive in the order they were sent (one stream).
+start, command applied ``delay`` seconds later), as measured in real-time SITL (docs/measured.md: p50
+about 0.5 ms, p99 about 1.8 ms, ~10 % of samples never answered): a constant delay (``p99`` None),
+or a lognormal one with the given median and 99th percentile; each exchange is left unanswered with
+probability ``skip`` (the previous command stays). Commands arrive in the order they were sent (one stream).
 
 ``CommandDelay.from_spec``: "0.5ms" (constant), "lognormal:p50=0.5ms,p99=1.8ms,skip=0.1"; numbers in s
 unless suffixed "ms". The plant applies a command from the first 1e-4 s step at or after its arrival.

@@ -5,7 +5,7 @@ theta' = dexp^-1_theta(omega) (body-frame rates, exact dexp^-1), while positions
 angular velocities take the classical RK4 stages. Every stage re-evaluates the ground contact
 and, in the gimbal option, the gimbal-axis torque map (drag is held over each step from its
 start), so ``u`` is held constant in the TA frame (paper) or as gimbal-axis torques (gimbal)
-across the step, as DESIGN.md defines.
+across the step, as docs/architecture.md defines.
 """
 
 from __future__ import annotations

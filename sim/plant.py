@@ -30,8 +30,8 @@ INITIAL_SPIN = 744.6001
 _F64 = np.dtype(np.float64)
 
 # The plant's kernel workspace, three arrays so that a compiled call takes three arguments instead
-# of twenty (numba unboxes each argument, ~0.07 us apiece), laid out so that the kernel gets every
-# part as a view without a reshape (~0.05 us each). The arrays the plant and its actuators expose
+# of twenty (numba unboxes each argument: docs/measured.md, Costs), laid out so that the kernel gets every
+# part as a view without a reshape. The arrays the plant and its actuators expose
 # (plant._mp, plant.acc, plant.u_applied, actuators.hold, ...) are views of them.
 # ws (flat): the parameters mp, the actuator limits lim and act, drag (arm, rho), the ground's gp,
 #     dt, the flags mode, air, ground, then the state the kernels update: acc (15,), stats, wind now

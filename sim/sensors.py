@@ -1,6 +1,6 @@
-"""Sensor models of Section 5.1.2 with DESIGN.md's defaults ("Sensors", binding; figures configurable).
+"""Sensor models of Section 5.1.2 with the defaults of docs/architecture.md (binding; figures configurable).
 
-Frames (DESIGN.md, "Conventions"): inertial East-North-Up with gravity -g E3; body 0 Right-Forward-Up.
+Frames (docs/frames.md): inertial East-North-Up with gravity -g E3; body 0 Right-Forward-Up.
 The IMU sits at body 0's CM, axes along body 0; rotations are matrices, ``R0`` = ^I R_0, ``R[i]`` =
 ^I R_i, encoders report ^0 R_i = R0^T R_i.
 
@@ -156,7 +156,7 @@ class _NormalBlock:
 
 @dataclass(frozen=True)
 class ImuConfig:
-    """IMU figures (DESIGN.md "Sensors"; the ADIS16477 of Section 5.1.2), in datasheet units.
+    """IMU figures (docs/architecture.md; the ADIS16477 of Section 5.1.2), in datasheet units.
 
     rate                        sample rate [Hz]
     gyro_arw_deg_sqrt_hr        gyro angular random walk N [deg/sqrt(hr)]
@@ -219,7 +219,7 @@ class ImuConfig:
 
 @dataclass(frozen=True)
 class EncoderConfig:
-    """TA encoders (DESIGN.md "Sensors"): sampled with the IMU (2 kHz).
+    """TA encoders (docs/architecture.md): sampled with the IMU (2 kHz).
 
     counts_per_rev          quantisation of each of the three angles [counts/rev]; 0: none
     homing_offset_std_deg   std of the constant per-run, per-axis homing offset [deg] (sigma_R_i)
@@ -242,7 +242,7 @@ class EncoderConfig:
 
 @dataclass(frozen=True)
 class MocapConfig:
-    """Raw motion-capture pose sensor (DESIGN.md "Sensors").
+    """Raw motion-capture pose sensor (docs/architecture.md).
 
     rate               pose rate [Hz]
     position_std       per-axis position noise [m]
@@ -260,7 +260,7 @@ class MocapConfig:
             raise ValueError("position_std, attitude_std_deg: must be non-negative")
 
 
-# --- kernels (scalar loops: numba's small matmuls and temporaries cost ~0.2 us each) -----------------
+# --- kernels (scalar loops: numba's small matmuls and temporaries cost more: docs/measured.md) ------
 # Each model writes into arrays it is given (``*_into``); the ``*_kernel`` forms allocate them.
 
 
@@ -423,7 +423,7 @@ def _pose_due(t, sample_period, rate):
 
 
 # SensorSuite's compiled sampler (``sample_into``) works on four arrays, laid out so that every
-# model gets its arrays as views without a reshape (a reshape costs numba ~0.05 us):
+# model gets its arrays as views without a reshape (a reshape costs numba time: docs/measured.md):
 # state (float64): p (12) | bias (6) | take (3) | mocap (5) | the IMU's, the attitude model's and
 #     the mocap's normals (_BLOCK x 12, x 4, x 7); take = [IMU normals, attitude normals, poses]
 #     (0/1; a stream not taken reads its first row, zeros); mocap = [sample period, pose rate,
@@ -567,7 +567,7 @@ class ImuModel:
 
 
 class EncoderModel:
-    """TA encoders: ^0 R_i through gimbal angles, homing offset and quantisation (DESIGN.md "Sensors").
+    """TA encoders: ^0 R_i through gimbal angles, homing offset and quantisation (docs/architecture.md).
 
     Parameters
     ----------

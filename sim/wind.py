@@ -1,6 +1,6 @@
 """Wind profiles and the drag model of Section 5.1.4.
 
-Frames (DESIGN.md, "Conventions"): the inertial frame is East-North-Up (E1 east, E2 north, E3 up);
+Frames (docs/frames.md): the inertial frame is East-North-Up (E1 east, E2 north, E3 up);
 wind velocities are inertial [m/s], the velocity of the air mass (wind "towards +E1" is +E1).
 
 Drag (Section 5.1.4, "the drag equation"): each body j = 0..3 feels, in its own frame,
@@ -14,13 +14,13 @@ it is tested against. No air at all (``wind_from_spec(None)`` returns ``None``) 
 ``wind=None``, used by the conservation tests; ``ZeroWind`` is still air (drag from the vehicle's own
 motion).
 
-Default profile (``DefaultGust``; the paper's Fig. 5 is lost, DESIGN.md "Default wind" is binding):
+Default profile (``DefaultGust``; the paper's Fig. 5 is lost, docs/architecture.md's default wind is binding):
 with the ramp s(t) = clip((t - 1 s) / 2 s, 0, 1) and g(t) = 0.5 sum_f sin(2 pi f t) [m/s],
 f in {0.1, 0.37, 1.3} Hz,
 
     w(t) = scale * clip_2.5( s(t) [1.5 + g(t), g(t), 0.15 sin(2 pi 0.23 t)] )   [m/s],
 
-where clip_2.5 scales the vector down to norm 2.5 m/s if it is longer. DESIGN.md leaves open whether
+where clip_2.5 scales the vector down to norm 2.5 m/s if it is longer. That definition leaves open whether
 the gusts start with the mean; here the same 0..1 ramp multiplies the mean, the horizontal gusts and
 the vertical gust, so the air is still before t = 1 s and the full profile holds from t = 3 s.
 """
@@ -69,7 +69,7 @@ class AeroArrays(NamedTuple):
 class AeroParams:
     """Drag coefficients and reference areas of Section 5.1.4 (diagonals of the 3x3 matrices).
 
-    rho    air density [kg m^-3] (DESIGN.md: 1.225)
+    rho    air density [kg m^-3] (docs/architecture.md: 1.225)
     C_D0   diagonal of C_D,0, body 0, body-0 frame [-]
     A_D0   diagonal of A_D,0 [m^2]
     C_Di   diagonal of C_D,i, each TA, TA frame [-]
@@ -216,7 +216,7 @@ def ZeroWind() -> ConstantWind:
 
 @dataclass(frozen=True)
 class DefaultGust(WindProfile):
-    """DESIGN.md's default wind (the paper's Fig. 5 is lost); see the module docstring.
+    """The default wind of docs/architecture.md (the paper's Fig. 5 is lost); see the module docstring.
 
     w(t) = scale * clip_{max_speed}( s(t) [mean + g(t), g(t), vertical_amplitude sin(2 pi f_v t)] ),
     s(t) = clip((t - ramp_start) / ramp_duration, 0, 1), g(t) = gust_amplitude sum_f sin(2 pi f t).

@@ -84,7 +84,7 @@ def test_hover_tilts_the_thrusts_to_cancel_the_co_rotating_drag():
     np.testing.assert_allclose(F_d[:, 2], weight / 3.0, rtol=1e-12)
     # the yaw torque of the drag, -3 b_m f, is cancelled by tangential components
     drag_yaw = P.b_m * weight
-    assert 0.255 < drag_yaw < 0.262  # DESIGN.md: about 0.26 N m
+    assert 0.255 < drag_yaw < 0.262  # docs/measured.md: about 0.26 N m
     for i in range(3):
         tangential = np.cross(E3, P.r[i]) / np.linalg.norm(P.r[i])
         f_t = F_d[i] @ tangential
@@ -95,7 +95,7 @@ def test_hover_tilts_the_thrusts_to_cancel_the_co_rotating_drag():
     np.testing.assert_allclose(yaw, 0.0, atol=1e-12)
     tilt = np.degrees(np.arccos(q_d[:, 2]))
     np.testing.assert_allclose(tilt, tilt[0], rtol=1e-3)
-    assert 2.2 < tilt[0] < 2.4  # DESIGN.md: about 2.3 deg
+    assert 2.2 < tilt[0] < 2.4  # docs/measured.md: about 2.3 deg
     hover = math.sqrt(weight / (3.0 * P.b_T))
     np.testing.assert_allclose(hover, 743.94, atol=0.01)
     np.testing.assert_allclose(spin_d, hover / np.sqrt(np.cos(np.radians(tilt))), rtol=1e-10)

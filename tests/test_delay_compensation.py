@@ -20,7 +20,7 @@ from sim.dynamics import w_rel_from_state
 from sim.node import PlantNode, PlantNodeConfig
 from sim.plant import Plant, initial_state
 
-SPIN = 743.94  # hover spin [rad/s] (DESIGN)
+SPIN = 743.94  # hover spin [rad/s] (docs/measured.md)
 
 
 def fly(delay: CommandDelay | None, comp: float, seconds: float, seed: int = 1) -> dict:

@@ -1,5 +1,6 @@
 """Estimator (flightstack.estimator) against the simulated truth: sim.plant.Plant flown open loop
-(u = [0, 0, hover torque], free space, no air) with DESIGN.md's sensors (sim.sensors.SensorSuite).
+(u = [0, 0, hover torque], free space, no air) with the default sensors (docs/architecture.md;
+sim.sensors.SensorSuite).
 
 The body is moved by external moments on body 0 (``n_wind``): the spin motors' reaction is
 cancelled (co-rotating propellers would otherwise spin the body up in yaw) and either a gentle
@@ -424,7 +425,7 @@ def test_cost_per_2khz_step() -> None:
 def test_closed_loop_30_deg_step_flies_on_the_estimates() -> None:
     """The 30 deg roll step of Section 5.3 (position held) with the control chain fed only by the
     estimator (attitude, position, velocity, bias-corrected gyro, encoders' ^0R_i and the TA
-    observer's w_rel on the applied commands), the paper's parameter errors, DESIGN.md's wind."""
+    observer's w_rel on the applied commands), the paper's parameter errors, the default wind."""
     from types import SimpleNamespace
 
     from flightstack.control.chain import ControlChain, Measurement
@@ -440,7 +441,7 @@ def test_closed_loop_30_deg_step_flies_on_the_estimates() -> None:
     s0.x0[:] = [0.0, 0.0, 1.0]
     q_h, _ = chain.hover_allocation(s0.R0)
     e3 = np.array([0.0, 0.0, 1.0])
-    for i in range(3):  # TAs aligned with the hover allocation (Eq. (48), DESIGN.md)
+    for i in range(3):  # TAs aligned with the hover allocation (Eq. (48), docs/measured.md)
         ax = np.cross(e3, q_h[i])
         s0.R[i] = exp_so3(ax / np.linalg.norm(ax) * math.acos(q_h[i] @ e3))
     s0.w[:, 2] = INITIAL_SPIN
@@ -502,7 +503,7 @@ def test_closed_loop_30_deg_step_flies_on_the_estimates() -> None:
     assert rms[0] < 0.3 and rms[1] < 0.4 and rms[2] < 0.15  # [rad/s]; truth std ~0.6 transverse
     d = np.gradient(truth, DT, axis=0)[m][:, :, :2]
     tau = -np.sum(err[m][:, :, :2] * d) / np.sum(d * d)
-    assert abs(tau) < 0.1e-3  # transverse lag under 0.1 ms (DESIGN.md: 0.2 ms of delay flew)
+    assert abs(tau) < 0.1e-3  # transverse lag under 0.1 ms (docs/measured.md: 0.2 ms of delay flew)
     assert np.all((1.15 < st.ta_torque_gain) & (st.ta_torque_gain < 1.7))  # J_hat = 1.33 J
     assert np.sqrt(np.mean(att**2)) / DEG < SIGMA_R0_DEG
 

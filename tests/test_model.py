@@ -13,7 +13,7 @@ def test_defaults_are_table_1() -> None:
     assert (p.m0, p.m, p.b, p.b_T, p.b_m, p.g) == (1.5679, 0.049, 0.0, 1.0122e-5, 0.0154, 9.8)
     np.testing.assert_allclose(p.r[2], [0.0, 0.387, 0.0])
     assert p.J[0, 1] == pytest.approx(-0.762e-5)
-    # e3 is the intermediate principal axis of the TA (DESIGN.md)
+    # e3 is the intermediate principal axis of the TA (docs/measured.md)
     eig = np.linalg.eigvalsh(p.J)
     assert eig[0] < p.J[2, 2] < eig[2]
     np.testing.assert_allclose(eig, [2.64e-5, 5.77e-5, 7.96e-5], rtol=2e-3)

@@ -297,7 +297,7 @@ def test_fingerprint_follows_unit_and_layout():
 
 # --- cost -------------------------------------------------------------------------------------------
 def test_lockstep_pair_is_cheap():
-    """DESIGN: the exchange runs at 2 kHz; target < 10 us per encode and per decode (reported by
+    """The exchange runs at 2 kHz; target < 10 us per encode and per decode (reported by
     ``python -m flightstack.bus.bench codec``). Asserted loosely (30 us, best of 5) because the
     test machine is shared."""
     from flightstack.bus.bench import sample_bundle

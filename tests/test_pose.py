@@ -304,7 +304,7 @@ def test_gains_file_loads_with_the_documented_values():
     pg = g.pose
     assert (pg.K_x, pg.K_v, pg.zeta, pg.K_R, pg.K_Omega) == (106.97, 20.68, 2.0, 40.0, 4.0)
     assert (g.vectoring.k_q, g.vectoring.k_omega, g.vectoring.gamma) == (4e4, 100.0, 1000.0)
-    assert g.vectoring.gamma * g.vectoring.k_q / g.vectoring.k_omega >= 6e4  # DESIGN: J_hat = 1.33 J
+    assert g.vectoring.gamma * g.vectoring.k_q / g.vectoring.k_omega >= 6e4  # docs/measured.md
     c = vectoring_conditions(g.vectoring.k_q, g.vectoring.k_omega, g.vectoring.gamma)
     assert c["gamma4_over_gamma5_28f"] < 1e-8  # (28f) trivial at k_q = 4e4
     assert c["gamma_min"] < g.vectoring.gamma

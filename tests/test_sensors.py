@@ -1,4 +1,5 @@
-"""Sensor models of Section 5.1.2 against DESIGN.md's figures (sim.sensors), and the gimbal-angle schema.
+"""Sensor models of Section 5.1.2 against docs/architecture.md's figures (sim.sensors), and the gimbal-angle
+schema.
 
 Statistical tolerances are about 4 standard errors of the estimate: reliable with the fixed seeds,
 yet a formula wrong by a factor sqrt(2) (41 %) or 2 fails every one of them.
@@ -33,7 +34,7 @@ from sim.sensors import (
 DEG = math.pi / 180.0
 G = 9.8
 R_LEGS = VehicleParams().r
-# The specification, written out from DESIGN.md independently of sim.sensors' properties.
+# The specification, written out from docs/architecture.md independently of sim.sensors' properties.
 GYRO_SIGMA = 0.3 * DEG / 60.0 * math.sqrt(2000.0)  # ARW 0.3 deg/sqrt(hr) = 0.3 deg / 60 / sqrt(s)
 GYRO_DRIFT_100S = 2.5 * DEG / 3600.0  # 2.5 deg/hr, bias std after 100 s [rad/s]
 ACCEL_SIGMA = 100e-6 * 9.80665 * math.sqrt(2000.0)  # 100 ug/sqrt(Hz)

@@ -12,7 +12,7 @@ Delivery contract (both transports):
   then per step publishes the bundle and waits for ``cmd.step == k``).
 - ``poller(topic)``: the same messages taken without blocking, ``poll()`` or the busy wait
   ``spin_for(predicate, timeout)``, for a thread that must keep its CPU out of idle between lockstep
-  exchanges (DESIGN.md: a virtual CPU that halts comes back with cold caches, 3-4x slower).
+  exchanges (a virtual CPU that halts comes back slow: docs/measured.md, "The host").
 - ``subscribe_raw(pattern, callback)``: ``callback(topic, payload)`` with the undecoded bytes, for
   loggers and bridges; ``pattern`` may use the key-expression wildcards ``*`` (one chunk) and ``**``.
 """
@@ -259,7 +259,7 @@ class Poller:
     one, yielding the CPU between polls (``sched_yield``, which also releases the GIL) so the
     transport's threads and this process' other threads still run. A spinning thread keeps its
     CPU out of idle: on these virtual machines a blocking wait between 2 kHz exchanges made every
-    wake-up slow and the code after it 3-4x slower (cold caches; DESIGN.md). It costs a CPU at
+    wake-up slow and the code after it slower (docs/measured.md, "The host"). It costs a CPU at
     100 % while it waits, for the first ``SPIN_HOT_S`` of a wait; a wait that lasts longer (a slow
     or dead peer) polls every ``SPIN_BACKOFF_S`` asleep, giving the CPU back to the machine's other
     work. ``depth`` payloads are kept; when full the oldest is dropped.

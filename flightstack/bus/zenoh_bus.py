@@ -1,7 +1,8 @@
 """The zenoh transport (eclipse-zenoh 1.x): one session per bus, keys ``tricopter/<vehicle>/<topic>``.
 
-Defaults (DESIGN.md, Zenoh): peer mode, multicast scouting off, no endpoint unless given: a peer
-listens on the endpoints in ``listen`` and connects to those in ``connect`` (and to ``router``).
+Defaults (docs/architecture.md, "Messages and topics"): peer mode, multicast scouting off, no
+endpoint unless given: a peer listens on the endpoints in ``listen`` and connects to those in
+``connect`` (and to ``router``).
 Lockstep topics of the topic table (``sensors``, ``actuator_command``, ...) are published express
 (no batching), congestion control BLOCK (never dropped) at priority REAL_TIME; telemetry topics
 DROP under congestion. Subscriber callbacks run directly in zenoh's receive thread by default

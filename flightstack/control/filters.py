@@ -1,4 +1,4 @@
-"""Signal conditioning for the control laws (Section 5.1.2; DESIGN.md "Facts").
+"""Signal conditioning for the control laws (Section 5.1.2; docs/measured.md).
 
 ``Butterworth2``: the paper's 2nd-order low-pass Butterworth (25 Hz) for the estimated signals
 w0, w0_dot, v0_dot (and anything else), streaming over an array of channels.

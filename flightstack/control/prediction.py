@@ -1,7 +1,7 @@
 """Delay compensation of the vectoring loop: the TA states predicted to the instant the command acts.
 
 A command computed from the sensor sample at t_k reaches the actuators tau later (the sample-to-applied
-latency of the exchange, DESIGN.md; 0.5 ms is a whole vectoring period and the propeller turns 0.37 rad
+latency of the exchange, docs/measured.md; 0.5 ms is a whole vectoring period and the propeller turns 0.37 rad
 in it, so a torque computed for frame i at t_k would act in a frame turned that much). ``DelayPredictor``
 integrates the TA dynamics from t_k to t_k + tau with the commands already sent that act in that
 interval, and Eq. (28a) then runs on the predicted ^0 R_i and ^i omega_{i/0} (a Smith-predictor-like

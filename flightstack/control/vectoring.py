@@ -1,6 +1,6 @@
 """Vectoring controller of the three thrusting assemblies (TAs), Section 4.1, Eq. (28a).
 
-Frames and names (DESIGN.md): ``R0`` = ^I R_0 (3, 3); ``w0`` = ^0 omega_0 (3,) [rad/s];
+Frames and names (docs/frames.md): ``R0`` = ^I R_0 (3, 3); ``w0`` = ^0 omega_0 (3,) [rad/s];
 ``R0i`` (3, 3, 3) with ``R0i[i]`` = ^0 R_i; ``w_rel`` (3, 3) with ``w_rel[i]`` = ^i omega_{i/0}
 [rad/s] (TA i relative to body 0, frame i); ``u[i]`` = ^i u_i [N m], the torque on TA i in frame i.
 The desired TA states are given in the body-0 frame:

@@ -1,4 +1,4 @@
-"""State estimation for the flight stack (Section 5.1.2; DESIGN.md "Sensors"): pure computation.
+"""State estimation for the flight stack (Section 5.1.2; sensors: docs/architecture.md): pure computation.
 
 - ``Estimator``: the facade (``reset``, ``on_imu``, ``on_encoders``, ``on_mocap``, ``on_command``,
   ``state``, ``health``) over one multiplicative (error-state) EKF for attitude on SO(3), gyro

@@ -3,9 +3,9 @@
 numba's on-disk cache keys a function on its own file only, so helpers called from another
 module's kernels would not invalidate them when edited; keeping every kernel and helper of the
 package here avoids stale caches. Scalar loops throughout: numba's small matmuls and temporaries
-cost ~0.2 us each (DESIGN.md "Costs").
+cost more (docs/measured.md, Costs).
 
-Notation (DESIGN.md "Conventions"): ``R`` = ^I R_0 (3, 3); one joint error state (15,)
+Notation (docs/frames.md): ``R`` = ^I R_0 (3, 3); one joint error state (15,)
 dx = [dtheta, db_g, dp, dv, db_a] with R = R_hat exp(S(dtheta)) (dtheta in body 0, right/body-frame
 error), gyro bias b_g = b_g_hat + db_g and accelerometer bias b_a = b_a_hat + db_a (body 0),
 position and velocity p, v (inertial) additive; its covariance P (15, 15) (``predict_cov``).
@@ -291,7 +291,7 @@ def imu_step(
     dtheta = dt (w_{k-1} + w_k) / 2 + dt^2 / 12 w_{k-1} x w_k (trapezoid plus the second-order
     coning term; Savage, "Strapdown Inertial Navigation Integration Algorithm Design Part 1",
     JGCD 21(1), 1998, Eq. (57) for a linearly varying rate). Navigation: trapezoid of the two
-    inertial accelerations R_hat (f - b_a_hat) - g E3 (DESIGN.md: gravity -g E3), the earlier one
+    inertial accelerations R_hat (f - b_a_hat) - g E3 (docs/frames.md: gravity -g E3), the earlier one
     with the attitude and bias as they stand now (after any pose correction since that sample).
     Covariance: ``predict_cov`` with the interval's mean inertial specific force. Returns a status
     code.

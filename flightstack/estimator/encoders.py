@@ -14,7 +14,7 @@ relative angular velocity ^i omega_{i/0} (frame i, [rad/s]) follows from the ang
 
 (G is a rotation, so G S(w) G^T = S(G w)). J is regular away from the gimbal lock cb = 0, and only
 the forward map is needed, so w_rel itself has no singularity (the angles do: at the lock a and c
-are split arbitrarily, DESIGN.md).
+are split arbitrarily, docs/architecture.md, option ``gimbal``).
 
 Rates from the quantised angles: per angle a constant-acceleration Kalman tracker (an
 alpha-beta-gamma filter at its steady-state gain; Kalata, "The tracking index", IEEE T-AES 20(2),

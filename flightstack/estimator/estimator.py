@@ -1,4 +1,4 @@
-"""The body-0 and TA state estimator of the flight stack (Section 5.1.2; DESIGN.md "Sensors").
+"""The body-0 and TA state estimator of the flight stack (Section 5.1.2; sensors: docs/architecture.md).
 
 Pure computation: samples in, a ``EstimatorState`` out; no clock, no I/O. Time is what the samples
 carry (the stack's clock: simulated time in lockstep).
@@ -11,7 +11,7 @@ accelerometer bias: nominal R_hat = ^I R_0, b_g, p, v, b_a propagated at the IMU
 [dtheta, db_g, dp, dv, db_a] (15,) with R = R_hat exp(S(dtheta)) (body 0) and one covariance.
     Attitude: the two-sample rate algorithm (trapezoid plus coning term). Navigation: the trapezoid
     of the inertial acceleration R_hat (f - b_a_hat) - g E3.
-    Process noise from DESIGN.md's IMU figures only: angular random walk N (white gyro noise of
+    Process noise from the IMU figures only (docs/architecture.md): angular random walk N (white gyro noise of
     density N), the gyro bias Wiener process sigma_b = drift / sqrt(horizon) (Eq. (45) with
     2.5 deg/hr over 100 s), the accelerometer's white noise (100 ug/sqrt(Hz)) and its bias walk
     (20 ug over 100 s).
@@ -82,12 +82,13 @@ _POSITION_INNOVATION = int(Fault.POSITION_INNOVATION)
 _COVARIANCE = int(Fault.COVARIANCE)
 _NONFINITE = int(Fault.NONFINITE)
 _MAX_PENDING = 8  # poses stamped ahead of the IMU kept waiting for it
-_FAULTS: dict[int, Fault] = {}  # Fault objects by value (constructing an IntFlag costs ~0.8 us)
+_FAULTS: dict[int, Fault] = {}  # Fault objects by value (constructing an IntFlag is slow: docs/measured.md)
 
 
 @dataclass(frozen=True)
 class EstimatorConfig:
-    """Estimator figures. The sensor figures are the stack's knowledge of DESIGN.md's sensors.
+    """Estimator figures. The sensor figures are the stack's knowledge of the plant's sensors
+    (docs/architecture.md).
 
     IMU (process noise)
         imu_rate                 nominal sample rate [Hz] (Butterworth and tracker design)
@@ -95,7 +96,7 @@ class EstimatorConfig:
         gyro_bias_deg_hr         gyro bias drift after ``bias_horizon_s`` (1 sigma) [deg/hr]
         accel_noise_ug_sqrt_hz   accelerometer white noise density [ug/sqrt(Hz)]
         accel_bias_ug            accelerometer bias drift after ``bias_horizon_s`` (1 sigma) [ug]
-                                 (the bias is a Wiener process; DESIGN.md: 20 ug over 100 s)
+                                 (the bias is a Wiener process: 20 ug over 100 s)
         bias_horizon_s           horizon of the drift figures [s]
         gyro_range_deg_s         samples beyond this are refused [deg/s] (ADIS16477-3: 2000)
         accel_range_g            samples beyond this are refused [g] (ADIS16477: 40)
@@ -105,7 +106,7 @@ class EstimatorConfig:
     Initial uncertainty (1 sigma, per axis)
         init_attitude_sigma_deg [deg], init_gyro_bias_sigma_deg_s [deg/s], init_position_sigma [m],
         init_velocity_sigma [m/s], init_accel_bias_sigma [m/s^2] (the accelerometer's turn-on
-        bias, body 0; DESIGN.md gives no turn-on figure and its sensor starts at zero or at its
+        bias, body 0; docs/architecture.md gives no turn-on figure and its sensor starts at zero or at its
         100 s drift of 20 ug: 0.02 m/s^2 = 2 mg is an assumed factory-calibrated MEMS figure, 100
         times that; the tilt, which the old acceleration-error state also had to cover, is now
         the attitude's own state)
@@ -405,7 +406,7 @@ class Estimator:
         self._t_enc = -math.inf
         self._t_enc_prev = -math.inf
         self._t_mocap = -math.inf
-        self._flags = 0  # Fault bits as a plain int (IntFlag arithmetic costs ~0.5 us per operation)
+        self._flags = 0  # Fault bits as a plain int (IntFlag arithmetic is slow: docs/measured.md, Costs)
         self._latched = 0
         self._att_rejects = 0
         self._pos_rejects = 0

@@ -198,7 +198,8 @@ def quat_ned_frd(R0: Any) -> tuple[float, float, float, float]:
     """(w, x, y, z), w >= 0, unit, of R_ned_frd = P R0 P for the paper's R0 = ^I R_0 (3, 3).
 
     The same Shepperd extraction as :func:`flightstack.frames.quat_from_R` (pivot on the largest of
-    w^2, x^2, y^2, z^2), for one matrix in scalar math: ~2 us where frames' batch form costs ~90 us.
+    w^2, x^2, y^2, z^2), for one matrix in scalar math, far cheaper than frames' batch form
+    (docs/measured.md, Costs).
     """
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R_ned_frd(R0)
     tr = m00 + m11 + m22

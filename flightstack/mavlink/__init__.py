@@ -1,4 +1,4 @@
-"""MAVLink edge of the stack (PX4-compatible dialect, DESIGN.md): the bridge, the VehicleApi contract
+"""MAVLink edge of the stack (PX4-compatible dialect, docs/mavlink.md): the bridge, the VehicleApi contract
 it calls, PX4's mode encoding and a kinematic stand-in vehicle for protocol tests."""
 
 from flightstack.mavlink.bridge import Bridge, BridgeConfig

@@ -18,11 +18,11 @@ F_i, pointings q_i and spins. Checked, each against TRI_MIS_MARGIN times the lim
   thrust axis in the inertial frame), its rate as w_perp = |dq_0/dt| (q_0 in body 0). The envelope is
   stall (1 - w / w_no_load) per axis; using the norms u_perp >= |u_ij| and w_perp >= |w_ij| for both
   gimbal axes is a conservative estimate (it also ignores the tracking-error torque the loop adds,
-  about J s^2 theta per radian of pointing lag, DESIGN.md: keep the margin for it);
+  about J s^2 theta per radian of pointing lag, docs/measured.md: keep the margin for it);
 - antipodal steps (Eqs. (31), (41)): no body-attitude and no thrust-direction change between
   consecutive samples larger than ``max_step_deg``;
-- the gimbal option's lock (DESIGN.md): the propeller axis stays ``gimbal_lock_margin_deg`` away from
-  the outer axis (the leg);
+- the gimbal option's lock (docs/architecture.md): the propeller axis stays ``gimbal_lock_margin_deg``
+  away from the outer axis (the leg);
 - geofence: horizontal distance from home <= GF_MAX_HOR_DIST, height above home <= GF_MAX_VER_DIST
   (0 disables either), and no dip below the ground.
 
@@ -53,7 +53,8 @@ class VehicleModel:
     """What the feasibility check knows of the vehicle (the stack's estimates, not the plant's truth).
 
     params: VehicleParams; limits: Eq. (46) command limits; servo: XL430 envelope; gimbal: True for
-    DESIGN.md's two-axis gimbal option (its lock is refused); spin_sign (3,): sgn of each rotor's spin;
+    the two-axis gimbal option of docs/architecture.md (its lock is refused);
+    spin_sign (3,): sgn of each rotor's spin;
     ground_z [m]: CM height standing on the gear; dt [s]: sampling step; max_step_deg: largest attitude
     or thrust-direction change between samples (a jump that no smooth trajectory makes: an antipodal or
     discontinuous command).

@@ -1,4 +1,4 @@
-"""Mission items -> full-pose waypoints -> a minimum-snap PoseTrajectory (DESIGN.md, MAVLink dialect).
+"""Mission items -> full-pose waypoints -> a minimum-snap PoseTrajectory (docs/mavlink.md, Missions).
 
 Supported items (anything else is refused with MAV_MISSION_UNSUPPORTED):
 

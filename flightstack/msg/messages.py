@@ -1,6 +1,6 @@
 """Every message of the stack, declared in this one place, field by field with unit and frame.
 
-Frames are the paper's (DESIGN.md, Conventions): inertial ENU; body 0 Right-Forward-Up; TA frame i
+Frames are the paper's (docs/frames.md): inertial ENU; body 0 Right-Forward-Up; TA frame i
 with e3 along the propeller axis. ``R0`` is ^I R_0, ``R0i[i]`` is ^0 R_i, ``R[i]`` is ^I R_i,
 ``u[i]`` is ^i u_i. Arrays indexed by TA have the TA as their first axis (row i is TA i).
 ``python -m flightstack.msg`` prints the reference table.

@@ -1,7 +1,8 @@
 """Navigator: pose trajectories for the pose controller (PX4 calls its trajectory module navigator).
 
-Pure computation (layer 1 of DESIGN.md): minimum-snap polynomials (:mod:`.minsnap`) and full-pose
-trajectories through waypoints (:mod:`.trajectory`), in the paper's frames (ENU, body-0 RFU).
+Pure computation (docs/architecture.md, "Packages and layers"): minimum-snap polynomials
+(:mod:`.minsnap`) and full-pose trajectories through waypoints (:mod:`.trajectory`), in the paper's
+frames (ENU, body-0 RFU).
 """
 
 from flightstack.navigator.minsnap import MinSnapSpline, solve_min_snap

@@ -1,4 +1,4 @@
-"""The flight-stack process: the modules of DESIGN.md on the bus, scheduled in rate groups."""
+"""The flight-stack process: the modules of docs/architecture.md on the bus, scheduled in rate groups."""
 
 from flightstack.runtime.stack import FlightStack, StackConfig
 

@@ -4,7 +4,7 @@ actuator command, with the commander and the navigator, on the bus, in rate grou
 Every exchange with the plant is one SensorBundle in and one ActuatorCommand out. The bundle is
 the 'sensors' event of the scheduler; at the bundle's time run, in this order: the estimator
 (2 kHz), the vectoring group (2 kHz), the output (the command is published the moment the
-vectoring group has run: DESIGN.md, trigger on the sensor sample, apply on receipt), then, while
+vectoring group has run: docs/architecture.md, "The lockstep exchange"), then, while
 the plant integrates, the pose group (500 Hz, every 4th: its target steers the vectoring periods
 that follow), the commander (50 Hz), the logger and telemetry. In lockstep the stack's clock is the
 bundle's simulated time; in real time it is the monotonic wall clock.

@@ -4,7 +4,7 @@
 once in a plain thread and once after ``configure_realtime`` (each phase in a fresh thread, so the main
 thread keeps its scheduling): deadline misses, skipped releases, release jitter p50/p99/max.
 
-``bench_trigger``: the sample-triggered group (DESIGN.md: "Trigger the 2 kHz group on the sensor sample"):
+``bench_trigger``: the sample-triggered group (docs/architecture.md, "The lockstep exchange"):
 a producer thread stamps and triggers an event at ``rate_hz``; the latency from the stamp to the task's
 start is the task's jitter. ``mode='thread'``: the run loop of another thread serves the trigger (a
 thread wake-up); ``mode='inline'``: the producer runs it with ``step`` in its own thread.

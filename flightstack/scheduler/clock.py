@@ -1,11 +1,11 @@
-"""The stack's clocks, behind one interface (DESIGN.md: "Every timer of the stack runs on the stack's
-clock: simulated time in lockstep, wall time in real time").
+"""The stack's clocks, behind one interface (docs/architecture.md: every timer of the stack runs on the
+stack's clock: simulated time in lockstep, wall time in real time).
 
 ``Clock`` is what every module reads: ``now() -> float`` [s] and ``sleep_until(t) -> bool``.
 
 - ``MonotonicClock``: wall time from ``time.monotonic_ns`` (seconds since the clock was made);
   ``sleep_until`` is a hybrid sleep: an interruptible coarse wait until ``spin_s`` before the target,
-  then a spin on the clock for the rest (timer wake-ups on these machines overshoot by 100-300 us).
+  then a spin on the clock for the rest (timer wake-ups on these machines overshoot: docs/measured.md).
 - ``LockstepClock``: simulated time owned by the plant. ``advance_to(t)`` is called by the process that
   receives a sensor bundle stamped ``t``; ``sleep_until`` blocks until the plant has advanced the clock to
   the target. Time never comes from the wall; the only wall-clock quantities are the optional safety

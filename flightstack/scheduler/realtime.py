@@ -143,9 +143,8 @@ def configure_realtime(priority: int | None = 50, cpus: Iterable[int] | None = N
 def freeze_gc(threshold: tuple[int, int, int] | None = LOOP_GC_THRESHOLD, freeze: bool = True) -> dict:
     """Before a process' hot loop (process-wide): ``gc.set_threshold(*threshold)`` (None leaves it),
     then with ``freeze`` ``gc.collect()`` and ``gc.freeze()``, so every object alive now moves to a
-    permanent generation no later collection traverses. Measured in the SITL's two processes over
-    10 s of lockstep: without it 2 full collections of 130-175 ms and ~30 middle ones of 0.3-14 ms
-    each in each process; with it (and this threshold) no collection at all in either.
+    permanent generation no later collection traverses (what that saves: docs/measured.md, "Garbage
+    collection").
     Returns {'frozen', 'threshold', 'enabled'}."""
     if threshold is not None:
         gc.set_threshold(*(int(x) for x in threshold))

@@ -150,7 +150,7 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
         s0.R[i] = s0.R0 @ _rot_e3_to(q_h[i])
     s0.w[:, 2] = INITIAL_SPIN
     # Section 5.1.2's TA attitude model: the encoders' constant homing offset N(0, 0.087 deg) per axis,
-    # not quantised (the runtime's estimator takes DESIGN.md's 4096-count encoders)
+    # not quantised (the runtime's estimator takes the 4096-count encoders of docs/architecture.md)
     sensors = SensorSuite(seed=cfg.seed, params=truth, ideal=cfg.ideal,
                           encoders=EncoderConfig(counts_per_rev=0))
     if cfg.wind is not None and cfg.wind_scale != 1.0:

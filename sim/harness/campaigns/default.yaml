@@ -20,7 +20,7 @@ errors:
   J: {dist: uniform, low: 0.165, high: 0.495}
   J0: 0.0
 wind:
-  profile: default         # DESIGN.md's gusts; none | still | constant:vx,vy,vz | default:SCALE | CSV path
+  profile: default         # docs/architecture.md's gusts; none | still | constant:vx,vy,vz | default:SCALE | CSV path
   scale: 1.0               # multiplies the default profile
 noise:
   seed: per-run            # each run's own sensor-noise seed; an integer fixes one noise draw for all runs

@@ -1,4 +1,4 @@
-# The paper's Section 5.1.5 case exactly: fixed parameter errors, DESIGN.md's default wind; only the
+# The paper's Section 5.1.5 case exactly: fixed parameter errors, the default wind of docs/architecture.md; only the
 # sensor noise differs between runs (each run's own seed).
 description: the paper's Section 5.1.5 parameter errors, fixed; noise seeds vary
 errors:
