@@ -24,10 +24,10 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from flightstack.heap import freeze_gc
 from flightstack.model import VehicleParams
 from flightstack.msg import messages as msg
 from flightstack.msg.topics import ACTUATOR_COMMAND, SENSORS
-from flightstack.scheduler import freeze_gc
 from sim.delay import CommandDelay
 from sim.dynamics import w_rel_from_state
 from sim.plant import Plant, initial_state

@@ -10,16 +10,14 @@ does); the garbage-collector settings are process-wide.
 from __future__ import annotations
 
 import ctypes
-import gc
 import os
 import sys
 from collections.abc import Iterable
 
+from flightstack.heap import LOOP_GC_THRESHOLD, freeze_gc
+
 __all__ = ["configure_realtime", "current_scheduling", "freeze_gc", "LOOP_GC_THRESHOLD"]
 
-# gc thresholds for a process' hot loop: young collections every 20000 net allocations of tracked
-# objects (the loop's garbage is mostly acyclic, freed by reference counting, so each stays short)
-LOOP_GC_THRESHOLD = (20000, 20, 20)
 
 _PR_SET_TIMERSLACK = 29
 _PR_GET_TIMERSLACK = 30
@@ -138,17 +136,3 @@ def configure_realtime(priority: int | None = 50, cpus: Iterable[int] | None = N
         reasons.append(f"gc: {e!r}")
     result["reason"] = "; ".join(reasons)
     return result
-
-
-def freeze_gc(threshold: tuple[int, int, int] | None = LOOP_GC_THRESHOLD, freeze: bool = True) -> dict:
-    """Before a process' hot loop (process-wide): ``gc.set_threshold(*threshold)`` (None leaves it),
-    then with ``freeze`` ``gc.collect()`` and ``gc.freeze()``, so every object alive now moves to a
-    permanent generation no later collection traverses (what that saves: docs/measured.md, "Garbage
-    collection").
-    Returns {'frozen', 'threshold', 'enabled'}."""
-    if threshold is not None:
-        gc.set_threshold(*(int(x) for x in threshold))
-    if freeze:
-        gc.collect()
-        gc.freeze()
-    return {"frozen": gc.get_freeze_count(), "threshold": list(gc.get_threshold()), "enabled": gc.isenabled()}
