@@ -27,7 +27,7 @@ from typing import Any
 
 import numpy as np
 
-from flightstack.msg.schema import FieldSpec, Message, MessageSpec
+from flightstack.msg.schema import FieldSpec, Message, MessageSpec, install_codec
 
 __all__ = ["DecodeError", "EncodeError", "encode", "decode", "peek_header", "Header", "HEADER_SIZE", "MAGIC"]
 
@@ -432,3 +432,6 @@ def decode(data: bytes | bytearray | memoryview, expected: type[Message] | None 
     if o != n:
         raise DecodeError(f"{c.name}: {n - o} trailing bytes after the last field")
     return msg
+
+
+install_codec(encode, decode, _register_codec)

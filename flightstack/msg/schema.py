@@ -143,16 +143,40 @@ class Message:
 
     def encode(self) -> bytes:
         """Header + payload (``flightstack.msg.codec.encode``)."""
-        from flightstack.msg.codec import encode
-
-        return encode(self)
+        return _CODEC.encode(self)
 
     @classmethod
     def decode(cls, data: bytes | bytearray | memoryview) -> Any:
         """Decode ``data`` and check that it holds this message type (else DecodeError)."""
-        from flightstack.msg.codec import decode
+        return _CODEC.decode(data, cls)
 
-        return decode(data, cls)
+
+# --- the codec's place -----------------------------------------------------------------------
+# The codec (flightstack.msg.codec) is generated from the schema, so it sits above this module and
+# plugs itself in when it is imported (the package flightstack.msg imports it first): its encode and
+# decode serve Message.encode / Message.decode, and its register builds the codec of every type
+# declared, before and after.
+def _no_codec(*_args: Any) -> Any:
+    raise RuntimeError("flightstack.msg.codec is not imported (import flightstack.msg)")
+
+
+class _CodecHooks:
+    encode: Callable[..., bytes] = staticmethod(_no_codec)
+    decode: Callable[..., Any] = staticmethod(_no_codec)
+    register: Callable[[type], None] | None = None
+
+
+_CODEC = _CodecHooks()
+_DECLARED: list[type] = []  # every message and record type, in declaration order
+
+
+def install_codec(encode: Callable[..., bytes], decode: Callable[..., Any],
+                  register: Callable[[type], None]) -> None:
+    """Called once by ``flightstack.msg.codec``: ``encode(msg)``, ``decode(data, cls)`` and
+    ``register(cls)``, the last applied at once to every type declared so far."""
+    _CODEC.encode, _CODEC.decode, _CODEC.register = encode, decode, register
+    for cls in _DECLARED:
+        register(cls)
 
 
 # --- field helpers ---------------------------------------------------------------------------
@@ -262,9 +286,9 @@ def _finish(cls: type, mid: int | None, version: int, truth: bool) -> type:
         raise TypeError(f"{cls.__name__} must derive from flightstack.msg.Message")
     cls = dataclass(slots=True, eq=False)(cls)
     cls.SPEC = _build_spec(cls, mid, version, truth)
-    from flightstack.msg.codec import _register_codec
-
-    _register_codec(cls)
+    _DECLARED.append(cls)
+    if _CODEC.register is not None:
+        _CODEC.register(cls)
     return cls
 
 
