@@ -23,7 +23,7 @@ def plot_scenario(name: str, a: dict[str, np.ndarray], metrics: dict, out: Path)
     import matplotlib.pyplot as plt
 
     from flightstack.model import XL430, ActuatorLimits
-    from sim.harness.scenario import nutation_rate, nutation_spectrum, psi0_many, psi_true
+    from sim.harness.metrics import nutation_rate, nutation_spectrum, psi0_many, psi_true
 
     t = a["t"]
     paths = []
