@@ -19,7 +19,7 @@ from pathlib import Path
 import pytest
 import serial
 
-from flightstack.hal import xl430_table as xt
+from flightstack import xl430_table as xt
 from sim.devices import serve_devices
 from sim.devices.vesc_esc import SimVesc, SimVescPort
 from sim.devices.xl430_bus import SimXL430Bus

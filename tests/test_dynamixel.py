@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from flightstack.hal import xl430_table as xt
+from flightstack import xl430_table as xt
 from flightstack.hal.dynamixel import (
     DynamixelIdentifyError,
     TorqueMap,

@@ -1,6 +1,7 @@
 """Hardware drivers behind the HAL: the XL430-W250-T gimbal servos (``dynamixel``, with the
-control table in ``xl430_table``) and the VESC spin-motor ESCs (``vesc``); ``hardware`` is the
-HAL's actuator side on them (``HardwareActuators``, ``tricopter stack --hal hardware``)."""
+control table in ``flightstack.xl430_table``, which the simulated servos share) and the VESC
+spin-motor ESCs (``vesc``); ``hardware`` is the HAL's actuator side on them (``HardwareActuators``,
+``tricopter stack --hal hardware``)."""
 
 from flightstack.hal.dynamixel import (
     DEFAULT_IDS,

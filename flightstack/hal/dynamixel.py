@@ -83,7 +83,7 @@ from dynamixel_sdk import (
     PortHandler,
 )
 
-from flightstack.hal import xl430_table as xt
+from flightstack import xl430_table as xt
 from flightstack.model import XL430
 
 __all__ = [

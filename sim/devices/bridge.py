@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightstack.hal import xl430_table as xt
+from flightstack import xl430_table as xt
 from flightstack.model import XL430, VehicleParams, gimbal_angles, gimbal_axis_rates, gimbal_ta_torques
 from flightstack.msg import messages as msg
 from flightstack.msg.topics import ACTUATOR_COMMAND, SENSORS

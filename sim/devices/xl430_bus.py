@@ -1,6 +1,6 @@
 """A simulated Dynamixel bus of XL430-W250-T servos on a pseudo-terminal, Protocol 2.0 byte for byte.
 
-Each servo holds the control table of ``flightstack.hal.xl430_table`` (a datasheet schema, like
+Each servo holds the control table of ``flightstack.xl430_table`` (a datasheet schema, like
 ``flightstack.model``; the tests also check the framing against the e-manual's example packets)
 and answers PING, READ, WRITE, SYNC READ, FAST SYNC READ, SYNC WRITE, REBOOT and FACTORY RESET
 with status packets whose CRC and byte stuffing come from dynamixel_sdk's own
@@ -43,7 +43,7 @@ from collections.abc import Callable, Sequence
 
 from dynamixel_sdk import Protocol2PacketHandler
 
-from flightstack.hal import xl430_table as xt
+from flightstack import xl430_table as xt
 from flightstack.model import XL430
 from sim.devices.pty import DeviceThread, PtyEndpoint, ServedDevice
 
