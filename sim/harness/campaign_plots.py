@@ -61,7 +61,8 @@ def plot_campaign(scenario: str, rows: list[dict[str, Any]], varied: list[str], 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    from sim.harness.campaign import BOOK_COLUMNS, TARGETS, TIMING_COLUMNS, _condition_cols
+    from sim.harness.campaign_log import BOOK_COLUMNS, TIMING_COLUMNS
+    from sim.harness.campaign_summary import TARGETS, _condition_cols
 
     out = Path(out)
     paths = []
