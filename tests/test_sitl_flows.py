@@ -229,11 +229,12 @@ def test_mavsdk_offboard_position_steps_fly_without_failsafe(tmp_path: Path, see
     m = _ulog_metrics(log, t0, t1)
     assert m["att_err_max_deg"] < 8.0, m
     assert m["saturated_fraction"] < 0.02, m
-    # inside the XL430 envelope during the flow (the plant's envelope_exceeded also counts the arming
-    # transient, 20-50 ms of gimbal rate above no-load speed as the chain starts: printed below)
+    # inside the XL430 envelope during the flow (the stack's view) and over the whole run, arming
+    # included (the plant's count of commands outside the XL430 line)
     assert m["envelope_use_max"] <= 1.0, m
+    assert rep["plant"]["envelope_exceeded"] == 0, rep["plant"]
     times = ", ".join(f"{st['reached_s']:.1f}" for st in res["steps"])
     print(f"\n[seed {seed}] offboard steps reached in {times} s (wall, speed 1); peak attitude error "
           f"{m['att_err_max_deg']:.2f} deg; saturated fraction {100 * m['saturated_fraction']:.2f} %; "
           f"XL430 envelope use {m['envelope_use_max']:.2f}; plant envelope_exceeded "
-          f"{rep['plant']['envelope_exceeded']} (arming included); estimator {rep['stack'].get('estimator')}")
+          f"{rep['plant']['envelope_exceeded']}; estimator {rep['stack'].get('estimator')}")

@@ -55,3 +55,38 @@ def test_geofence_breach_returns_lands_and_disarms() -> None:
     assert c.failsafe & Failsafe.GEOFENCE
     assert "Failsafe: geofence breached, returning" in c.text and "Landing detected" in c.text
     assert not c.armed and node.plant.y[2] < 0.1
+
+
+def _tilt_deg(node: PlantNode) -> np.ndarray:
+    """The true angle [deg] of each TA's propeller axis from body 0's up axis."""
+    y = node.plant.y
+    R0, R = y[6:15].reshape(3, 3), y[18:45].reshape(3, 3, 3)
+    return np.degrees(np.arccos(np.clip([(R0.T @ R[i])[2, 2] for i in range(3)], -1.0, 1.0)))
+
+
+def test_arming_with_the_gimbals_tipped_by_the_wind_stays_inside_the_xl430_envelope() -> None:
+    """Disarmed, the gimbals are unpowered and the wind tips the TAs over; arming leads them back to the
+    allocation's pointing inside the XL430 envelope (GimbalAlignment) before the spin-up, and a takeoff
+    asked for at once starts when they are there. Before the alignment this arming had 300-400 commands
+    outside the envelope (the q_d shaper's 30 Hz step from 90 deg) and saturated every gimbal axis."""
+    for seed in (1, 2):
+        bus = InProcessBus()
+        node = PlantNode(bus, PlantNodeConfig(seed=seed))
+        stack = FlightStack(bus, StackConfig(hover=None, log_dir=None))
+        _fly(stack, node, 5.0)
+        tilt = _tilt_deg(node)
+        assert np.all(tilt > 20.0), tilt  # the case this test is about: the wind has tipped them
+        assert stack.arm(False)[0] and stack.takeoff(1.5)[0]
+        assert not stack.navigator.actuators_ready
+        sat = [0]
+
+        def count() -> None:
+            sat[0] += int(np.count_nonzero(stack.chain._out.saturated))
+
+        _fly(stack, node, 1.5, each=count)
+        assert stack.navigator.actuators_ready and not stack.chain.aligning
+        assert np.all(_tilt_deg(node) < 10.0)
+        _fly(stack, node, 4.0, each=count)
+        assert node.plant.envelope_exceeded == 0
+        assert sat[0] == 0
+        assert abs(node.plant.y[2] - 1.5) < 0.1 and "Takeoff detected" in stack.commander.text

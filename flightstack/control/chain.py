@@ -9,6 +9,7 @@ stack's estimates of the vehicle parameters (the paper's hat quantities).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
@@ -21,12 +22,81 @@ from flightstack.control.gains import Gains
 from flightstack.control.pose import PoseController
 from flightstack.control.prediction import DelayPredictor
 from flightstack.control.vectoring import vectoring_law
-from flightstack.model import ActuatorLimits, VehicleParams, saturate
+from flightstack.model import XL430, ActuatorLimits, VehicleParams, saturate
 from flightstack.navigator.trajectory import PoseSetpoint
 
-__all__ = ["Measurement", "ControlChain", "ChainOutput"]
+__all__ = ["Measurement", "ControlChain", "ChainOutput", "GimbalAlignment"]
 
 E3 = np.array([0.0, 0.0, 1.0])
+
+
+class GimbalAlignment:
+    """Arming: bring the gimbals from wherever they are to the allocation's pointing inside the XL430
+    envelope, before the spin motors start.
+
+    Disarmed, the gimbal servos are unpowered (the hardware HAL turns their torque off) and nothing holds
+    the TAs: in the SITL's wind the drag on a TA, applied ``AeroParams.arm_i`` above its centre, tips it
+    over (measured: 30-120 deg from vertical after a few seconds on the ground, swinging at 2-3 rad/s).
+    The q_d shaper alone (a 30 Hz critically damped model, ``QdShaper``) answers such a step with a
+    peak rate of about w_n theta / e (~100 rad/s for 90 deg), far above the XL430's no-load speed
+    (5.97 rad/s): the vectoring loop saturated and the plant counted the commands outside the XL430
+    line (``envelope_exceeded``, 16-207 samples per arming in the SITL).
+
+    Here each TA's pointing is led by a virtual target (q_v, w_v) on S^2 that starts on the measured
+    pointing and its measured tilt rate (no rate step) and moves towards the goal with
+    |w_v| <= ``rate`` and |dw_v/dt| <= ``acc``: the braking curve |w| = min(rate, sqrt(2 acc theta),
+    k theta) along the geodesic (PX4's braking-distance rule, flightstack.navigator.shaper), its rate
+    vector slewed at ``acc``. The shaper takes (q_v, w_v) as its target and feed-forward rate and
+    follows without lag. The spin motors stay stopped (no torque) until every TA is aligned
+    (``done``): no thrust while a propeller points sideways. The torque this asks of an XL430 is
+    J_perp acc (< 0.01 N m at 100 rad/s^2, J_perp <= 7.9e-5 kg m^2, Table 1) plus the vectoring
+    loop's feedback, inside the line tau_stall (1 - |w| / w_0) = 0.7 N m at |w| = w_0 / 2.
+    """
+
+    RATE_FRACTION = 0.5  # rate = RATE_FRACTION x XL430 no-load speed: half the stall torque remains
+    ACC = 100.0  # [rad/s^2] the target's angular acceleration (J_perp ACC < 0.01 N m)
+    K = 20.0  # [1/s] the linear zone of the braking curve near the goal (no chattering at arrival)
+    TOL = math.radians(0.5)  # [rad] aligned: every target within TOL of its goal, slower than K TOL
+
+    def __init__(self, q: np.ndarray, w: np.ndarray, servo: XL430 | None = None) -> None:
+        self.rate = self.RATE_FRACTION * (servo or XL430()).no_load_speed
+        self.q = np.array(q, dtype=float) / np.linalg.norm(q, axis=1)[:, None]
+        w = np.array(w, dtype=float)
+        self.w = w - np.sum(w * self.q, axis=1)[:, None] * self.q  # tangent to S^2 at q
+        self.done = False
+
+    def step(self, goal: np.ndarray, dt: float) -> tuple[np.ndarray, np.ndarray]:
+        """Advance the targets by dt towards goal (3, 3) (rows unit); returns (q_v, w_v)."""
+        arrived = True
+        for i in range(3):
+            q, w = self.q[i], self.w[i]
+            c = np.cross(q, goal[i])
+            sn, cs = float(np.linalg.norm(c)), float(q @ goal[i])
+            theta = math.atan2(sn, cs)
+            if sn > 1e-12:
+                axis = c / sn
+            elif cs < 0.0:  # antipodal: any axis perpendicular to q
+                a = np.cross(q, E3 if abs(q[2]) < 0.9 else np.array([1.0, 0.0, 0.0]))
+                axis = a / np.linalg.norm(a)
+            else:
+                axis = np.zeros(3)
+            speed = min(self.rate, math.sqrt(2.0 * self.ACC * theta), self.K * theta)
+            dw = speed * axis - w
+            n = float(np.linalg.norm(dw))
+            if n > self.ACC * dt:
+                dw *= self.ACC * dt / n
+            w = w + dw
+            # q by the exact rotation w dt (Rodrigues), w re-projected on the new tangent plane
+            th = float(np.linalg.norm(w)) * dt
+            if th > 1e-15:
+                k = w * dt / th
+                q = q * math.cos(th) + np.cross(k, q) * math.sin(th) + k * (k @ q) * (1.0 - math.cos(th))
+                q /= np.linalg.norm(q)
+            w = w - (w @ q) * q
+            self.q[i], self.w[i] = q, w
+            arrived &= theta < self.TOL and float(np.linalg.norm(w)) <= self.K * self.TOL
+        self.done = arrived
+        return self.q, self.w
 
 
 @dataclass
@@ -119,6 +189,10 @@ class ControlChain:
         self._vec_gains = (vg.k_q, vg.k_omega, vg.gamma)
         # the command delay compensated by predicting the TA states (0: off, Eq. (28a) on the sample)
         self.predictor = DelayPredictor(params_hat, vg.delay_comp, self.dt)
+        # arming: the gimbals led to the allocation's pointing before the spin-up (GimbalAlignment)
+        self.alignment: GimbalAlignment | None = None
+        self._align_goal = np.tile(E3, (3, 1))
+        self._align_spin = np.zeros(3)
 
     # --- start ---------------------------------------------------------------------------------
     def hover_allocation(self, R0: np.ndarray,
@@ -133,10 +207,24 @@ class ControlChain:
         return q_d, spin_d
 
     def reset(self, R0: np.ndarray, q_d: np.ndarray, spin_d: np.ndarray, gyro: np.ndarray | None = None,
-              accel_inertial: np.ndarray | None = None) -> None:
-        """Start the filters and the shaper in steady state (no start-up transient)."""
-        self.shaper.reset(q_d, spin_d)
+              accel_inertial: np.ndarray | None = None, w_tilt: np.ndarray | None = None,
+              align: bool = False) -> None:
+        """Start the filters and the shaper in steady state (no start-up transient).
+
+        w_tilt (3, 3): the measured pointing rates (body 0, row i perpendicular to q_d[i]) the shaper
+        starts with (None: at rest). align: lead the gimbals from q_d to the allocation's pointing
+        inside the XL430 envelope first, the spin held until they are there (``GimbalAlignment``;
+        ``aligning`` is True until then)."""
+        self.shaper.reset(q_d, spin_d, w=w_tilt)
         self.q_prev[:] = q_d
+        self.alignment = None
+        if align:
+            self.alignment = GimbalAlignment(q_d, np.zeros((3, 3)) if w_tilt is None else w_tilt)
+            self._align_goal[:] = self.alignment.q  # braking where they are until the first allocation
+            self._align_spin[:] = 0.0
+            # the spin held where it was (a stopped motor's drift: no thrust, and no negative torque
+            # asked of a motor whose lower limit is 0, Eq. (46b))
+            self._idle_spin = np.array(self.shaper.spin)
         init = np.zeros(9)
         if gyro is not None:
             init[0:3] = gyro
@@ -151,6 +239,11 @@ class ControlChain:
         self._pose_k = -1
 
     # --- one vectoring period ------------------------------------------------------------------
+    @property
+    def aligning(self) -> bool:
+        """True while the arming alignment of the gimbals runs (``reset(..., align=True)``)."""
+        return self.alignment is not None
+
     @property
     def pose_due(self) -> bool:
         """True when the next ``step`` runs the pose law and allocation (and reads the setpoint)."""
@@ -184,7 +277,13 @@ class ControlChain:
         A = allocation_matrix(m.R0, m.R0i, _spin_signs(m.R0i, m.w_rel, w0_now), P.r, P.p, P.b_m)
         F_d, q_d, spin_d = allocate(cmd.f0_d, cmd.n0_d, A, m.R0, self.q_prev, P.b_T)
         self.alloc_saturated = bool(allocation_saturated(F_d, self.gains.allocation.f_max))
-        if self.shaper.set_target(q_d, spin_d):
+        if self.alignment is not None:  # the allocation is the alignment's goal (the shaper's target
+            # comes from GimbalAlignment at the vectoring rate)
+            if np.all(np.isfinite(q_d)) and np.all(np.isfinite(spin_d)):
+                self._align_goal[:] = q_d / np.linalg.norm(q_d, axis=1)[:, None]
+                self._align_spin[:] = spin_d
+                self.q_prev[:] = q_d
+        elif self.shaper.set_target(q_d, spin_d):
             self.q_prev[:] = q_d
         self._pose_k = self.k
 
@@ -194,6 +293,9 @@ class ControlChain:
         command acts (flightstack.control.prediction)."""
         self.k += 1
         sh, bw = self.shaper, self._sig_f
+        aligning = self.alignment is not None
+        if aligning:
+            self._align_step(sh)
         o = self._out
         pr = self.predictor
         R0i, w_rel = (m.R0i, m.w_rel) if pr.tau <= 0.0 else pr.predict(m.R0i, m.w_rel, m.gyro, m.ta_gain)
@@ -204,6 +306,13 @@ class ControlChain:
             self._q_d, self._W_d, self._dW_d, *self._vec_args, *self._vec_gains, self._lim,
             o.u, o.u_raw, o.psi, o.saturated, o.vectoring_fault,
         )
+        if aligning:
+            # the spin motors stay stopped while the gimbals align (no torque, not a saturation: the
+            # tilting of a TA with J_11 != J_22 drifts its spin by ~1 rad/s, Euler's equation, and a
+            # motor whose lower limit is 0 cannot brake it, Eq. (46b))
+            o.u[:, 2] = 0.0
+            o.saturated[:, 2] = False
+            n_sat = int(np.count_nonzero(o.saturated))
         if pr.tau > 0.0:
             pr.push(o.u)
         self._have_prev = True
@@ -215,6 +324,19 @@ class ControlChain:
         o.psi0 = self.psi0
         o.pose_fault = self.pose_fault
         return o
+
+    def _align_step(self, sh: QdShaper) -> None:
+        """The shaper's target and feed-forward rate from the alignment; on arrival the allocation's
+        pointing and spin (the spin-up then follows the shaper's slew limit, spin_slew)."""
+        al = self.alignment
+        q_v, w_v = al.step(self._align_goal, self.dt)
+        if al.done:
+            self.alignment = None
+            sh.set_target(self._align_goal, self._align_spin)
+            return
+        sh.q_t[:] = q_v
+        sh.w_t[:] = w_v
+        sh.spin_t[:] = self._idle_spin
 
     @property
     def u_acting(self) -> np.ndarray:

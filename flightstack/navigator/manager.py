@@ -71,6 +71,12 @@ class Navigator:
         self.refused = 0  # offboard setpoints refused
         self._mission_first = 0  # the item a mission started on the ground flies after its takeoff
         self._refuse_said: dict[str, float] = {}
+        # False from arming until the control chain has aligned the gimbals (the stack says so,
+        # ``set_actuators_ready``): a trajectory asked for meanwhile (takeoff, mission, land) starts then,
+        # from where the vehicle stands (PX4 likewise holds navigation until the motors spooled up,
+        # COM_SPOOLUP_TIME)
+        self.actuators_ready = True
+        self._deferred = None  # the request to re-plan when the actuators are ready
         params.on_change(self._on_param)
 
     # --- shaping limits --------------------------------------------------------------------------
@@ -145,10 +151,25 @@ class Navigator:
                 self.hold_R = self.R0.copy()
                 self.shaper.reset(self.t, self.x, self.R0)
             self.traj = None
+            self._deferred = None
+
+    def set_actuators_ready(self, ready: bool) -> None:
+        """The control chain's actuators can follow a trajectory (False: arming, gimbals aligning).
+        Becoming ready re-plans the trajectory asked for meanwhile from now."""
+        with self.lock:
+            self.actuators_ready = bool(ready)
+            if ready and self._deferred is not None:
+                again, self._deferred = self._deferred, None
+                again()
 
     def fly_to(self, x1: np.ndarray, speed: float, after: str, R1: np.ndarray | None = None) -> None:
         """A rest-to-rest transition from the shaped pose (the shaper blends in any motion left)."""
         with self.lock:
+            if not self.actuators_ready:  # holds; planned (from the pose then) once they are
+                self._deferred = lambda: self.fly_to(x1, speed, after, R1)
+                self.traj = None
+                self.after = after
+                return
             if self._shaping:
                 start, R_start = self.shaper.x, self.shaper.R
             else:
@@ -302,11 +323,24 @@ class Navigator:
             except MissionError as exc:
                 return False, f"Mission start denied: {exc.text}"
             self.commander.set_mode(self.t, NavState.MISSION)
+            if not self.actuators_ready:  # validated now, timed from when the actuators are ready
+                self._deferred = lambda: self._deferred_start(first_item)
+                self.traj = None
+                self.mission_state = 3
+                return True, ""
             self.traj = plan.trajectory
             self.after = "land" if plan.final_action == "land" else "hold"
             self.progress = MissionProgress(plan, float(self.params["NAV_ACC_RAD"]))
             self.mission_state = 3
             return True, ""
+
+    def _deferred_start(self, first_item: int) -> None:
+        if self.commander.nav != NavState.MISSION:
+            return
+        ok, why = self.mission_start(first_item)
+        if not ok:
+            self.commander.say(why)
+            self.commander.set_mode(self.t, NavState.HOLD)
 
     def set_failsafe(self, flag: Failsafe, active: bool) -> None:
         with self.lock:

@@ -260,6 +260,8 @@ class FlightStack:
             self.bridge.poll(t)  # MAVLink requests run here, on the stack's thread
         if c.armed and not self._chain_ready:
             self._start_chain(t)
+        elif c.armed and not nav.actuators_ready and not self.chain.aligning:
+            nav.set_actuators_ready(True)  # the gimbals aligned: the held trajectories start now
         if not c.armed:
             self._chain_ready = False
             if was_armed:
@@ -315,14 +317,24 @@ class FlightStack:
             self.navigator.disarm(True)
 
     def _start_chain(self, t: float) -> None:
-        """Arming: start the chain from the measured TA pointing and spin (no transient)."""
+        """Arming: start the chain from the measured TA pointing, its tilt rate and spin (no rate
+        step), and lead the gimbals to the allocation's pointing inside the XL430 envelope before the
+        spin-up (``GimbalAlignment``: unpowered while disarmed, the wind tips them over). The
+        navigator holds its trajectories until then (``Navigator.actuators_ready``)."""
         est = self.est
         q = est.R0i[:, :, 2]
-        spin = self.meas.w_rel[:, 2] + np.einsum("nji,j->ni", est.R0i, est.w0)[:, 2]
+        w_rel = self.meas.w_rel
+        spin = w_rel[:, 2] + np.einsum("nji,j->ni", est.R0i, est.w0)[:, 2]
+        # the pointing's rate in body 0: d/dt (^0R_i e3) = ^0R_i (^i w_{i/0} x e3), i.e. the rate
+        # ^0R_i [w_rel_1, w_rel_2, 0] perpendicular to q (Eq. (4)'s relative rate; the spin drops out)
+        tilt = w_rel.copy()
+        tilt[:, 2] = 0.0
+        w_tilt = np.einsum("nij,nj->ni", est.R0i, tilt)
         gyro = self.meas.gyro
         g_e3 = self.vehicle_params.g * np.array([0.0, 0.0, 1.0])
         self.chain.reset(est.R0, q, np.maximum(spin, 0.0), gyro=gyro,
-                         accel_inertial=est.R0 @ self.meas.accel - g_e3)
+                         accel_inertial=est.R0 @ self.meas.accel - g_e3, w_tilt=w_tilt, align=True)
+        self.navigator.set_actuators_ready(False)  # (armed by the commander itself too)
         self._chain_ready = True
 
     def _task_telemetry(self, t: float) -> None:
@@ -391,7 +403,12 @@ class FlightStack:
                 "parameters valid": self._params_ok, "actuators healthy": not self._hal_faults}
 
     def arm(self, force: bool) -> Result:
-        return self.navigator.arm(force, self._arm_checks())
+        was = self.commander.armed
+        ok, why = self.navigator.arm(force, self._arm_checks())
+        if ok and not was:
+            # until the chain has aligned the gimbals (``_start_chain``), trajectories wait
+            self.navigator.set_actuators_ready(False)
+        return ok, why
 
     def disarm(self, force: bool) -> Result:
         return self.navigator.disarm(force)
