@@ -33,6 +33,9 @@ def test_takes_off_from_the_ground_and_holds_on_its_own_estimates() -> None:
     rep = stack.report(1.0)
     assert rep["attitude_estimate_error_rms_deg"] < 0.1582 and rep["position_error_max_m"] < 0.05
     assert rep["task_errors"] == {}
+    # the shaper's limits and peaks in the report: the climb's peak rate within the effective limit
+    sh = rep["shaping"]
+    assert 0.0 < sh["peaks"]["v_z"] <= sh["effective"]["v_up"] + 1e-9, sh
 
 
 def test_a_parameter_set_takes_effect_and_an_out_of_range_one_is_refused() -> None:
@@ -80,7 +83,7 @@ def test_arming_with_the_gimbals_tipped_by_the_wind_stays_inside_the_xl430_envel
         assert not stack.navigator.actuators_ready
         sat = [0]
 
-        def count() -> None:
+        def count(stack: FlightStack = stack, sat: list[int] = sat) -> None:
             sat[0] += int(np.count_nonzero(stack.chain._out.saturated))
 
         _fly(stack, node, 1.5, each=count)

@@ -614,6 +614,8 @@ class FlightStack:
             # the estimator's latched faults (by name) and counters: why a failsafe said "estimator fault"
             "estimator": {"latched_faults": fault_names(self.estimator.health().latched),
                           "counters": dict(self.estimator.counters)},
+            # the setpoint shaper's limits (parameter, derived envelope, effective) and its peaks
+            "shaping": self.navigator.shaping_report(),
             # the parameters that differ from their defaults (set at start-up or by a ground station)
             "params_changed": {n: v for n, v in self.param_store.items()
                                if v != self.param_store.definition(n).default},
