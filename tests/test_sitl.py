@@ -87,6 +87,7 @@ def test_a_killed_peer_is_detected_and_the_survivor_fails_safe(tmp_path, victim,
 
 def test_malformed_message_on_a_topic_is_counted_and_dropped(tmp_path) -> None:
     from flightstack.bus import ZenohBus
+    from flightstack.msg.topics import COMMANDER_STATUS
 
     ep, ep_stack = free_endpoint(), free_endpoint()
     plant, _ = _start(["sim", "--listen", ep, "--speed", "1", "--duration", "6"], tmp_path, "plant")
@@ -95,6 +96,8 @@ def test_malformed_message_on_a_topic_is_counted_and_dropped(tmp_path) -> None:
     try:
         with ZenohBus(connect=[ep_stack]) as bus:  # a third peer, talking to the stack directly
             assert bus.wait_connected(1, timeout=20)
+            # the stack's loop is running (it subscribes to sensors once both sides are ready)
+            assert bus.mailbox(COMMANDER_STATUS).wait_for(None, timeout=120) is not None
             for _ in range(20):
                 bus.publish_raw("sensors", b"\x00garbage that is no SensorBundle")
                 time.sleep(0.05)

@@ -155,10 +155,12 @@ def test_either_start_order_flies(tmp_path, first) -> None:
             "stack": [*CLI, "stack", "--connect", ep, "--hover", "1.0", "--duration", "4", "--seed", "2",
                       *QUIET, "--report", str(tmp_path / "stack.json")]}
     second = "stack" if first == "sim" else "sim"
-    procs = {first: subprocess.Popen(cmds[first])}
+    procs = {first: subprocess.Popen(cmds[first], stderr=subprocess.PIPE)}
+    err = _Lines(procs[first])
     try:
-        time.sleep(4.0)  # longer than the 2 s dead-peer timeout
-        assert procs[first].poll() is None
+        assert err.wait_for("ready; waiting for the", 120), err.text()
+        time.sleep(3.0)  # ready and waiting for longer than the 2 s dead-peer timeout
+        assert procs[first].poll() is None, err.text()
         procs[second] = subprocess.Popen(cmds[second])
         rcs = {k: p.wait(timeout=240) for k, p in procs.items()}
     finally:
@@ -168,7 +170,7 @@ def test_either_start_order_flies(tmp_path, first) -> None:
     sim, stack = (json.loads((tmp_path / f"{n}.json").read_text()) for n in ("sim", "stack"))
     assert sim["exchanges"] == 8000 and not sim["stack_lost"] and not stack["plant_lost"]
     waited = {"sim": sim, "stack": stack}[first]["startup"]["peer_wait_s"]
-    assert waited > 2.0  # it waited for its peer beyond the dead-peer timeout
+    assert waited > 2.5  # it waited for its peer beyond the dead-peer timeout
 
 
 @pytest.mark.slow
