@@ -112,15 +112,7 @@ def test_cold_cache_sitl_waits_for_the_stack_and_compiles_nothing_after_ready(tm
                     assert time.monotonic() - t0 < 600, "no vehicle after 600 s:\n" + err.text()
             v.upload_mission(items)
             v.arm()
-            v.start_mission(0)
-            while len(reached) < len(items) and time.monotonic() - t0 < 800:
-                try:
-                    m = v.wait_message(["MISSION_ITEM_REACHED"], timeout=5.0)
-                except GcsTimeoutError:
-                    m = None
-                if m is not None and m.seq not in reached:
-                    reached.append(int(m.seq))
-                assert p.poll() is None, err.text()
+            reached = v.fly_mission(len(items), timeout=300)
             v.land()
             v.wait_landed(timeout=120)
     finally:
