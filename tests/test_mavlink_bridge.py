@@ -650,3 +650,23 @@ def test_do_set_home_moves_home_and_relative_altitudes(rig) -> None:
     c.drain()
     g = c.recv("GLOBAL_POSITION_INT")
     assert g.relative_alt == pytest.approx(g.alt - 489000, abs=2)
+
+
+def test_a_mission_failing_mis_tko_land_req_is_refused_at_upload_with_a_statustext(rig) -> None:
+    h, c = rig
+    store = h.vehicle.mission_store
+
+    def wp(seq: int, cmd: int, n: float, z: float):
+        return c.mav.mission_item_int_encode(1, 1, seq, 1, cmd, 0, 1, 0, 0, 0, math.nan,
+                                             int(round(n * 1e4)), 0, z, 0)
+
+    plain = [wp(0, 16, 1.0, -1.5), wp(1, 16, 2.0, -1.5)]
+    assert upload(c, plain)[0].type == mavlink.MAV_MISSION_ACCEPTED  # default 0: no requirement
+    before = store.items
+    assert h.vehicle.params.set("MIS_TKO_LAND_REQ", 1)[0]
+    ack, _ = upload(c, plain)
+    assert ack.type == mavlink.MAV_MISSION_INVALID and store.items == before
+    text = c.text_matching("Mission rejected")
+    assert text is not None and "takeoff item is required" in text, c.texts
+    ack, _ = upload(c, [wp(0, 22, 0.0, -1.5), wp(1, 16, 1.0, -1.5), wp(2, 16, 2.0, -1.5)])
+    assert ack.type == mavlink.MAV_MISSION_ACCEPTED and store.count == 3

@@ -224,3 +224,35 @@ def test_start_from_a_later_item_rebases_the_times() -> None:
     assert plan.knot_seq[1] == 3 and plan.waypoints[1].t == pytest.approx(10.0)
     # the vehicle (yaw -270 = 90) turns -90 deg to item 3's yaw -360 (= 0), as from item 2
     assert plan.waypoints[1].h[0] - plan.waypoints[0].h[0] == pytest.approx(-90.0)
+
+
+def test_mis_tko_land_req_has_px4s_meanings() -> None:
+    from flightstack.mission.items import MavCmd, MissionItem
+    from flightstack.mission.store import takeoff_land_refusal
+
+    def item(cmd: int) -> MissionItem:
+        return MissionItem(seq=0, frame=1, command=cmd, x=0.0, y=0.0, z=-1.5)
+
+    wp, tko, land = item(int(MavCmd.NAV_WAYPOINT)), item(int(MavCmd.NAV_TAKEOFF)), item(int(MavCmd.NAV_LAND))
+    rtl = item(int(MavCmd.NAV_RETURN_TO_LAUNCH))
+    cases = {"none": [wp], "takeoff": [tko, wp], "landing": [wp, land], "both": [tko, wp, land],
+             "rtl": [wp, rtl]}
+    # (req, landed) -> the cases that pass
+    passes = {
+        (0, True): {"none", "takeoff", "landing", "both", "rtl"},
+        (1, True): {"takeoff", "both"},
+        (2, True): {"landing", "both"},
+        (3, True): {"both"},
+        (4, True): {"none", "both", "rtl"},
+        (5, True): {"none", "both", "rtl"},
+        (5, False): {"landing", "both"},
+    }
+    for (req, landed), ok in passes.items():
+        for name, items in cases.items():
+            why = takeoff_land_refusal(items, req, landed)
+            assert (why == "") == (name in ok), (req, landed, name, why)
+            named = 4 if req == 5 and landed else 2 if req == 5 else req  # 5 reads as 4 or 2
+            assert why == "" or f"MIS_TKO_LAND_REQ {named}" in why
+    p = build_param_store()
+    d = p.definition("MIS_TKO_LAND_REQ")
+    assert (d.default, d.min, d.max, d.ptype) == (0, 0, 5, "INT32")

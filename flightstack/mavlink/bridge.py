@@ -691,7 +691,9 @@ class Bridge:
         store = self.vehicle.mission_store
         tel = self._tel
         fallback = StartPose(np.array(tel.x), np.array(tel.R0)) if tel is not None else None
-        chk = store.replace(up.items, fallback_start=fallback)
+        # MIS_TKO_LAND_REQ 5 asks a landing item of a mission uploaded in the air
+        landed = tel is None or tel.landed is not False
+        chk = store.replace(up.items, fallback_start=fallback, landed=landed)
         if chk.ok:
             self._finish_upload(up, MissionResult.ACCEPTED, "")
         else:

@@ -19,8 +19,47 @@ from flightstack.mission.geo import GeoFrame
 from flightstack.mission.items import MissionItem, MissionResult
 from flightstack.mission.plan import MissionError, MissionLimits, MissionPlan, StartPose, plan_mission
 from flightstack.navigator.trajectory import PoseTrajectory
+from flightstack.params import INT32, ParamDef
 
-__all__ = ["MissionCheck", "MissionStore", "validate"]
+__all__ = ["MissionCheck", "MissionStore", "validate", "PARAMS", "takeoff_land_refusal"]
+
+#: the store's parameters (PX4's names and meanings)
+PARAMS: list[ParamDef] = [
+    ParamDef(
+        "MIS_TKO_LAND_REQ",
+        INT32,
+        0,
+        0,
+        5,
+        "",
+        "Mission takeoff/landing items required: 0 none, 1 takeoff, 2 landing, 3 takeoff and landing, "
+        "4 both or neither, 5 as 4 on the ground, a landing in the air",
+        group="mission",
+    ),
+]
+
+
+def takeoff_land_refusal(items: list[MissionItem], req: int, landed: bool = True) -> str:
+    """Why a mission fails MIS_TKO_LAND_REQ ('' when it passes), PX4's meanings (MissionFeasibilityChecker
+    ::checkTakeoffLandAvailable): 0 no requirement, 1 a takeoff item, 2 a landing item, 3 both, 4 both
+    or neither, 5 as 4 when landed and a landing when in the air. A takeoff is MAV_CMD_NAV_TAKEOFF, a
+    landing MAV_CMD_NAV_LAND (a return-to-launch item is not a landing item in PX4's check either)."""
+    from flightstack.mission.items import MavCmd
+
+    cmds = {int(it.command) for it in items}
+    tko, land = int(MavCmd.NAV_TAKEOFF) in cmds, int(MavCmd.NAV_LAND) in cmds
+    req = int(req)
+    if req == 5:
+        req = 4 if landed else 2
+    if req == 1 and not tko:
+        return "a takeoff item is required (MIS_TKO_LAND_REQ 1)"
+    if req == 2 and not land:
+        return "a landing item is required (MIS_TKO_LAND_REQ 2)"
+    if req == 3 and not (tko and land):
+        return "a takeoff and a landing item are required (MIS_TKO_LAND_REQ 3)"
+    if req == 4 and tko != land:
+        return "a takeoff and a landing item, or neither, are required (MIS_TKO_LAND_REQ 4)"
+    return ""
 
 
 @dataclass
@@ -174,8 +213,14 @@ class MissionStore:
         items: list[MissionItem],
         start: StartPose | None = None,
         fallback_start: StartPose | None = None,
+        landed: bool = True,
     ) -> MissionCheck:
-        """Validate without storing (the staging check)."""
+        """Validate without storing (the staging check): MIS_TKO_LAND_REQ (``landed``: the vehicle on
+        the ground, for its value 5), then the items, the plan and its feasibility."""
+        if items and self.params is not None and "MIS_TKO_LAND_REQ" in self.params:
+            why = takeoff_land_refusal(list(items), int(self.params["MIS_TKO_LAND_REQ"]), landed)
+            if why:
+                return MissionCheck(False, MissionResult.INVALID, why)
         return validate(
             list(items), self.model, self.limits(), self.geo, start, fallback_start=fallback_start
         )
@@ -185,10 +230,11 @@ class MissionStore:
         items: list[MissionItem],
         start: StartPose | None = None,
         fallback_start: StartPose | None = None,
+        landed: bool = True,
     ) -> MissionCheck:
         """Validate ``items`` and, only if accepted, make them the stored mission (current = 0)."""
         items = [it for it in items]
-        chk = self.validate(items, start, fallback_start)
+        chk = self.validate(items, start, fallback_start, landed)
         if chk.ok:
             with self._lock:
                 self._items = tuple(items)
