@@ -90,7 +90,7 @@ class PlantNode:
         self.k = 0
         self.latency_ns: list[int] = []
         self.stack_lost = False
-        # set once the stack's starting heartbeat said READY (flightstack.runtime.startup): from then
+        # set once the stack's starting heartbeat said READY (flightstack.bus.startup): from then
         # on the dead-peer timeout holds from the first exchange
         self.peer_ready = False
         self.first_exchange_unix_s: float | None = None  # when exchange 0 went out (wall clock)

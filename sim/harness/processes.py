@@ -170,7 +170,7 @@ def _start_up(bus, process: str, peer: str, stages):
     """Open this process' start-up on the bus: its heartbeat, the watch on the peer's, and the warm-up
     (``flightstack.jit``: nothing compiles after it)."""
     from flightstack.jit import compile_stages
-    from flightstack.runtime.startup import PeerStartup, StartupBeacon
+    from flightstack.bus.startup import PeerStartup, StartupBeacon
 
     beacon = StartupBeacon(bus, process)
     watch = PeerStartup(bus, peer)
@@ -187,7 +187,7 @@ def _start_up(bus, process: str, peer: str, stages):
 
 def _wait_for_peer(watch, beacon, never_seen_s: float, stop, who: str) -> tuple[float, str | None]:
     """Announce READY and wait for the peer's READY; (seconds waited, None) or (seconds, why it failed)."""
-    from flightstack.runtime.startup import PeerStartupError
+    from flightstack.bus.startup import PeerStartupError
 
     beacon.ready()
     t0 = time.monotonic()

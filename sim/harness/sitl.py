@@ -8,7 +8,7 @@ last error it logged), here and in the report; its peer detects the loss by its 
 
 Each child compiles what it needs of numba's kernels before it says it is ready (``flightstack.jit``,
 under one lock per cache: the first compiles, the other waits and loads); the plant begins the
-lockstep exchange once both are ready (``flightstack.runtime.startup``).
+lockstep exchange once both are ready (``flightstack.bus.startup``).
 """
 
 from __future__ import annotations

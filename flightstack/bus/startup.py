@@ -1,4 +1,4 @@
-"""A SITL process' start-up on the bus: its starting heartbeat, and the wait for its peer's.
+"""A SITL node's start-up on the bus: its starting heartbeat, and the wait for its peer's.
 
 Plant and stack each publish a ``StartupStatus`` on ``startup`` about twice a second from the moment
 their bus is open: STARTING with the warm-up stage they are in (``flightstack.jit``), then READY
