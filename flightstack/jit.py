@@ -27,7 +27,7 @@ from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 
-__all__ = ["Stage", "CompileCounter", "compile_stages", "cache_lock", "compile_counter"]
+__all__ = ["Stage", "CompileCounter", "CacheLock", "compile_stages", "cache_lock", "compile_counter"]
 
 
 @dataclass(frozen=True)
@@ -119,27 +119,47 @@ def _cache_location() -> str:
     return str(Path(__file__).resolve().parent.parent)  # the kernels' __pycache__ folders live here
 
 
+class CacheLock:
+    """The lock's holder: ``compiling(who)`` tells the processes waiting on it that it is compiling (a
+    holder that only loads from a warm cache lets go within a second or two, and they say nothing)."""
+
+    def __init__(self, fh) -> None:
+        self._fh = fh
+
+    def compiling(self, who: str) -> None:
+        self._fh.seek(0)
+        self._fh.truncate()
+        self._fh.write(f"{who or 'a process'} (pid {os.getpid()})")
+        self._fh.flush()
+
+
 @contextlib.contextmanager
-def cache_lock(on_wait: Callable[[], None] | None = None) -> Iterator[None]:
+def cache_lock(on_wait: Callable[[str], None] | None = None) -> Iterator[CacheLock]:
     """An exclusive lock per numba cache location (a file in the temporary folder): while one process
-    compiles, another that wants the same cache waits and then loads what it wrote."""
+    compiles, another that wants the same cache waits and then loads what it wrote. ``on_wait(holder)``
+    is called once if the holder says it is compiling."""
     key = hashlib.sha1(_cache_location().encode()).hexdigest()[:16]
     path = Path(tempfile.gettempdir()) / f"tricopter-kernels-{key}.lock"
     with open(path, "a+") as fh:
-        t0, told = time.monotonic(), False
+        told = False
         while True:
             try:
                 fcntl.flock(fh, fcntl.LOCK_EX | fcntl.LOCK_NB)
                 break
             except BlockingIOError:
-                # a holder that only loads from the cache lets go within a second: say nothing then
-                if not told and on_wait is not None and time.monotonic() - t0 > 1.0:
-                    told = True
-                    on_wait()
+                if not told and on_wait is not None:
+                    fh.seek(0)
+                    holder = fh.read().strip()
+                    if holder:
+                        told = True
+                        on_wait(holder)
                 time.sleep(0.05)
         try:
-            yield
+            yield CacheLock(fh)
         finally:
+            fh.seek(0)
+            fh.truncate()
+            fh.flush()
             fcntl.flock(fh, fcntl.LOCK_UN)
 
 
@@ -176,13 +196,13 @@ def compile_stages(stages: Sequence[Stage], *, who: str = "",
     rep = WarmReport()
     t0 = time.perf_counter()
 
-    def waiting() -> None:
-        print(f"{prefix}waiting for another process compiling the flight kernels (first run only) ...",
+    def waiting(holder: str) -> None:
+        print(f"{prefix}waiting for {holder}, which is compiling the flight kernels (first run only) ...",
               file=out, flush=True)
         if progress is not None:
-            progress(0, n, "waiting for another process compiling the kernels")
+            progress(0, n, f"waiting for {holder} compiling the kernels")
 
-    with cache_lock(waiting):
+    with cache_lock(waiting) as lock:
         rep.waited_for_lock_s = time.perf_counter() - t0
         for k, st in enumerate(stages, 1):
             if progress is not None:
@@ -192,6 +212,7 @@ def compile_stages(stages: Sequence[Stage], *, who: str = "",
             def hook(kernel: str, k=k, st=st, shown=shown) -> None:
                 if not shown["done"]:
                     shown["done"] = True
+                    lock.compiling(who)
                     print(f"{prefix}compiling flight kernels (first run only) {k}/{n}: {st.name} ...",
                           file=out, flush=True)
 
