@@ -670,3 +670,38 @@ def test_a_mission_failing_mis_tko_land_req_is_refused_at_upload_with_a_statuste
     assert text is not None and "takeoff item is required" in text, c.texts
     ack, _ = upload(c, [wp(0, 22, 0.0, -1.5), wp(1, 16, 1.0, -1.5), wp(2, 16, 2.0, -1.5)])
     assert ack.type == mavlink.MAV_MISSION_ACCEPTED and store.count == 3
+
+
+def test_do_reposition_as_mavsdks_goto_location_sends_it(rig) -> None:
+    """DO_REPOSITION (COMMAND_INT, MAV_FRAME_GLOBAL: altitude AMSL; param1 -1 the default speed; param2
+    the mode-change flag; yaw NaN keeps the heading): HOLD, flown to, held there; refused on the
+    ground and outside the geofence."""
+    h, c = rig
+    geo = h.vehicle.mission_store.geo
+    lat0, lon0, alt0 = geo.home_geodetic
+    north, east, up = 3.0, -2.0, 2.0
+    lat = lat0 + north / 111320.0
+    lon = lon0 + east / (111320.0 * math.cos(math.radians(lat0)))
+
+    def reposition(lat_deg: float, lon_deg: float, alt_amsl: float, yaw: float = math.nan):
+        c.mav.command_int_send(1, 1, mavlink.MAV_FRAME_GLOBAL, mavlink.MAV_CMD_DO_REPOSITION, 0, 0,
+                               -1.0, 1.0, 0.0, yaw, int(round(lat_deg * 1e7)), int(round(lon_deg * 1e7)),
+                               alt_amsl)
+        return c.recv("COMMAND_ACK", lambda m: m.command == mavlink.MAV_CMD_DO_REPOSITION)
+
+    assert reposition(lat, lon, alt0 + up).result == mavlink.MAV_RESULT_DENIED  # on the ground
+    assert c.command(mavlink.MAV_CMD_COMPONENT_ARM_DISARM, 1).result == mavlink.MAV_RESULT_ACCEPTED
+    assert c.command(mavlink.MAV_CMD_NAV_TAKEOFF, 0, 0, 0, math.nan, math.nan, math.nan, math.nan).result == 0
+    assert wait_mode(c, "LOITER", 10.0)
+    heading = h.vehicle.nav.R0[:, 0].copy()
+    far = lat0 + 25.0 / 111320.0  # beyond GF_MAX_HOR_DIST (20 m)
+    assert reposition(far, lon0, alt0 + up).result == mavlink.MAV_RESULT_DENIED
+    assert c.text_matching("Reposition denied") is not None
+    assert reposition(lat, lon, alt0 + up).result == mavlink.MAV_RESULT_ACCEPTED
+    assert wait_mode(c, "LOITER")
+    nav = h.vehicle.nav
+    home = geo.home_enu
+    end = nav.traj.evaluate(nav.traj.t_end)
+    # ENU: x east, y north; z the CM at home z + 2 m
+    assert end.x == pytest.approx([home[0] + east, home[1] + north, home[2] + up], abs=0.02)
+    assert np.allclose(end.R_d[:, 0], heading, atol=1e-6)  # NaN yaw: the heading kept, level

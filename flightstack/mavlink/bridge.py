@@ -954,6 +954,7 @@ class Bridge:
         MAV.MAV_CMD_DO_SET_HOME,
         MAV.MAV_CMD_DO_SET_MISSION_CURRENT,
         MAV.MAV_CMD_NAV_LOITER_UNLIM,
+        MAV.MAV_CMD_DO_REPOSITION,
     }
 
     def _ack(self, link: _Link, addr: tuple[str, int], m: object, result: int, text: str = "") -> None:
@@ -1091,6 +1092,8 @@ class Bridge:
             ok, why = V.rtl()
         elif cmd == R.MAV_CMD_NAV_LOITER_UNLIM:
             ok, why = V.hold()
+        elif cmd == R.MAV_CMD_DO_REPOSITION:
+            ok, why = self._reposition(p, frame)
         elif cmd == R.MAV_CMD_MISSION_START:
             first = 0 if not _f(p[0]) else int(p[0])
             if first < 0:
@@ -1109,6 +1112,29 @@ class Bridge:
         else:  # pragma: no cover - guarded by _VEHICLE_COMMANDS
             return self._ack(link, addr, m, R.MAV_RESULT_UNSUPPORTED)
         self._ack(link, addr, m, R.MAV_RESULT_ACCEPTED if ok else R.MAV_RESULT_DENIED, "" if ok else why)
+
+    def _reposition(self, p: list[float], frame: int) -> tuple[bool, str]:
+        """MAV_CMD_DO_REPOSITION as PX4: param1 ground speed (-1 the default), param4 yaw [deg] (NaN
+        keeps the heading), lat, lon (NaN keeps the horizontal position), altitude in the frame (AMSL
+        for MAV_FRAME_GLOBAL, as MAVSDK's goto_location sends it; NaN keeps the altitude). The vehicle
+        switches to HOLD and flies there (PX4 changes mode whatever param2's flag says)."""
+        geo = self.vehicle.mission_store.geo
+        lat, lon, alt = p[4], p[5], p[6]
+        if not all(math.isnan(v) or math.isfinite(v) for v in (p[0], p[3], lat, lon, alt)):
+            return False, "Reposition denied: parameters must be finite or NaN"
+        if int(frame) not in GLOBAL_FRAMES:
+            return False, f"Reposition denied: frame {frame} is not a global frame"
+        have_xy = _f(lat) and _f(lon) and not (lat == 0.0 and lon == 0.0)
+        if have_xy and not (-90.0 <= lat <= 90.0 and -180.0 <= lon <= 180.0):
+            return False, "Reposition denied: latitude or longitude out of range"
+        home = geo.home_geodetic
+        lat_q, lon_q = (lat, lon) if have_xy else (home[0], home[1])
+        x = geo.item_to_enu(frame, lat_q, lon_q, alt if _f(alt) else 0.0)
+        if not have_xy:
+            x[0] = x[1] = math.nan
+        if not _f(alt):
+            x[2] = math.nan
+        return self.vehicle.reposition(x, p[0] if _f(p[0]) else -1.0, p[3])
 
     def _set_home(self, p: list[float], frame: int, tel: Telemetry | None) -> tuple[bool, str]:
         geo = self.vehicle.mission_store.geo

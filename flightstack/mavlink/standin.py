@@ -115,6 +115,11 @@ class KinematicStandIn:
             self._sync()
             return self.nav.hold()
 
+    def reposition(self, x_enu, speed: float, yaw_deg: float) -> Result:
+        with self._lock:
+            self._sync()
+            return self.nav.reposition(x_enu, speed, yaw_deg)
+
     def set_offboard(self, enabled: bool) -> Result:
         with self._lock:
             self._sync()

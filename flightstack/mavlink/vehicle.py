@@ -162,6 +162,11 @@ class VehicleApi(Protocol):
         """Hold the present pose (PX4's position hold / loiter)."""
         ...
 
+    def reposition(self, x_enu: np.ndarray, speed: float, yaw_deg: float) -> Result:
+        """MAV_CMD_DO_REPOSITION: HOLD, fly to x_enu (3,) ENU [m] (NaN keeps a component) at ``speed``
+        m/s (-1: the default), turning to ``yaw_deg`` (NED, NaN keeps the heading), then hold there."""
+        ...
+
     def set_offboard(self, enabled: bool) -> Result:
         """Enter (True) or leave (False, to hold) offboard mode; entering needs a setpoint already given."""
         ...

@@ -43,6 +43,14 @@ _NAV_COMMANDS = {int(MavCmd.NAV_WAYPOINT), int(MavCmd.NAV_LOITER_TIME), int(MavC
                  int(MavCmd.NAV_LAND), int(MavCmd.NAV_TAKEOFF), int(MavCmd.WAYPOINT_USER_1)}
 
 
+@dataclasses.dataclass
+class _Target:
+    """A position to check against the geofence (``Navigator._refusal``)."""
+
+    x: np.ndarray
+    R_d: np.ndarray | None = None
+
+
 class Navigator:
     """Mode requests -> pose setpoints (see module doc). Thread-safe (one re-entrant lock)."""
 
@@ -220,6 +228,35 @@ class Navigator:
             x1 = np.array([home[0], home[1], max(self.x[2], home[2] + 1.0)])
             self.fly_to(x1, float(self.params["MPC_XY_CRUISE"]), "land", R1=self.level())
             self.progress = None
+            return True, ""
+
+    def reposition(self, x1: np.ndarray, speed: float = -1.0, yaw_deg: float = math.nan) -> Result:
+        """MAV_CMD_DO_REPOSITION as PX4 flies it: switch to HOLD and fly to x1 (3,) ENU [m] (a NaN
+        component keeps the present one), at ``speed`` m/s (-1 or not positive: the cruise speed
+        MPC_XY_CRUISE), level, turning to ``yaw_deg`` (NED yaw, NaN keeps the heading); then hold
+        there. Refused outside the geofence and on the ground."""
+        from flightstack.frames import R0_from_h_deg
+
+        with self.lock:
+            if not self.armed or self.commander.land != LandState.IN_AIR:
+                return False, "Reposition denied: not flying"
+            x = np.asarray(x1, dtype=float)
+            start = self.shaper.x if self._shaping else self.x
+            x = np.where(np.isfinite(x), x, start)
+            why = self._refusal(_Target(x))
+            if why:
+                return False, f"Reposition denied: {why}"
+            if math.isfinite(yaw_deg):
+                R1 = R0_from_h_deg(np.array([float(yaw_deg), 0.0, 0.0]))
+            else:
+                R1 = self.level()
+            v = float(speed) if math.isfinite(speed) and speed > 0.0 else float(self.params["MPC_XY_CRUISE"])
+            v = min(v, float(self.params["MPC_XY_VEL_MAX"]))
+            self.commander.set_mode(self.t, NavState.HOLD)
+            self.progress = None
+            if self.mission_state == 3:
+                self.mission_state = 4  # paused
+            self.fly_to(x, v, "hold", R1=R1)
             return True, ""
 
     def hold(self) -> Result:

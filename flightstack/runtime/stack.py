@@ -425,6 +425,9 @@ class FlightStack:
     def hold(self) -> Result:
         return self.navigator.hold()
 
+    def reposition(self, x_enu: np.ndarray, speed: float, yaw_deg: float) -> Result:
+        return self.navigator.reposition(x_enu, speed, yaw_deg)
+
     def set_offboard(self, enabled: bool) -> Result:
         return self.navigator.set_offboard(enabled)
 
