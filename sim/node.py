@@ -27,11 +27,12 @@ import numpy as np
 from flightstack.heap import freeze_gc
 from flightstack.model import VehicleParams
 from flightstack.msg import messages as msg
-from flightstack.msg.topics import ACTUATOR_COMMAND, SENSORS
+from flightstack.msg.topics import ACTUATOR_COMMAND, SENSORS, SIM_INFO
 from sim.delay import CommandDelay
 from sim.dynamics import w_rel_from_state
 from sim.plant import Plant, initial_state
 from sim.sensors import SensorSuite
+from sim.siminfo import sim_info
 from sim.wind import wind_from_spec
 
 log = logging.getLogger("sim.node")
@@ -88,6 +89,11 @@ class PlantNode:
         self.plant = Plant(self.params, initial_state(spin=cfg.spin0), dt=cfg.dt, ground=cfg.ground,
                            wind=wind, actuators=cfg.actuators, sensors=self.sensors)
         self.k = 0
+        # seed, truth and wind for the stack's flight log only (its logger alone subscribes), at exchange
+        # 0 and about once per simulated second after it
+        self.sim_info = sim_info(cfg.seed, cfg.ideal, self.params, wind, actuators=cfg.actuators,
+                                 ground=cfg.ground, source="plant process")
+        self._info_every = max(1, round(cfg.vectoring_hz))
         self.latency_ns: list[int] = []
         self.stack_lost = False
         # set once the stack's starting heartbeat said READY (flightstack.bus.startup): from then
@@ -109,6 +115,9 @@ class PlantNode:
         s = self.plant.sample
         y = self.plant.y
         t = self.plant.t
+        if self.k % self._info_every == 0:
+            self.sim_info.t = t
+            self.bus.publish(SIM_INFO, self.sim_info)
         w_rel = np.empty((3, 3))
         w_rel_from_state(y, w_rel)
         mocap = None

@@ -18,6 +18,7 @@ from pyulog import ULog
 from flightstack import frames
 from flightstack.geometry import rot_x
 from flightstack.logger import (
+    MISSION_TOPICS,
     DisabledLogger,
     FlightLogger,
     ULogError,
@@ -456,7 +457,7 @@ def test_default_topics_in_px4_frames(tmp_path: Path) -> None:
     lg, v = _default_flight(tmp_path / "flight.ulg")
     ulog = ULog(str(lg.path))
     assert not ulog.file_corruption
-    assert {d.name for d in ulog.data_list} == set(default_topics()) - set()
+    assert {d.name for d in ulog.data_list} == set(default_topics()) - set(MISSION_TOPICS)
     f32 = np.float32
     lp = ulog.get_dataset("vehicle_local_position").data
     assert len(lp["timestamp"]) == 100

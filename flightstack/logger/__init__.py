@@ -1,11 +1,13 @@
 """Flight logs in ULog, PX4's format: :mod:`.ulog` the streaming writer, :mod:`.logger` the flight
-logger (topics at rates, parameters, info, messages; one file per flight named by UTC date and time).
+logger (topics at rates, parameters, info, messages; one file per flight named by UTC date and time),
+:mod:`.feed` what a running stack adds (parameter changes, missions, the plant's SimInfo).
 """
 
 from .logger import (
     DEFAULT_RATES_HZ,
     DEFAULT_TASKS,
     LIMIT_PARAMS,
+    MISSION_TOPICS,
     DisabledLogger,
     FlightLogger,
     actuator_limit_params,
@@ -31,6 +33,7 @@ __all__ = [
     "DEFAULT_TASKS",
     "LIMIT_PARAMS",
     "LOG_LEVELS",
+    "MISSION_TOPICS",
     "DisabledLogger",
     "Field",
     "FlightLogger",

@@ -39,7 +39,27 @@ task_timing (multi_id per task)  10  per window since the last record: period_us
                                      period), exec_us_mean, exec_us_max, jitter_us_max [us], runs;
                                      overruns (cumulative); task names in INFO_MULTIPLE
                                      ``task_timing_names``
+mission_item                    ev.  one record per item of an accepted mission upload, all at the upload's
+                                     time: seq, count, plan_id (MISSION_ACK's opaque id), frame (MAV_FRAME),
+                                     command (MAV_CMD), param[4] (param1..4), x, y (double), z,
+                                     autocontinue: the item as the vehicle stored it (MAVLink's fields)
+mission_waypoint                ev.  one record per knot of a planned mission run (the scenario's
+                                     waypoints; the SITL's mission start), all at the planning time:
+                                     index, count, seq (item reached, -1 start / hold knot), run (counts
+                                     the runs from 1), t_arrival [s] stack clock, x, y, z [m] NED, yaw,
+                                     pitch, roll [rad] ZYX of FRD in NED (Appendix A.6's h): the polyline
+                                     a replay draws; PoseTrajectory.from_waypoints rebuilds the path
 =============================== ==== ============================================================
+
+Parameters, as PX4 logs them: every parameter of the stack's store (flightstack.params) with the
+value it flies as a PARAMETER in the definitions section, its default as a PARAMETER_DEFAULT (both
+bits: system and current setup), and each change in flight as a PARAMETER in the data section,
+where readers (pyulog's ``changed_parameters``) time it by the last record before it, i.e. within
+one logger period (4 ms) of the change. :mod:`.feed` connects a running stack to its logger.
+
+Info: the defaults below, then what the caller adds (scenario, clock, ...) and, once the plant
+tells it, the simulation's truth as ``sim_*`` info messages (never parameters: the stack does not
+fly on them; see :mod:`.feed` and :func:`.feed.sim_info_entries`).
 
 The logger never raises into the flight loop once open: a bad call or a failed write is counted
 (:attr:`FlightLogger.stats`) and reported once through :mod:`logging` (logger
@@ -67,6 +87,8 @@ from flightstack import __version__
 from flightstack import frames as _frames
 
 from .ulog import (
+    DEFAULT_CURRENT_SETUP,
+    DEFAULT_SYSTEM,
     Field,
     MessageFormat,
     Subscription,
@@ -82,6 +104,7 @@ __all__ = [
     "DEFAULT_RATES_HZ",
     "DEFAULT_TASKS",
     "LIMIT_PARAMS",
+    "MISSION_TOPICS",
     "FlightLogger",
     "DisabledLogger",
     "open_flight_logger",
@@ -120,6 +143,9 @@ DEFAULT_RATES_HZ: dict[str, float] = {
 
 #: default instances of task_timing (rate groups of the stack)
 DEFAULT_TASKS: tuple[str, ...] = ("vectoring", "pose", "estimator", "navigator", "commander")
+
+#: event topics (no rate: every call logs), in :func:`default_topics`
+MISSION_TOPICS: tuple[str, ...] = ("mission_item", "mission_waypoint")
 
 #: parameter names of the TA command limits (Eq. (46)) that ``tricopter log plot`` draws
 LIMIT_PARAMS: dict[str, str] = {"u_gimbal_max": "TA_UG_MAX", "u_spin_min": "TA_US_MIN",
@@ -258,6 +284,13 @@ def default_topics(rates: Mapping[str, float] | None = None,
         "task_timing": (["period_us", "exec_us_mean", "exec_us_max", "jitter_us_max",
                          ("runs", (), "uint32_t"), ("overruns", (), "uint32_t")], r["task_timing"],
                         tuple(tasks)),
+        "mission_item": ([("seq", (), "uint16_t"), ("count", (), "uint16_t"), ("plan_id", (), "uint32_t"),
+                          ("frame", (), "uint8_t"), ("command", (), "uint16_t"), ("param", 4),
+                          ("x", (), "double"), ("y", (), "double"), "z", ("autocontinue", (), "uint8_t")],
+                         None),
+        "mission_waypoint": ([("index", (), "uint16_t"), ("count", (), "uint16_t"), ("seq", (), "int32_t"),
+                              ("run", (), "uint16_t"), ("t_arrival", (), "double"), *v3, "yaw", "pitch",
+                              "roll"], None),
     }
 
 
@@ -357,7 +390,8 @@ class FlightLogger:
     log_dir: folder of the flight logs (created); the file is ``log_dir/YYYY-MM-DD/HH_MM_SS.ulg``
     (UTC) unless ``path`` names it. topics: name -> (fields, rate_hz[, instances]) (default
     :func:`default_topics`); fields as :func:`ulog_fields` takes them; rate_hz None logs every call.
-    params: name -> int (int32) or float (float32). info: key -> value, over the defaults
+    params: name -> int (int32) or float (float32). param_defaults: name -> default, written as
+    PARAMETER_DEFAULT (system and current setup). info: key -> value, over the defaults
     (sys_name, ver_sw, ver_sw_release, ver_hw, sys_os_*, sys_toolchain*, sys_mcu, time_ref_utc,
     start_time_utc, frames). t0: stack time at open [s] (header timestamp). utc: wall time naming
     the file (default now). threaded: write from a background thread (default) or inline.
@@ -382,6 +416,7 @@ class FlightLogger:
         threaded: bool = True,
         min_free_bytes: int = 1 << 20,
         on_error: Callable[[str], None] | None = None,
+        param_defaults: Mapping[str, int | float] | None = None,
         **writer_options: Any,
     ) -> None:
         utc = utc or _dt.datetime.now(_dt.UTC)
@@ -394,7 +429,8 @@ class FlightLogger:
                                     writer_options)
         self.path: Path = self._writer.path
         try:
-            self._topics = self._define(parsed, params or {}, {**_default_info(utc), **(info or {})})
+            self._topics = self._define(parsed, params or {}, {**_default_info(utc), **(info or {})},
+                                        param_defaults or {})
         except BaseException:
             self._writer.close()
             try:
@@ -433,7 +469,7 @@ class FlightLogger:
                 raise
         raise ULogOpenError(17, f"cannot find a free log file name in {p.parent}", str(p.parent))
 
-    def _define(self, parsed, params, info) -> dict[str, _Topic]:
+    def _define(self, parsed, params, info, defaults) -> dict[str, _Topic]:
         w = self._writer
         topics: dict[str, _Topic] = {}
         for name, (fields, rate, inst) in parsed.items():
@@ -446,6 +482,8 @@ class FlightLogger:
                     w.add_info_multiple(f"{name}_names", n)
         for key, value in params.items():
             w.add_parameter(key, value)
+        for key, value in defaults.items():
+            w.add_parameter_default(key, value, DEFAULT_SYSTEM | DEFAULT_CURRENT_SETUP)
         for tp in topics.values():
             for k in range(len(tp.instance_names)):
                 tp.subs.append(w.add_logged(tp.name, k))  # the first writes the definitions
@@ -518,6 +556,57 @@ class FlightLogger:
             return True
         except Exception as e:  # noqa: BLE001
             return self._fail("param", e)
+
+    def info(self, key: str, value: Any) -> bool:
+        """An INFO message now (``key`` or 'type key', e.g. 'uint64_t sim_seed'); False if the key
+        was written before (an info key occurs once in a ULog) or the log is closed."""
+        try:
+            if self._closed or key.split()[-1] in self._writer._info_keys:
+                return False
+            self._writer.add_info(key, value)
+            return True
+        except Exception as e:  # noqa: BLE001
+            return self._fail("info", e)
+
+    def _event(self, topic: str, t: float, rows: Sequence[Sequence]) -> bool:
+        """Records of an event topic, all at stack time ``t`` [s] (not rate-limited)."""
+        tp = self._topics.get(topic)
+        if tp is None or self._closed:
+            return False
+        ts = max(int(t * 1e6 + 0.5), tp.next_us[0], self._writer.start_timestamp_us)
+        tp.next_us[0] = ts
+        ok = True
+        for row in rows:
+            ok = self._writer.write_data(tp.subs[0], ts, row) and ok
+        return ok
+
+    def log_mission_items(self, t: float, items: Sequence[Any], plan_id: int = 0) -> bool:
+        """mission_item: the items of an accepted upload (MissionItem-like: seq, frame, command,
+        param1..4, x, y, z, autocontinue), at stack time ``t`` [s]."""
+        try:
+            n = len(items)
+            return self._event("mission_item", t, [
+                (int(it.seq), n, int(plan_id) & 0xFFFFFFFF, int(it.frame), int(it.command),
+                 float(it.param1), float(it.param2), float(it.param3), float(it.param4),
+                 float(it.x), float(it.y), float(it.z), int(bool(it.autocontinue))) for it in items])
+        except Exception as e:  # noqa: BLE001
+            return self._fail("mission_item", e)
+
+    def log_mission_waypoints(self, t: float, waypoints: Sequence[Any], seqs: Sequence[int] | None = None,
+                              run: int = 1) -> bool:
+        """mission_waypoint: the knots of a planned run (PoseWaypoint-like: t [s], x (3,) ENU [m],
+        h (3,) [yaw, pitch, roll] deg, ZYX of FRD in NED), logged NED and in radians at stack time
+        ``t`` [s]; ``seqs`` the item each knot reaches (-1: none)."""
+        try:
+            n = len(waypoints)
+            rows = []
+            for k, wp in enumerate(waypoints):
+                h = np.radians(np.asarray(wp.h, dtype=float)).tolist()
+                rows.append((k, n, -1 if seqs is None else int(seqs[k]), int(run), float(wp.t),
+                             *to_ned(np.asarray(wp.x, dtype=float)), *h))
+            return self._event("mission_waypoint", t, rows)
+        except Exception as e:  # noqa: BLE001
+            return self._fail("mission_waypoint", e)
 
     def flush(self) -> bool:
         """Hand everything buffered to the file now (waits a little when threaded)."""
@@ -740,7 +829,7 @@ class DisabledLogger:
     def topics(self) -> dict[str, tuple[str, ...]]:
         return {}
 
-    due = log = message = param = flush = _noop
+    due = log = message = param = info = flush = log_mission_items = log_mission_waypoints = _noop
     log_local_position = log_attitude = log_setpoint = log_wrench = _noop
     log_ta_states = log_actuator_outputs = log_task_timing = _noop
 

@@ -24,6 +24,7 @@ __all__ = [
     "Clock", "ImuSample", "EncoderSample", "PoseMeasurement", "TruthState", "SensorBundle",
     "VehicleStateEstimate", "PoseSetpoint", "WrenchSetpoint", "TaSetpoints", "ActuatorCommand",
     "ActuatorStatus", "TaskStatus", "SchedulerStatus", "CommanderStatus", "StartupState", "StartupStatus",
+    "SimInfo",
 ]
 
 
@@ -350,3 +351,17 @@ class StartupStatus(Message):
     stage: str = text_field("the warm-up stage running (or why it failed)")
     k: int = scalar("u2", "count", "-", "warm-up stages begun")
     n: int = scalar("u2", "count", "-", "warm-up stages in all")
+
+
+@message(id=43, version=1, truth=True)
+class SimInfo(Message):
+    """What the plant simulates, for the flight log only (the stack's logger writes it as ``sim_*``
+    ULog info messages; nothing in the stack flies on it): published by the plant at exchange 0 and
+    about once per simulated second after it."""
+
+    t: float = scalar("f8", "s", "-", "simulated time")
+    seed: int = scalar("u8", "count", "-", "the plant's noise seed")
+    ideal: bool = scalar("?", "bool", "-", "no noise, wind or parameter errors")
+    truth: str = text_field("the true vehicle parameters (Table 1), JSON of VehicleParams.to_dict()")
+    wind: str = text_field("the wind profile (its repr, e.g. DefaultGust(scale=1.0, ...)), 'none' for none")
+    extra: str = text_field("JSON object of further conditions (actuators, ground, ...)")

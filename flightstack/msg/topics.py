@@ -15,7 +15,7 @@ from flightstack.msg.schema import Message
 
 __all__ = ["Topic", "TOPICS", "topic_type", "SENSORS", "ACTUATOR_COMMAND", "CLOCK", "TRUTH", "IMU",
            "ENCODERS", "MOCAP", "ESTIMATE", "POSE_SETPOINT", "WRENCH_SETPOINT", "TA_SETPOINTS",
-           "ACTUATOR_STATUS", "SCHEDULER_STATUS", "COMMANDER_STATUS", "STARTUP"]
+           "ACTUATOR_STATUS", "SCHEDULER_STATUS", "COMMANDER_STATUS", "STARTUP", "SIM_INFO"]
 
 
 @dataclass(frozen=True)
@@ -45,6 +45,7 @@ ACTUATOR_STATUS = "actuator_status"
 SCHEDULER_STATUS = "scheduler_status"
 COMMANDER_STATUS = "commander_status"
 STARTUP = "startup"
+SIM_INFO = "sim_info"
 
 TOPICS: dict[str, Topic] = {t.name: t for t in (
     Topic(SENSORS, m.SensorBundle, "plant", True, "one lockstep sensor exchange per vectoring period"),
@@ -62,6 +63,7 @@ TOPICS: dict[str, Topic] = {t.name: t for t in (
     Topic(SCHEDULER_STATUS, m.SchedulerStatus, "scheduler", False, "task timing"),
     Topic(COMMANDER_STATUS, m.CommanderStatus, "commander", False, "arming, modes, failsafes, faults"),
     Topic(STARTUP, m.StartupStatus, "plant and stack", False, "starting heartbeat: warm-up progress, ready"),
+    Topic(SIM_INFO, m.SimInfo, "plant", False, "seed, true parameters, wind: for the flight log only"),
 )}
 
 

@@ -136,14 +136,22 @@ class FlightStack:
                  priority=1),
         ], on_error=self._task_error)
         self.logger = None
+        self.log_feed = None
         if cfg.log_dir:
             from flightstack.logger import actuator_limit_params, open_flight_logger
+            from flightstack.logger.feed import StackLogFeed, store_params
 
             lim = self.chain.limits
+            # every parameter of the store with its default, changes, missions, the plant's SimInfo
+            values, defaults = store_params(self.param_store)
+            limits = actuator_limit_params(lim.u_gimbal_max, lim.u_spin_min, lim.u_spin_max)
             self.logger = open_flight_logger(
-                cfg.log_dir, params=actuator_limit_params(lim.u_gimbal_max, lim.u_spin_min, lim.u_spin_max),
+                cfg.log_dir, params={**values, **limits}, param_defaults={**defaults, **limits},
                 info={"sys_name": "holonomic-tricopter", "ver_sw": "0.1.0",
                       "clock": "realtime" if cfg.realtime else "lockstep"})
+            self.log_feed = StackLogFeed(self.logger, params=self.param_store,
+                                         mission_store=self.mission_store, navigator=self.navigator,
+                                         bus=bus, hat=self.vehicle_params, now=self.clock.now)
         self._logged_text = 0
         self._bridge_text = 0
         self._params_ok = True
@@ -355,6 +363,8 @@ class FlightStack:
         L, est = self.logger, self.est
         if L is None or est is None:
             return
+        if self.log_feed is not None:
+            self.log_feed.poll(t)
         L.log_local_position(t, est.x0, est.v0, est.dv0, est.R0)
         L.log_attitude(t, est.R0, est.w0)
         if self.commander.armed and self.navigator.last is not None:
@@ -567,6 +577,8 @@ class FlightStack:
             self.bridge.stop()
         self.hal.close()
         rep = self.report(wall)
+        if self.log_feed is not None:
+            self.log_feed.close()
         if self.logger is not None:
             self.logger.close()
             rep["log_file"] = str(getattr(self.logger, "path", "")) or None

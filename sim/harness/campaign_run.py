@@ -53,6 +53,8 @@ def config_from_row(row: dict[str, Any]):
         wind=None if default else profile,
         wind_scale=scale if default else 1.0,
         gains_overrides=gains or None,
+        # the kept run's flight.ulg names the campaign run (its seed is there as sim_seed)
+        log_info={"campaign_run": int(row["run"])} if row.get("run") not in (None, "") else None,
     )
 
 

@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["log_info", "log_plot", "main"]
+__all__ = ["log_info", "log_plot", "mission_waypoints", "main"]
 
 _TA_LABELS = ("TA 1", "TA 2", "TA 3")
 
@@ -77,9 +77,12 @@ def log_info(path: str | Path) -> str:
     for bit, name in ((0, "system"), (1, "current setup")):
         defaults = ulog.get_default_parameters(bit)
         if defaults:
-            lines.append(f"Default parameters ({name}): "
-                         + ", ".join(f"{k} = {_pval(defaults[k])}" for k in sorted(defaults)))
+            differ = [k for k in sorted(defaults) if k in params and params[k] != defaults[k]]
+            lines.append(f"Default parameters ({name}): {len(defaults)}; the start differs in {len(differ)}"
+                         + (": " + ", ".join(f"{k} = {_pval(params[k])} (default {_pval(defaults[k])})"
+                                             for k in differ) if differ else ""))
     lines.append("")
+    lines += _mission_lines(ulog, t0)
     msgs = [(m.timestamp, m.log_level_str(), None, m.message) for m in ulog.logged_messages]
     for tag, tagged in ulog.logged_messages_tagged.items():
         msgs += [(m.timestamp, m.log_level_str(), tag, m.message) for m in tagged]
@@ -89,6 +92,48 @@ def log_info(path: str | Path) -> str:
         tag_s = f" [tag {tag}]" if tag is not None else ""
         lines.append(f" {(ts - t0) * 1e-6:10.3f} s  {level:<9}{tag_s} {text}")
     return "\n".join(lines) + "\n"
+
+
+def mission_waypoints(ulog) -> list[dict[str, np.ndarray]]:
+    """The planned runs of a log's ``mission_waypoint`` topic, one dict per run: t_log [s] (when it
+    was planned), t_arrival [s], x, y, z [m] NED, yaw, pitch, roll [rad], seq (item reached)."""
+    d = _dataset(ulog, "mission_waypoint")
+    if d is None:
+        return []
+    runs = []
+    for r in np.unique(d.data["run"]):
+        sel = d.data["run"] == r
+        keys = ("t_arrival", "x", "y", "z", "yaw", "pitch", "roll", "seq")
+        runs.append({"t_log": d.data["timestamp"][sel] * 1e-6, **{k: d.data[k][sel] for k in keys}})
+    return runs
+
+
+def _mission_lines(ulog, t0: int) -> list[str]:
+    lines = []
+    items = _dataset(ulog, "mission_item")
+    if items is not None:
+        D = items.data
+        lines.append(f"Mission uploads ({len(np.unique(D['plan_id']))}): "
+                     "t [s], seq/count, frame, command, param1..4, x, y, z")
+        for k in range(len(D["seq"])):
+            lines.append(f" {(int(D['timestamp'][k]) - t0) * 1e-6:8.3f}  {D['seq'][k]}/{D['count'][k]}  "
+                         f"frame {D['frame'][k]}  cmd {D['command'][k]}  "
+                         + " ".join(f"{D[f'param[{j}]'][k]:.6g}" for j in range(4))
+                         + f"  {D['x'][k]:.7g} {D['y'][k]:.7g} {D['z'][k]:.6g}")
+    runs = mission_waypoints(ulog)
+    if runs:
+        lines.append(f"Mission runs ({len(runs)}): waypoints t_arrival [s], x y z [m] NED, "
+                     "yaw pitch roll [deg], item")
+        for r in runs:
+            lines.append(f" planned at {r['t_log'][0] - t0 * 1e-6:.3f} s, {len(r['x'])} waypoints")
+            for k in range(len(r["x"])):
+                lines.append(f"  {r['t_arrival'][k]:8.3f}  "
+                             f"{r['x'][k]:8.3f} {r['y'][k]:8.3f} {r['z'][k]:8.3f}  "
+                             f"{np.degrees(r['yaw'][k]):7.2f} {np.degrees(r['pitch'][k]):7.2f} "
+                             f"{np.degrees(r['roll'][k]):7.2f}  {r['seq'][k]}")
+    if lines:
+        lines.append("")
+    return lines
 
 
 # ----------------------------------------------------------------------------------------- plots
