@@ -21,7 +21,7 @@ import numpy as np
 
 from flightstack.control.chain import ControlChain, Measurement
 from flightstack.control.gains import Gains, GainsError, gains_from_dict, load_gains
-from flightstack.frames import R0_from_h_deg
+from flightstack.frames import R0_from_h_deg, h_deg_from_R0
 from flightstack.model import PAPER_ERRORS, VehicleParams
 from flightstack.navigator import PoseSetpoint, PoseTrajectory, PoseWaypoint, figure_r_waypoints
 from flightstack.navigator.modes import hold_setpoint
@@ -51,11 +51,19 @@ def _rot_e3_to(q: np.ndarray) -> np.ndarray:
 
 @dataclass
 class Scenario:
-    """A named flight: duration [s] and the desired pose at any t."""
+    """A named flight: duration [s], the desired pose at any t and the waypoints it flies through
+    (the flight log's ``mission_waypoint`` records: a hold is its pose at 0 and at the end)."""
 
     name: str
     duration: float
     setpoint: Callable[[float], PoseSetpoint]
+    waypoints: tuple[PoseWaypoint, ...] = ()
+
+
+def _hold(name: str, duration: float, sp: PoseSetpoint) -> Scenario:
+    h = h_deg_from_R0(sp.R_d)
+    return Scenario(name, duration, lambda t: sp,
+                    (PoseWaypoint(0.0, sp.x, h), PoseWaypoint(duration, sp.x, h)))
 
 
 def make_scenario(name: str) -> Scenario:
@@ -64,12 +72,12 @@ def make_scenario(name: str) -> Scenario:
     if name == "hover":
         # hold the start pose of Eq. (48) (free space), 10 s: the short closed-loop check
         sp0 = hold_setpoint(0.0, np.array([0.0, 0.0, Z0]), np.eye(3))
-        return Scenario(name, 10.0, lambda t: sp0)
+        return _hold(name, 10.0, sp0)
     if name == "step30":
         R_d = np.array([[1.0, 0.0, 0.0], [0.0, 0.8660, 0.5000], [0.0, -0.5000, 0.8660]])
         U, _, Vt = np.linalg.svd(R_d)  # the paper's 4-digit matrix, made exactly orthonormal
         sp = hold_setpoint(0.0, np.array([0.0, 0.0, 1.0]), U @ Vt)
-        return Scenario(name, 10.0, lambda t: sp)
+        return _hold(name, 10.0, sp)
     if name == "pitch90":
         # climb to 1 m in 5 s, a smooth 90 deg pitch about ^0e1 over 10 s holding position, hold 5 s
         wps = [
@@ -78,10 +86,11 @@ def make_scenario(name: str) -> Scenario:
             PoseWaypoint(15.0, np.array([0.0, 0.0, 1.0]), np.array([0.0, 90.0, 0.0])),
             PoseWaypoint(20.0, np.array([0.0, 0.0, 1.0]), np.array([0.0, 90.0, 0.0])),
         ]
-        return Scenario(name, 20.0, _trajectory_setpoints(PoseTrajectory.from_waypoints(wps)))
+        return Scenario(name, 20.0, _trajectory_setpoints(PoseTrajectory.from_waypoints(wps)), tuple(wps))
     if name == "figure-r":
-        traj = PoseTrajectory.from_waypoints(figure_r_waypoints())
-        return Scenario(name, 60.0, _trajectory_setpoints(traj))
+        wps = figure_r_waypoints()
+        traj = PoseTrajectory.from_waypoints(wps)
+        return Scenario(name, 60.0, _trajectory_setpoints(traj), tuple(wps))
     raise ValueError(f"scenario: expected one of {SCENARIOS}, got {name!r}")
 
 
@@ -111,6 +120,7 @@ class RunConfig:
     wind_scale: float = 1.0
     wind: str | None = None
     gains_overrides: dict[str, float | bool] | None = None
+    log_info: dict[str, object] | None = None  # further sim_* info for flight.ulg (campaign run, ...)
 
 
 def gains_with_overrides(overrides: dict[str, float | bool] | None = None) -> Gains:
@@ -172,11 +182,7 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
     rec = _Recorder(n)
     flog = None
     if out_dir is not None:
-        from flightstack.logger import actuator_limit_params, open_flight_logger
-
-        Path(out_dir).mkdir(parents=True, exist_ok=True)
-        flog = open_flight_logger(path=Path(out_dir) / "flight.ulg", params=actuator_limit_params(),
-                                  info={"sys_name": "holonomic-tricopter", "scenario": name})
+        flog = _open_log(Path(out_dir) / "flight.ulg", name, cfg, gains, truth, hat, wind, chain, scen)
     progress = None
     if cfg.progress:
         from tqdm import tqdm
@@ -225,6 +231,32 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
 
         plot_scenario(name, rec.arrays(), metrics, out_dir)
     return metrics
+
+
+def _open_log(path: Path, name: str, cfg: RunConfig, gains: Gains, truth: VehicleParams, hat: VehicleParams,
+              wind, chain: ControlChain, scen: Scenario):
+    """flight.ulg as the stack's own log has it: every parameter of the stack's store with the values
+    this flight's gains give it (defaults: gains.toml's), the TA limits, the scenario's waypoints
+    (``mission_waypoint``) and the seed, true parameters and wind as ``sim_*`` info."""
+    from flightstack.commander import CommanderParams
+    from flightstack.logger import actuator_limit_params, open_flight_logger
+    from flightstack.logger.feed import sim_info_entries, store_params
+    from flightstack.params import build_param_store
+    from sim.siminfo import sim_info
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    values, _ = store_params(build_param_store(gains, CommanderParams()))
+    _, defaults = store_params(build_param_store())
+    lim = chain.limits
+    limits = actuator_limit_params(lim.u_gimbal_max, lim.u_spin_min, lim.u_spin_max)
+    info = sim_info(cfg.seed, cfg.ideal, truth, wind, actuators="gimbal" if cfg.gimbal else "paper",
+                    ground=False, source="scenario", **(cfg.log_info or {}))
+    flog = open_flight_logger(path=path, params={**values, **limits}, param_defaults={**defaults, **limits},
+                              info={"sys_name": "holonomic-tricopter", "scenario": name,
+                                    "paper_laws": int(cfg.paper_laws),
+                                    **sim_info_entries(info, hat.to_dict())})
+    flog.log_mission_waypoints(0.0, scen.waypoints)  # the whole mission, however long this flight
+    return flog
 
 
 def _log_period(flog, t: float, meas: Measurement, sp: PoseSetpoint, chain: ControlChain, out) -> None:
