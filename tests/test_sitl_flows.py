@@ -238,3 +238,144 @@ def test_mavsdk_offboard_position_steps_fly_without_failsafe(tmp_path: Path, see
           f"{m['att_err_max_deg']:.2f} deg; saturated fraction {100 * m['saturated_fraction']:.2f} %; "
           f"XL430 envelope use {m['envelope_use_max']:.2f}; plant envelope_exceeded "
           f"{rep['plant']['envelope_exceeded']}; estimator {rep['stack'].get('estimator')}")
+
+
+# ------------------------------------------------------------------ a failsafe's own transition (issue 12)
+MISSION_QUIT_CLIENT = r"""
+import json, math, os, sys, time
+from mavsdk import ComponentType, Configuration, Mavsdk
+from mavsdk.plugins.action import Action, ActionError
+from mavsdk.plugins.mission import Mission, MissionItem, MissionPlan
+from mavsdk.plugins.telemetry import Telemetry
+
+port, wps, quit_at = int(sys.argv[1]), json.loads(sys.argv[2]), int(sys.argv[3])
+m = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+m.add_any_connection(f"udpin://127.0.0.1:{port}")
+s = m.first_autopilot(180.0)
+assert s is not None, "no autopilot"
+tel, act, mis = Telemetry(s), Action(s), Mission(s)
+
+def wait(pred, timeout):
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if pred():
+            return True
+        time.sleep(0.05)
+    return False
+
+wait(lambda: abs(tel.position().latitude_deg) > 1.0, 120)
+time.sleep(2.0)
+home = tel.home()
+lat0, lon0 = home.latitude_deg, home.longitude_deg
+nan, NONE = math.nan, MissionItem.CameraAction.NONE
+items = []
+for n, e, alt in wps:  # plain global waypoints, relative altitude, 0.5 m/s, yaw NaN (MAVSDK's defaults)
+    lat, lon = lat0 + n / 111320.0, lon0 + e / (111320.0 * math.cos(math.radians(lat0)))
+    items.append(MissionItem(lat, lon, alt, 0.5, True, nan, nan, NONE, nan, nan, nan, nan, nan,
+                             MissionItem.VehicleAction.NONE))
+mis.upload_mission(MissionPlan(items))
+end = time.monotonic() + 90
+while True:
+    try:
+        act.arm()
+        break
+    except ActionError:
+        if time.monotonic() > end:
+            raise
+        time.sleep(1.0)
+mis.start_mission()  # on the ground: PX4's takeoff first
+ok = wait(lambda: mis.mission_progress().current >= quit_at, 240)
+print("RESULT" + json.dumps({"progress": ok, "current": mis.mission_progress().current}), flush=True)
+os._exit(0)  # the ground station goes quiet mid-mission: no more heartbeats
+"""
+
+# (north, east [m] from home, relative altitude [m]): 3-4 m legs at 0.5 m/s, longer than COM_DL_LOSS_T
+MISSION_WPS = [(2.0, 0.0, 1.5), (2.0, 3.5, 2.0), (-1.0, 3.5, 1.5)]
+
+
+def _watch_until(port: int, text: str, then_s: float, timeout: float) -> tuple[bool, list[str]]:
+    """A passive listener where the SITL's GCS link sends (it sends nothing itself, so it is no ground
+    station to the vehicle): waits for a STATUSTEXT containing ``text``, then ``then_s`` seconds of the
+    vehicle's own clock (ATTITUDE time_boot_ms). Returns (seen, texts)."""
+    import time
+
+    from pymavlink import mavutil
+
+    conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=250)
+    texts: list[str] = []
+    seen_at = None
+    end = time.monotonic() + timeout
+    try:
+        while time.monotonic() < end:
+            m = conn.recv_match(type=["STATUSTEXT", "ATTITUDE"], blocking=True, timeout=1.0)
+            if m is None:
+                continue
+            if m.get_type() == "STATUSTEXT":
+                texts.append(m.text)
+                if seen_at is None and text in m.text:
+                    seen_at = -1.0
+            elif seen_at is not None:
+                t = m.time_boot_ms / 1e3
+                if seen_at < 0.0:
+                    seen_at = t
+                elif t - seen_at >= then_s:
+                    return True, texts
+    finally:
+        conn.close()
+    return False, texts
+
+
+def _window_last(path: Path, text: str) -> tuple[float, float]:
+    """From the last logged message ``text`` to the log's end [s, stack clock]."""
+    from pyulog import ULog
+
+    u = ULog(str(path))
+    t0 = max(m.timestamp / 1e6 for m in u.logged_messages if m.message == text)
+    return t0, u.last_timestamp / 1e6
+
+
+@pytest.mark.timeout(600)
+@pytest.mark.skipif(not _has_mavsdk(), reason="mavsdk not installed")
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_gcs_link_loss_mid_mission_holds_without_a_second_failsafe(tmp_path: Path, seed: int) -> None:
+    """MAVSDK uploads plain waypoints, arms and starts the mission on the ground, then goes quiet after
+    the first waypoint: COM_DL_LOSS_T later (mid-way to the second) the vehicle holds (NAV_DLL_ACT 1)
+    and keeps holding, with no "actuators saturated" or "estimator fault" after (issue 12's last
+    flow)."""
+    sitl = FlowSitl(tmp_path / "sitl", seed, speed="max")
+    try:
+        script = tmp_path / "client.py"
+        script.write_text(MISSION_QUIT_CLIENT)
+        r = subprocess.run([sys.executable, str(script), str(sitl.api_port), json.dumps(MISSION_WPS), "1"],
+                           capture_output=True, text=True, timeout=420, stdin=subprocess.DEVNULL)
+        seen, texts = _watch_until(sitl.gcs_port, "GCS link lost", 6.0, 180.0) if r.returncode == 0 else \
+            (False, [])
+    finally:
+        rep = sitl.stop()
+    assert r.returncode == 0 and "RESULT" in r.stdout, r.stdout[-2000:] + r.stderr[-3000:]
+    res = json.loads(r.stdout.split("RESULT", 1)[1])
+    msgs = rep.get("stack", {}).get("messages", [])
+    assert res["progress"], (res, msgs)
+    assert seen, (texts, msgs)
+    # the bridge's own STATUSTEXTs (the link-loss failsafe) reach the listener, the commander's are in
+    # the report too
+    fs = [m for m in texts + msgs if "Failsafe" in m]
+    assert len(fs) == 1 and "GCS link lost" in fs[0] and "holding position" in fs[0], (texts, msgs)
+    # the failsafe's HOLD, mid-mission (not the HOLD at a mission's end), and nothing after it
+    k = texts.index(fs[0])
+    assert "Mode HOLD" not in texts[:k] and texts[k + 1:] == ["Mode HOLD"], texts
+    assert msgs[-1] == "Mode HOLD", msgs
+    assert rep["stack"]["armed"] and rep["stack"]["nav_state"] == "HOLD", rep["stack"]["nav_state"]
+    assert rep["plant"]["envelope_exceeded"] == 0, rep["plant"]
+    log = sitl.ulog()
+    assert log is not None
+    t0, t1 = _window_last(log, "Mode HOLD")
+    m = _ulog_metrics(log, t0, t1)
+    assert m["att_err_max_deg"] < 8.0, m
+    assert m["saturated_fraction"] < 0.02, m
+    assert m["envelope_use_max"] <= 1.0, m
+    print(f"\n[seed {seed}] GCS link loss mid-mission -> HOLD for {t1 - t0:.1f} s: peak attitude error "
+          f"{m['att_err_max_deg']:.2f} deg; saturated fraction {100 * m['saturated_fraction']:.2f} %; "
+          f"XL430 envelope use {m['envelope_use_max']:.2f}; plant envelope_exceeded "
+          f"{rep['plant']['envelope_exceeded']}")
+
