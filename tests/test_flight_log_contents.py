@@ -170,7 +170,8 @@ def test_two_process_sitl_log_carries_every_parameter_and_the_plants_truth(tmp_p
     (path,) = logs.rglob("*.ulg")
     ulog = ULog(str(path))
     values, defaults = store_params(build_param_store(None, CommanderParams()))
-    _check_store_params(ulog, values, defaults)
-    assert [(n, v) for _, n, v in ulog.changed_parameters] == [("TRI_KW", 90.0)]
+    # a start-up value (--param, PX4's 'param set' before start) is the flight's start value, not a change
+    _check_store_params(ulog, {**values, "TRI_KW": 90.0}, defaults)
+    assert ulog.changed_parameters == []
     _check_truth(ulog, BIG_SEED, PAPER_ERRORS, "DefaultGust(")
     _check_cli(path, BIG_SEED)

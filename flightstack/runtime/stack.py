@@ -72,6 +72,7 @@ class StackConfig:
     mavlink: dict | None = None  # BridgeConfig fields; None: no MAVLink bridge
     w_rel_source: str = "estimator"  # or "bundle": the ESC/servo velocity feedback
     spin: bool = False  # busy-wait for each sensor bundle (keeps the CPU out of idle)
+    params: tuple[tuple[str, float], ...] = ()  # start-up parameter values (name, value), in order
 
 
 class BusActuators:
@@ -110,6 +111,12 @@ class FlightStack:
         self.mission_store = MissionStore(VehicleModel(params=self.vehicle_params), params=self.param_store)
         self.navigator = Navigator(self.commander, self.param_store, self.mission_store)
         self.param_store.on_change(self._on_param_change)
+        # start-up values (PX4's 'param set' before the modules start): applied before the logger opens,
+        # so the log records them as the flight's start values
+        for name, value in cfg.params:
+            ok, why = self.param_store.set(name, value)
+            if not ok:
+                raise ValueError(f"--param {name}={value:g}: {why}")
         self.params = self.param_store  # VehicleApi: the store the MAVLink parameter protocol serves
         self.clock = MonotonicClock() if cfg.realtime else LockstepClock()
         f = self.gains.rates.vectoring_hz

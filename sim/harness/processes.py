@@ -169,8 +169,8 @@ def _log_setup(process: str) -> None:
 def _start_up(bus, process: str, peer: str, stages):
     """Open this process' start-up on the bus: its heartbeat, the watch on the peer's, and the warm-up
     (``flightstack.jit``: nothing compiles after it)."""
-    from flightstack.jit import compile_stages
     from flightstack.bus.startup import PeerStartup, StartupBeacon
+    from flightstack.jit import compile_stages
 
     beacon = StartupBeacon(bus, process)
     watch = PeerStartup(bus, peer)
@@ -246,20 +246,19 @@ def cmd_stack(args) -> int:
     counter = compile_counter()
     cfg = StackConfig(vehicle=args.vehicle, hover=args.hover, ideal=args.ideal, paper_laws=args.paper_laws,
                       realtime=args.realtime, duration=args.duration, log_dir=args.log_dir or None,
-                      mavlink=_mavlink_cfg(args), spin=bool(args.spin))
+                      mavlink=_mavlink_cfg(args), spin=bool(args.spin), params=tuple(args.param))
     with _bus(args) as bus:
         beacon, watch, warm = _start_up(bus, "stack", "plant", stack_stages())
         hal = make_hal(args)  # None: the "sim" HAL (commands on the bus); after the warm-up (its I/O runs)
-        stack = FlightStack(bus, cfg, hal=hal)
-        for name, value in args.param:
-            ok, why = stack.param_store.set(name, value)
-            if not ok:
-                logging.getLogger("stack").error("--param %s=%s: %s", name, value, why)
-                beacon.failed(f"--param {name}={value}: {why}")
-                if hal is not None:
-                    hal.close()
-                stack.close()
-                return 2
+        try:
+            stack = FlightStack(bus, cfg, hal=hal)
+        except ValueError as exc:  # a start-up parameter refused (unknown name, out of range)
+            logging.getLogger("stack").error("%s", exc)
+            beacon.failed(str(exc))
+            time.sleep(0.6)  # one more heartbeat carries it to the plant
+            if hal is not None:
+                hal.close()
+            return 2
         if hal is not None:
             hal.attach(stack)
         counter.mark_ready()
