@@ -705,3 +705,75 @@ def test_do_reposition_as_mavsdks_goto_location_sends_it(rig) -> None:
     # ENU: x east, y north; z the CM at home z + 2 m
     assert end.x == pytest.approx([home[0] + east, home[1] + north, home[2] + up], abs=0.02)
     assert np.allclose(end.R_d[:, 0], heading, atol=1e-6)  # NaN yaw: the heading kept, level
+
+
+def _pump_count(c: Client, seen: dict[str, list]) -> None:
+    """Read what is waiting, keeping the messages of the types in ``seen``."""
+    while (m := c.c.recv_match(blocking=False)) is not None:
+        if m.get_type() in seen:
+            seen[m.get_type()].append(m)
+
+
+def test_heartbeat_also_beats_once_a_wall_second_when_the_vehicle_clock_is_slow(manual) -> None:
+    """Lockstep on a loaded machine runs slower than real time: the vehicle clock here advances at 1/20
+    of the wall clock, yet a ground station still sees 1 Hz heartbeats (MAVSDK times a link out after
+    3 s of its wall clock and then resets its plugins, the mission progress included)."""
+    h, c, clk, tick = manual
+    seen: dict[str, list] = {"HEARTBEAT": []}
+    time.sleep(0.05)
+    c.drain()
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 3.3:
+        clk.t += 0.001  # 1 ms of vehicle time per 20 ms of wall time
+        h.vehicle.step(clk.t)
+        h.bridge.poll(clk.t)
+        time.sleep(0.02)
+        _pump_count(c, seen)
+    assert clk.t < 0.3  # not one second of the vehicle's clock
+    assert 3 <= len(seen["HEARTBEAT"]) <= 4, len(seen["HEARTBEAT"])
+
+
+def test_mission_progress_is_reported_as_px4_does(manual) -> None:
+    """MISSION_ITEM_REACHED at once, then again with each of the next 10 MISSION_CURRENTs (PX4's
+    MavlinkMissionManager::send: a ground station that missed it, or reset its progress, learns it);
+    MISSION_CURRENT's mission_state COMPLETE at the end (MAVSDK's is_mission_finished needs it and a
+    reached item); a new upload is a mission not started, whose progress nothing of the old repeats."""
+    h, c, clk, tick = manual
+    V = h.vehicle
+    ack, _ = upload(c, _fig_r(c))
+    assert ack is not None and ack.type == mavlink.MAV_MISSION_ACCEPTED
+    seen: dict[str, list] = {"MISSION_ITEM_REACHED": [], "MISSION_CURRENT": []}
+
+    def run(seconds: float) -> None:
+        for _ in range(round(seconds / 0.25)):
+            clk.t += 0.25
+            V.step(clk.t)
+            h.bridge.poll(clk.t)
+            time.sleep(0.002)
+            _pump_count(c, seen)
+        time.sleep(0.05)
+        _pump_count(c, seen)
+
+    run(2.0)
+    assert seen["MISSION_ITEM_REACHED"] == []
+    assert seen["MISSION_CURRENT"][-1].mission_state == mavlink.MISSION_STATE_NOT_STARTED
+    with V.nav.lock:  # the run's last item reached, the mission complete (as Navigator.update does)
+        V.nav.reached.append(6)
+        V.nav.mission_state = mavlink.MISSION_STATE_COMPLETE
+    seen["MISSION_CURRENT"].clear()
+    run(14.0)
+    assert [m.seq for m in seen["MISSION_ITEM_REACHED"]] == [6] * 11
+    assert len(seen["MISSION_CURRENT"]) >= 13
+    assert {m.mission_state for m in seen["MISSION_CURRENT"]} == {mavlink.MISSION_STATE_COMPLETE}
+    # reached again, then a new upload (the same content): not started, nothing repeated
+    with V.nav.lock:
+        V.nav.reached.append(6)
+    run(1.0)
+    ack, _ = upload(c, _fig_r(c))
+    assert ack is not None and ack.type == mavlink.MAV_MISSION_ACCEPTED
+    run(0.25)
+    for v in seen.values():
+        v.clear()
+    run(4.0)
+    assert seen["MISSION_ITEM_REACHED"] == []
+    assert {m.mission_state for m in seen["MISSION_CURRENT"]} == {mavlink.MISSION_STATE_NOT_STARTED}

@@ -126,6 +126,9 @@ DEFAULT_RATES_API = {
     "POSITION_TARGET_LOCAL_NED": 30.0,
 }
 
+#: how many MISSION_CURRENTs repeat the last MISSION_ITEM_REACHED (PX4's MavlinkMissionManager::send)
+REACHED_REPEATS = 10
+
 _CAPS = 0
 for _c in (
     "MISSION_FLOAT",
@@ -207,6 +210,12 @@ class _Link:
             k: (1.0 / v if v > 0 else 0.0) for k, v in self.default_rates.items()
         }
         self.next_due: dict[int, float] = {}
+        self.heartbeat_wall: float | None = None  # wall time of the last HEARTBEAT (see _streams)
+        # PX4's mission manager (one per link) repeats the last MISSION_ITEM_REACHED with each of the
+        # next REACHED_REPEATS MISSION_CURRENTs, so a ground station that missed it, or reset its
+        # progress on a heartbeat timeout (MAVSDK), still learns it
+        self.reached_seq = -1
+        self.reached_repeats = REACHED_REPEATS
         self.tx = 0
         self.rx = 0
 
@@ -289,6 +298,7 @@ class Bridge:
         self._thread: threading.Thread | None = None
         self._tel: Telemetry | None = None
         self._prev_nav: NavState | None = None
+        self._mission_generation = vehicle.mission_store.generation
         self._upload: _Upload | None = None
         self._last_upload_ack: tuple[tuple[str, int], int, int, float] | None = None  # addr, count, result, t
         self._downloads: dict[tuple[str, int], tuple[tuple[MissionItem, ...], float]] = {}
@@ -1205,8 +1215,15 @@ class Bridge:
                 self.statustext(str(entry[1]), int(entry[0]))
             else:
                 self.statustext(str(entry))
+        gen = V.mission_store.generation
+        if gen != self._mission_generation:  # a new mission: nothing of it reached yet
+            self._mission_generation = gen
+            for lk in self.links:
+                lk.reached_seq, lk.reached_repeats = -1, REACHED_REPEATS
         for seq in tel.mission_reached:
             self._send_all(lambda lk, s=seq: lk.mav.mission_item_reached_encode(int(s)))
+            for lk in self.links:
+                lk.reached_seq, lk.reached_repeats = int(seq), 0
         while True:
             try:
                 act = self._actions.get_nowait()
@@ -1314,6 +1331,8 @@ class Bridge:
 
     # ------------------------------------------------------------------------------------ streams
     def _streams(self, now: float, tel: Telemetry) -> None:
+        wall = time.monotonic()
+        hb = _ID["HEARTBEAT"]
         for lk in self.links:
             with self._lock:
                 due = []
@@ -1324,10 +1343,25 @@ class Bridge:
                     if nd is None or now >= nd:
                         due.append(mid)
                         lk.next_due[mid] = now + iv if nd is None or now - nd > iv else nd + iv
+                    elif mid == hb and lk.heartbeat_wall is not None and wall - lk.heartbeat_wall >= iv:
+                        # the heartbeat is also due once per interval of wall time: ground stations
+                        # time a link out on their wall clock (MAVSDK after 3 s, then resets its
+                        # plugins' state, the mission progress included), and lockstep at --speed
+                        # max on a loaded machine runs slower than 1/3 real time. It still comes from
+                        # the stack's own loop (this poll), so a stalled stack still falls silent.
+                        # Either clock's beat restarts both, so the rate stays 1 Hz at speed 1.
+                        due.append(mid)
+                        lk.next_due[mid] = now + iv
             for mid in due:
                 msg = self._build(lk, mid, tel, now)
                 if msg is not None:
                     self._send(lk, msg)
+                if mid == hb:
+                    lk.heartbeat_wall = wall
+                elif mid == _ID["MISSION_CURRENT"] and lk.reached_seq >= 0 \
+                        and lk.reached_repeats < REACHED_REPEATS:
+                    lk.reached_repeats += 1
+                    self._send(lk, lk.mav.mission_item_reached_encode(lk.reached_seq))
 
     def _heartbeat(self, lk: _Link, tel: Telemetry) -> object:
         base, cm = px4.heartbeat_mode(tel.nav_state, tel.landed, tel.armed)

@@ -175,6 +175,10 @@ class MissionStore:
         self._id = 0
         self._current = 0
         self._report: FeasibilityReport | None = None
+        # counts the stored missions (each accepted upload, each clear): a new mission restarts the
+        # progress report (PX4 resets its mission_result: not started, nothing reached), even when
+        # its content (plan_id) is the same as before
+        self._generation = 0
 
     def limits(self) -> MissionLimits:
         if self.params is None:
@@ -197,6 +201,12 @@ class MissionStore:
     def plan_id(self) -> int:
         with self._lock:
             return self._id
+
+    @property
+    def generation(self) -> int:
+        """How many missions have been stored (accepted uploads and clears) so far."""
+        with self._lock:
+            return self._generation
 
     @property
     def current(self) -> int:
@@ -241,6 +251,7 @@ class MissionStore:
                 self._id = plan_id(items)
                 self._current = 0
                 self._report = chk.report
+                self._generation += 1
         return chk
 
     def clear(self) -> None:
@@ -249,6 +260,7 @@ class MissionStore:
             self._id = 0
             self._current = 0
             self._report = None
+            self._generation += 1
 
     def set_current(self, seq: int) -> tuple[bool, str]:
         with self._lock:

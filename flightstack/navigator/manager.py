@@ -74,6 +74,7 @@ class Navigator:
         self.progress: MissionProgress | None = None
         self.reached: list[int] = []
         self.mission_state = 0
+        self._mission_generation = mission_store.generation  # the stored mission mission_state is about
         self.last: PoseSetpoint | None = None
         self.shaper = SetpointShaper(self.effective_limits(), float(params["TRI_SP_BW"]))
         self.refused = 0  # offboard setpoints refused
@@ -466,5 +467,13 @@ class Navigator:
         return self.progress.current if self.progress is not None else self.mission_store.current
 
     def mission_status(self) -> int:
-        """MAVLink MISSION_STATE: 1 no mission, 2 not started, 3 active, 4 paused, 5 complete."""
-        return 1 if self.mission_store.count == 0 else (self.mission_state or 2)
+        """MAVLink MISSION_STATE: 1 no mission, 2 not started, 3 active, 4 paused, 5 complete. A newly
+        stored mission (upload or clear) has not started, as PX4's mission_result after an upload
+        (seq_reached -1, not finished), unless a run is being flown."""
+        with self.lock:
+            gen = self.mission_store.generation
+            if gen != self._mission_generation:
+                self._mission_generation = gen
+                if self.commander.nav != NavState.MISSION:
+                    self.mission_state = 0
+            return 1 if self.mission_store.count == 0 else (self.mission_state or 2)
