@@ -128,10 +128,12 @@ def test_targets_follow_the_scenario_issue() -> None:
     assert evaluate_targets("step30", good)[:2] == (True, True)
     assert evaluate_targets("step30", {**good, "attitude_error_final_deg": 3.0})[:2] == (True, False)
     assert evaluate_targets("step30", {**good, "position_error_final_m": float("nan")})[:2] == (False, False)
-    p90 = {"nutation_deviation_pct": -0.6, "position_error_max_m": 0.05, "attitude_error_final_deg": 1.0,
-           "u_gimbal_p99_after_1s_nm": 0.3}
+    p90 = {"nutation_deviation_pct": -0.6, "nutation_peak_ratio": 4.0, "position_error_max_m": 0.05,
+           "attitude_error_final_deg": 1.0, "u_gimbal_p99_after_1s_nm": 0.3}
     assert evaluate_targets("pitch90", p90)[:2] == (True, True)
-    assert evaluate_targets("pitch90", {"nutation_deviation_pct": -1.2})[0] is False
+    assert evaluate_targets("pitch90", {**p90, "nutation_deviation_pct": -1.2})[0] is False
+    assert evaluate_targets("pitch90", {**p90, "nutation_peak_ratio": 1.5})[0] is False  # the line stands out
+    assert evaluate_targets("pitch90", {**p90, "nutation_peak_ratio": 0.0})[0] is False
     assert set(TARGETS) == {"step30", "pitch90", "figure-r", "hover"}
 
 

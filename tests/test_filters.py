@@ -170,3 +170,30 @@ def test_invalid_target_is_ignored():
     q, W, dW = run(sh, 20)
     assert np.all(np.isfinite(q)) and np.all(np.isfinite(W)) and np.all(np.isfinite(dW))
     np.testing.assert_allclose(q[-1], np.tile(E3, (3, 1)), atol=1e-15)
+
+
+def test_the_hold_moves_the_target_to_each_allocation_along_the_geodesic_in_equal_steps():
+    # the chain's pose period (4 vectoring periods): the target reaches a new allocation over 4 steps,
+    # so a target stepped at 500 Hz no longer puts a 500 Hz sawtooth in dW_d
+    q0 = np.tile(E3, (3, 1))
+    goal = np.stack([exp_so3(np.array([0.2, 0.0, 0.0])) @ E3, exp_so3(np.array([0.0, -0.1, 0.0])) @ E3, E3])
+    sh = QdShaper(DT, q0=q0, spin0=744.0, hold_steps=4)
+    sh.set_target(goal, np.array([748.0, 744.0, 740.0]))
+    angles, spins = [], []
+    for _ in range(6):
+        sh.step(np.zeros(3), np.zeros(3))
+        angles.append(np.arccos(np.clip(np.sum(sh.q_t * q0, axis=1), -1.0, 1.0)))
+        spins.append(sh.spin_t.copy())
+    angles, spins = np.array(angles), np.array(spins)
+    np.testing.assert_allclose(angles[:4, 0], 0.2 * np.arange(1, 5) / 4, atol=1e-12)
+    np.testing.assert_allclose(angles[:4, 1], 0.1 * np.arange(1, 5) / 4, atol=1e-12)
+    np.testing.assert_array_equal(sh.q_t, goal)  # the last step lands on the allocation exactly
+    np.testing.assert_allclose(spins[:4, 0], 744.0 + np.arange(1, 5), atol=1e-9)
+    np.testing.assert_array_equal(spins[4], spins[5])  # held there until the next allocation
+    # hold_steps=1 (the default) is the plain step: the target is the allocation from the first step on
+    one = QdShaper(DT, q0=q0, spin0=744.0)
+    one.set_target(goal, np.full(3, 744.0))
+    one.step(np.zeros(3), np.zeros(3))
+    np.testing.assert_array_equal(one.q_t, goal)
+    with pytest.raises(ValueError, match="hold_steps"):
+        QdShaper(DT, hold_steps=0)

@@ -20,8 +20,9 @@ from flightstack.control.pose import (
     body_terms,
     pack_params,
     pose_law,
+    spin_averaged_inertia,
 )
-from flightstack.geometry import S, exp_so3, psi0, rot_x
+from flightstack.geometry import S, exp_so3, psi0, rot_x, rot_z
 from flightstack.model import VehicleParams
 
 E3 = np.array([0.0, 0.0, 1.0])
@@ -277,13 +278,33 @@ def test_integral_does_not_wind_up_on_a_predicted_transient():
     assert np.abs(s.d_hat).max() < 1e-2 * PG.zeta * np.abs(z0).max() / PG.K_v
 
 
+def test_spin_averaged_inertia_makes_the_body_terms_independent_of_the_spin_angle():
+    # Table 1's J (J_11 = 2.9 J_22, J_12 != 0): ^0R_i J ^0R_i^T turns at twice the spin, and the pose
+    # law (500 Hz) would sample a 2 spin / 2 pi = 237 Hz torque; the average is invariant
+    P = VehicleParams()
+    rng = np.random.default_rng(4)
+    R0, w0 = rand_rot(rng, 0.5), rng.normal(size=3)
+    R0i = np.stack([rand_rot(rng, 0.3) for _ in range(3)])
+    w_rel = 0.1 * rng.normal(size=(3, 3))
+    w_rel[:, 2] += P.hover_spin()
+    Jb = spin_averaged_inertia(P.J)
+    np.testing.assert_allclose(Jb, np.diag([0.5 * (P.J[0, 0] + P.J[1, 1])] * 2 + [P.J[2, 2]]))
+    spun = np.stack([R @ rot_z(1.234) for R in R0i])  # the same pointing, another spin angle
+    w_spun = np.stack([rot_z(1.234).T @ w for w in w_rel])  # the same relative rate, in the spun frames
+    for spin_average, same in ((True, True), (False, False)):
+        a = body_terms(R0, w0, R0i, w_rel, pack_params(P, spin_average))
+        b = body_terms(R0, w0, spun, w_spun, pack_params(P, spin_average))
+        assert all(np.allclose(x, y, rtol=0, atol=1e-12) for x, y in zip(a[:2], b[:2], strict=True)) is same
+
+
 def test_integral_off_is_the_paper_law():
     P = VehicleParams()
     rng = np.random.default_rng(9)
     R0, R_d = rand_rot(rng, 0.5), rand_rot(rng, 0.5)
     x0, x_d = rng.normal(size=3), rng.normal(size=3)
     w0 = rng.normal(size=3)
-    ref = law(x0, Z3, R0, w0, x_d, R_d, *hover_ta(), P)
+    # the controller's TA inertia is the spin average (spin_averaged_inertia)
+    ref = law(x0, Z3, R0, w0, x_d, R_d, *hover_ta(), replace(P, J=spin_averaged_inertia(P.J)))
     ctl = PoseController(P, replace(G, integral=IntegralGains(enabled=False)))
     for _ in range(3):
         cmd = ctl.update(x0, Z3, R0, w0, x_d, Z3, Z3, R_d, Z3, Z3, *hover_ta(), 0.002)

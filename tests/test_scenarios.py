@@ -13,8 +13,9 @@ import pytest
 from sim.harness.scenario import RunConfig, run_scenario
 
 
-def test_short_hover_holds_under_noise_wind_and_parameter_errors() -> None:
-    m = run_scenario("hover", RunConfig(seed=1, duration=3.0))  # the gusts start at 1 s
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_short_hover_holds_under_noise_wind_and_parameter_errors(seed: int) -> None:
+    m = run_scenario("hover", RunConfig(seed=seed, duration=3.0))  # the gusts start at 1 s
     assert m["position_error_max_m"] < 0.05
     assert m["psi0_max_pct"] < 0.5
     assert m["psi_ta_max_pct"] < 0.02
@@ -65,9 +66,10 @@ def test_cli_writes_metrics_timeseries_and_plots(tmp_path) -> None:
 
 
 @pytest.mark.slow
-def test_step30_meets_the_paper_and_beats_it_with_integral_action() -> None:
-    ours = run_scenario("step30", RunConfig(seed=0))
-    paper = run_scenario("step30", RunConfig(seed=0, paper_laws=True))
+@pytest.mark.parametrize("seed", [0, 1])
+def test_step30_meets_the_paper_and_beats_it_with_integral_action(seed: int) -> None:
+    ours = run_scenario("step30", RunConfig(seed=seed))
+    paper = run_scenario("step30", RunConfig(seed=seed, paper_laws=True))
     for m in (ours, paper):  # the paper's own results, Section 5.3
         assert m["position_error_final_m"] < 0.05
         assert m["psi_ta_max_pct"] < 0.02
@@ -79,10 +81,14 @@ def test_step30_meets_the_paper_and_beats_it_with_integral_action() -> None:
 
 
 @pytest.mark.slow
-def test_pitch90_nutation_frequency_matches_eq_19() -> None:
-    m = run_scenario("pitch90", RunConfig(seed=0))
+@pytest.mark.parametrize("seed", [0, 1, 2, 3, 4, 5])
+def test_pitch90_nutation_frequency_matches_eq_19(seed: int) -> None:
+    m = run_scenario("pitch90", RunConfig(seed=seed))
     assert 120.0 <= m["nutation_peak_hz"] <= 360.0
     assert abs(m["nutation_deviation_pct"]) < 1.0
+    # the line stands out: twice the band's largest PSD 5 Hz or more from it (the 500 - 2 spin line too);
+    # 3.5-5.8 at seeds 0-6 (docs/measured.md)
+    assert m["nutation_peak_ratio"] >= 2.0
     assert m["position_error_max_m"] < 0.1
     assert m["attitude_error_final_deg"] < 5.0
     assert m["u_gimbal_p99_after_1s_nm"] < 0.5

@@ -157,12 +157,15 @@ class ControlChain:
         self.pose_every = round(gains.rates.vectoring_hz / gains.rates.pose_hz)
         self.pose = PoseController(params_hat, gains)
         sg = gains.shaper
-        self.shaper = QdShaper(self.dt, sg.f_n, sg.f_spin, sg.spin_slew)
+        self.shaper = QdShaper(self.dt, sg.f_n, sg.f_spin, sg.spin_slew, hold_steps=self.pose_every)
         fc = gains.filter.fc
         fs = gains.rates.vectoring_hz
         # one 9-channel Butterworth for [w0, w0_dot, v0_dot]
         self._sig_f = Butterworth2(fs, fc, 9)
         self._sig_x = np.zeros(9)
+        # [x0, v0] for the pose law, through the same Butterworth at the pose rate (``pose_group``)
+        self._xv_f = Butterworth2(gains.rates.pose_hz, fc, 6)
+        self._xv_started = False
         self._gyro_prev = np.zeros(3)
         self._have_prev = False
         self._q_d = np.zeros((3, 3))
@@ -233,6 +236,7 @@ class ControlChain:
             init[6:9] = accel_inertial
         self._sig_f.reset(init)
         self._have_prev = gyro is not None
+        self._xv_started = False
         self.pose.reset()
         self.predictor.reset()
         self.k = 0
@@ -265,10 +269,22 @@ class ControlChain:
         """The pose rate group: Eq. (37) and the allocation, Eqs. (39)-(40); sets the shaper's target.
 
         Uses the filtered body rate of the last vectoring period. ``hold_integral`` (e.g. on the
-        ground) lets the integral action only unwind."""
+        ground) lets the integral action only unwind.
+
+        Position and velocity pass the Butterworth of Section 5.1.2 (filter.fc, at the pose rate;
+        started on the first measurement after ``reset``) like the other estimated signals: the pose
+        law's velocity gain, (zeta + K_x / K_v) M ~ 13 N s/m, turned the measurement's white noise
+        (5 mm/s in the scenarios) into ~0.2 deg of q_d jitter at every 500 Hz update, the broadband
+        TA motion under the nutation line of Eq. (19) (docs/measured.md)."""
         P = self.P
         w0_now = self._sig_f._y[0:3]
-        cmd = self.pose.update(m.x0, m.v0, m.R0, w0_now.copy(), sp.x, sp.v, sp.a, sp.R_d, sp.w_d,
+        xv = np.concatenate((m.x0, m.v0))
+        if self._xv_started:
+            xv = self._xv_f.step(xv)
+        else:
+            self._xv_f.reset(xv)
+            self._xv_started = True
+        cmd = self.pose.update(xv[0:3], xv[3:6], m.R0, w0_now.copy(), sp.x, sp.v, sp.a, sp.R_d, sp.w_d,
                                sp.dw_d, m.R0i, m.w_rel, self._q_d, self._W_d,
                                self.pose_every * self.dt, self.alloc_saturated or self.hold_integral)
         self.psi0 = cmd.psi0
@@ -302,9 +318,9 @@ class ControlChain:
         n_sat = _vectoring_group(
             m.gyro, m.accel, m.R0, R0i, w_rel, self._gyro_prev, self._have_prev, self.gE3, self.dt,
             self._sig_x, bw._z1, bw._z2, bw._c, bw._y,
-            sh.q, sh.w, sh.spin, sh.spin_rate, sh.q_t, sh.w_t, sh.spin_t, sh.wn, sh.wn_s, sh.spin_slew,
-            self._q_d, self._W_d, self._dW_d, *self._vec_args, *self._vec_gains, self._lim,
-            o.u, o.u_raw, o.psi, o.saturated, o.vectoring_fault,
+            sh.q, sh.w, sh.spin, sh.spin_rate, sh.q_t, sh.w_t, sh.spin_t, sh.q_e, sh.spin_e, sh.left, sh.wn,
+            sh.wn_s, sh.spin_slew, self._q_d, self._W_d, self._dW_d, *self._vec_args, *self._vec_gains,
+            self._lim, o.u, o.u_raw, o.psi, o.saturated, o.vectoring_fault,
         )
         if aligning:
             # the spin motors stay stopped while the gimbals align (no torque, not a saturation: the
@@ -337,6 +353,7 @@ class ControlChain:
         sh.q_t[:] = q_v
         sh.w_t[:] = w_v
         sh.spin_t[:] = self._idle_spin
+        sh.left[0] = 0  # no hold towards an allocation meanwhile
 
     @property
     def u_acting(self) -> np.ndarray:
@@ -353,8 +370,8 @@ class ControlChain:
 
 @njit(cache=True)
 def _vectoring_group(gyro, accel, R0, R0i, w_rel, gyro_prev, have_prev, gE3, dt, x, z1, z2, c, y,
-                     sq, sw, ssig, sdsig, sq_t, sw_t, ssig_t, wn, wn_s, slew, q_d, W_d, dW_d,
-                     J, m, p, r, b_T, b_m, g, k_q, k_w, gamma, lim, u, u_raw, psi, sat, fault):
+                     sq, sw, ssig, sdsig, sq_t, sw_t, ssig_t, sq_e, ssig_e, sleft, wn, wn_s, slew, q_d, W_d,
+                     dW_d, J, m, p, r, b_T, b_m, g, k_q, k_w, gamma, lim, u, u_raw, psi, sat, fault):
     """The vectoring rate group in one compiled call: Section 5.1.2's Butterworth on
     [w0, w0_dot, v0_dot], the q_d shaper, Eq. (28a) for the three TAs and Eq. (46).
 
@@ -369,7 +386,8 @@ def _vectoring_group(gyro, accel, R0, R0i, w_rel, gyro_prev, have_prev, gE3, dt,
     w0 = y[0:3].copy()
     dw0 = y[3:6].copy()
     dv0 = y[6:9].copy()
-    _shaper_step(sq, sw, ssig, sdsig, sq_t, sw_t, ssig_t, w0, dw0, dt, wn, wn_s, slew, q_d, W_d, dW_d)
+    _shaper_step(sq, sw, ssig, sdsig, sq_t, sw_t, ssig_t, sq_e, ssig_e, sleft, w0, dw0, dt, wn, wn_s, slew,
+                 q_d, W_d, dW_d)
     ur, ps, _, _, fl = vectoring_law(R0, w0, dw0, dv0, R0i, w_rel, q_d, W_d, dW_d, J, m, p, r,
                                      b_T, b_m, g, k_q, k_w, gamma)
     us, st = saturate(ur, lim)

@@ -89,13 +89,15 @@ class Butterworth2:
 
 @njit(cache=True)
 def _shaper_step(
-    q, w, sig, dsig, q_t, w_t, sig_t, w0, dw0, dt, wn, wn_s, slew, out_q, out_W, out_dW
+    q, w, sig, dsig, q_t, w_t, sig_t, q_e, sig_e, left, w0, dw0, dt, wn, wn_s, slew, out_q, out_W, out_dW
 ):
     """One 2 kHz step of the three S^2 reference models; outputs at the current time, then advance.
 
     q (3, 3) unit, w (3, 3) angular rate perpendicular to q [rad/s], sig (3,) absolute spin, dsig
-    (3,) its rate; *_t the targets; w0, dw0 (3,) body-0 rate and acceleration.
+    (3,) its rate; *_t the targets, first moved towards the allocation's (q_e, sig_e) by the hold
+    (``_hold_step``, left (1,) int64 steps to go); w0, dw0 (3,) body-0 rate and acceleration.
     """
+    _hold_step(q_t, sig_t, q_e, sig_e, left)
     for i in range(3):
         q0, q1, q2 = q[i, 0], q[i, 1], q[i, 2]
         t0, t1, t2 = q_t[i, 0], q_t[i, 1], q_t[i, 2]
@@ -169,6 +171,38 @@ def _shaper_step(
 
 
 @njit(cache=True)
+def _hold_step(q_t, sig_t, q_e, sig_e, left) -> None:
+    """The first-order hold between two allocations: each target turns towards the allocation's
+    (q_e, sig_e) by 1 / left[0] of what remains, about their common normal (equal steps along the
+    geodesic; the last one lands on q_e exactly), then left[0] -= 1. Nothing when left[0] <= 0;
+    a target antipodal to q_t (no unique geodesic) is taken at once."""
+    n = left[0]
+    if n <= 0:
+        return
+    for i in range(3):
+        t0, t1, t2 = q_t[i, 0], q_t[i, 1], q_t[i, 2]
+        e0, e1, e2 = q_e[i, 0], q_e[i, 1], q_e[i, 2]
+        c0 = t1 * e2 - t2 * e1
+        c1 = t2 * e0 - t0 * e2
+        c2 = t0 * e1 - t1 * e0
+        sn = math.sqrt(c0 * c0 + c1 * c1 + c2 * c2)
+        cs = t0 * e0 + t1 * e1 + t2 * e2
+        if n == 1 or (sn <= 1e-12 and cs < 0.0):
+            q_t[i, 0], q_t[i, 1], q_t[i, 2] = e0, e1, e2
+        elif sn > 1e-12:
+            th = math.atan2(sn, cs) / n
+            k0, k1, k2 = c0 / sn, c1 / sn, c2 / sn  # perpendicular to q_t: q_t cos + (k x q_t) sin
+            s, c = math.sin(th), math.cos(th)
+            x0 = t0 * c + (k1 * t2 - k2 * t1) * s
+            x1 = t1 * c + (k2 * t0 - k0 * t2) * s
+            x2 = t2 * c + (k0 * t1 - k1 * t0) * s
+            nx = math.sqrt(x0 * x0 + x1 * x1 + x2 * x2)
+            q_t[i, 0], q_t[i, 1], q_t[i, 2] = x0 / nx, x1 / nx, x2 / nx
+        sig_t[i] = sig_e[i] if n == 1 else sig_t[i] + (sig_e[i] - sig_t[i]) / n
+    left[0] = n - 1
+
+
+@njit(cache=True)
 def _set_target(q_t, spin_t, q_store, spin_store) -> bool:
     ok = True
     for i in range(3):
@@ -194,6 +228,13 @@ class QdShaper:
     spin_t (3,) desired absolute spin [rad/s], optional w_t (3, 3) target rate in body 0 [rad/s]
     (fed forward; zero by default). ``step(w0, dw0)`` returns q_d (3, 3), W_d (3, 3) [rad/s],
     dW_d (3, 3) [rad/s^2] in body 0 at the current time, then advances by dt.
+
+    hold_steps: the model's target reaches a new allocation over that many steps, along the geodesic
+    in equal steps (a first-order hold; the chain uses its pose period, 4 vectoring periods). 1 is a
+    step. A target held for a pose period and stepped at 500 Hz puts a 500 Hz sawtooth in dW_d
+    (wn^2 times the step); in the spinning TA that is the 500 - 2 spin / 2 pi line beside the
+    nutation line of Eq. (19) (docs/measured.md). Writing ``q_t`` directly (the arming alignment)
+    must set ``left[0] = 0``.
     """
 
     def __init__(
@@ -204,7 +245,10 @@ class QdShaper:
         spin_slew: float = 2000.0,
         q0: np.ndarray | None = None,
         spin0: np.ndarray | float = 0.0,
+        hold_steps: int = 1,
     ) -> None:
+        if int(hold_steps) != hold_steps or hold_steps < 1:
+            raise ValueError(f"hold_steps: must be a positive integer, got {hold_steps}")
         for name, v in (("dt", dt), ("f_n", f_n), ("f_spin", f_spin), ("spin_slew", spin_slew)):
             if not (math.isfinite(v) and v > 0.0):
                 raise ValueError(f"{name}: must be positive and finite, got {v}")
@@ -221,6 +265,10 @@ class QdShaper:
         self.q_t = self.q.copy()
         self.w_t = np.zeros((3, 3))
         self.spin_t = np.zeros(3)
+        self.hold_steps = int(hold_steps)
+        self.q_e = self.q.copy()  # the allocation's target the hold moves q_t to
+        self.spin_e = np.zeros(3)
+        self.left = np.zeros(1, dtype=np.int64)  # hold steps to go
         self._out = (np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)))
         self.reset(self.q if q0 is None else q0, spin0)
 
@@ -240,13 +288,17 @@ class QdShaper:
         self.spin[:] = spin
         self.spin_t[:] = self.spin
         self.spin_rate[:] = 0.0
+        self.q_e[:] = self.q
+        self.spin_e[:] = self.spin
+        self.left[0] = 0
 
     def set_target(self, q_t: np.ndarray, spin_t: np.ndarray, w_t: np.ndarray | None = None) -> bool:
         """New allocation output; a non-finite or zero-length row is ignored (returns False)."""
         ok = _set_target(
             np.asarray(q_t, dtype=float), np.broadcast_to(np.asarray(spin_t, dtype=float), (3,)),
-            self.q_t, self.spin_t,
+            self.q_e, self.spin_e,
         )
+        self.left[0] = self.hold_steps
         if w_t is not None and np.all(np.isfinite(w_t)):
             self.w_t[:] = w_t
         else:
@@ -257,8 +309,8 @@ class QdShaper:
         """Outputs (q_d, W_d, dW_d) at the current time, then advance by dt (w0, dw0: body 0)."""
         q_d, W_d, dW_d = (np.empty((3, 3)) for _ in range(3))
         _shaper_step(
-            self.q, self.w, self.spin, self.spin_rate, self.q_t, self.w_t, self.spin_t,
-            np.asarray(w0, dtype=float), np.asarray(dw0, dtype=float),
+            self.q, self.w, self.spin, self.spin_rate, self.q_t, self.w_t, self.spin_t, self.q_e,
+            self.spin_e, self.left, np.asarray(w0, dtype=float), np.asarray(dw0, dtype=float),
             self.dt, self.wn, self.wn_s, self.spin_slew, q_d, W_d, dW_d,
         )
         return q_d, W_d, dW_d

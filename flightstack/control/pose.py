@@ -33,6 +33,7 @@ from flightstack.model import VehicleParams
 
 __all__ = [
     "pack_params",
+    "spin_averaged_inertia",
     "body_terms",
     "attitude_error",
     "pose_law",
@@ -54,14 +55,31 @@ _M0, _M, _B, _BT, _BM, _G, _J0, _J, _R = 0, 1, 2, 3, 4, 5, 6, 15, 24
 N_PARAMS = 33
 
 
-def pack_params(P: VehicleParams) -> np.ndarray:
-    """(33,) float vector [m0, m, b, b_T, b_m, g, J0 (9, row-major), J (9), r (9)] of ``P``."""
+def pack_params(P: VehicleParams, spin_average: bool = False) -> np.ndarray:
+    """(33,) float vector [m0, m, b, b_T, b_m, g, J0 (9, row-major), J (9), r (9)] of ``P``;
+    spin_average: the TA inertia averaged over the spin angle (``spin_averaged_inertia``)."""
     out = np.empty(N_PARAMS)
     out[:6] = [P.m0, P.m, P.b, P.b_T, P.b_m, P.g]
     out[_J0:_J] = np.asarray(P.J0, dtype=float).reshape(9)
-    out[_J:_R] = np.asarray(P.J, dtype=float).reshape(9)
+    J = np.asarray(P.J, dtype=float)
+    out[_J:_R] = (spin_averaged_inertia(J) if spin_average else J).reshape(9)
     out[_R:] = np.asarray(P.r, dtype=float).reshape(9)
     return out
+
+
+def spin_averaged_inertia(J: np.ndarray) -> np.ndarray:
+    """The TA inertia (3, 3, frame i) averaged over one turn of the spin angle about ^i e3:
+    diag(j, j, J_33) with j = (J_11 + J_22) / 2 (the products J_12, J_13, J_23 average to 0).
+
+    The pose law uses it (``PoseController``): with Table 1's two-blade J (J_11 = 2.9 J_22, J_12 != 0)
+    the instantaneous ^0R_i J ^0R_i^T of a spinning TA turns at twice the spin, so the gyroscopic
+    terms of (A15e)/(A17b) carry a 2 spin / 2 pi = 237 Hz torque of ~1e-2 N m at the body rates of a
+    manoeuvre. The pose law cannot act at 237 Hz: sampled at its 500 Hz it aliased to 263 Hz in
+    q_d, the 500 - 2 spin / 2 pi line beside the nutation line of Eq. (19) (docs/measured.md). The
+    average keeps the part the pose rate can follow; the vectoring law keeps the true J."""
+    J = np.asarray(J, dtype=float)
+    j = 0.5 * (J[0, 0] + J[1, 1])
+    return np.diag([j, j, J[2, 2]])
 
 
 @njit(cache=True, inline="always")
@@ -307,7 +325,7 @@ class PoseController:
     def __post_init__(self) -> None:
         from flightstack.control.integral import IntegralState
 
-        self._P = pack_params(self.params_hat)
+        self._P = pack_params(self.params_hat, spin_average=True)
         if self.integral is None:
             self.integral = IntegralState.zero()
 

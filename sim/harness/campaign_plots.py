@@ -117,12 +117,14 @@ def plot_campaign(scenario: str, rows: list[dict[str, Any]], varied: list[str], 
         metrics = [c for c in ok[0] if c not in BOOK_COLUMNS and c not in cond and c not in TIMING_COLUMNS
                    and all(isinstance(r.get(c), int | float) and not isinstance(r.get(c), bool) for r in ok)
                    and len({r[c] for r in ok}) > 1]  # constant metrics: in summary.json only
-        bounds: dict[str, list[tuple[float, str]]] = {}
+        bounds: dict[str, list[tuple[float, str, str]]] = {}
         t = TARGETS[scenario]
-        for m, bnd in t["paper"]:
-            bounds.setdefault(m.removeprefix("abs(").removesuffix(")"), []).append((bnd, "paper"))
-        for m, bnd in t["beyond"]:
-            bounds.setdefault(m.removeprefix("abs(").removesuffix(")"), []).append((bnd, "beyond"))
+        for kind in ("paper", "beyond"):
+            for m, bnd in t[kind]:
+                if m.startswith("1/"):  # "1/m < b" is "m > 1/b"
+                    bounds.setdefault(m[2:], []).append((1.0 / bnd, kind, ">"))
+                else:
+                    bounds.setdefault(m.removeprefix("abs(").removesuffix(")"), []).append((bnd, kind, "<"))
         metrics.sort(key=lambda c: (c not in bounds, c))
         cols = 4
         nrows = max(1, math.ceil(len(metrics) / cols))
@@ -134,9 +136,9 @@ def plot_campaign(scenario: str, rows: list[dict[str, Any]], varied: list[str], 
             fin = a[np.isfinite(a)]
             if fin.size:
                 ax.hist(fin, bins=min(30, max(5, fin.size // 3)), color="tab:blue", alpha=0.8)
-            for bnd, kind in bounds.get(c, []):
+            for bnd, kind, op in bounds.get(c, []):
                 ax.axvline(bnd, color="tab:red" if kind == "paper" else "tab:green", ls="--", lw=1.2,
-                           label=f"{kind} < {bnd:g}")
+                           label=f"{kind} {op} {bnd:g}")
                 if c == "nutation_deviation_pct":
                     ax.axvline(-bnd, color="tab:red", ls="--", lw=1.2)
             if c in bounds:

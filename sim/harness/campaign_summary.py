@@ -16,8 +16,9 @@ from sim.harness.campaign_spec import CampaignSpec
 __all__ = ["TARGETS", "target_names", "evaluate_targets", "summarize"]
 
 
-# The scenario issue's targets: (metric, "<" bound). "paper": the paper's own results; "beyond": the
-# stack's beyond-the-paper targets, which include the paper's (hover has none beyond the paper's).
+# The scenario issue's targets: (metric, "<" bound; a metric m also as "abs(m)" or "1/m"). "paper": the
+# paper's own results; "beyond": the stack's beyond-the-paper targets, which include the paper's (hover has
+# none beyond the paper's).
 TARGETS: dict[str, dict[str, list[tuple[str, float]]]] = {
     "step30": {
         "paper": [("position_error_final_m", 0.05), ("psi_ta_max_pct", 0.02)],
@@ -28,7 +29,8 @@ TARGETS: dict[str, dict[str, list[tuple[str, float]]]] = {
         "beyond": [("altitude_error_max_m", 0.03)],
     },
     "pitch90": {
-        "paper": [("abs(nutation_deviation_pct)", 1.0)],
+        # Eq. (19) within 1 %, and the line at least twice the band's largest PSD 5 Hz or more from it
+        "paper": [("abs(nutation_deviation_pct)", 1.0), ("1/nutation_peak_ratio", 0.5)],
         "beyond": [("position_error_max_m", 0.1), ("attitude_error_final_deg", 5.0),
                    ("u_gimbal_p99_after_1s_nm", 0.5)],
     },
@@ -45,6 +47,9 @@ TARGETS: dict[str, dict[str, list[tuple[str, float]]]] = {
 def _metric_value(metrics: dict[str, Any], name: str) -> float:
     if name.startswith("abs(") and name.endswith(")"):
         return abs(_metric_value(metrics, name[4:-1]))
+    if name.startswith("1/"):  # a lower bound as an upper bound on the reciprocal
+        v = _metric_value(metrics, name[2:])
+        return 1.0 / v if v > 0.0 else math.nan
     v = metrics.get(name)
     try:
         return float(v)

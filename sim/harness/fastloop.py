@@ -25,8 +25,8 @@ __all__ = ["run_periods"]
 def run_periods(nper, y, mp, hold, mode, lim, act, steps, dt, f0, n0, winds, cda, arm, rho, air, feet, gp,
                 anchors, ground, acc, u_applied, stats,
                 z_imu, z_att, sp, bias, Gs, offsets, noise,
-                gyro_prev, gE3, cdt, x, z1, z2, c, ybw, sq, sw, ssig, sdsig, sq_t, sw_t, ssig_t, wn, wn_s,
-                slew,
+                gyro_prev, gE3, cdt, x, z1, z2, c, ybw, sq, sw, ssig, sdsig, sq_t, sw_t, ssig_t, sq_e, ssig_e,
+                sleft, wn, wn_s, slew,
                 q_d, W_d, dW_d, J, m, p, r, b_T, b_m, g, k_q, k_w, gamma, slim, u, u_raw, psi, sat, fault,
                 mx0, mv0, mR0, mgyro, maccel, mR0i, mw_rel,
                 rec_y, rec_u, rec_qd, rec_sat):
@@ -41,7 +41,8 @@ def run_periods(nper, y, mp, hold, mode, lim, act, steps, dt, f0, n0, winds, cda
             _measure(y, acc, z_imu[j - 1], z_att[j - 1], noise[j - 1], sp, bias, Gs, offsets,
                      mx0, mv0, mR0, mgyro, maccel, mR0i, mw_rel)
         n = _vectoring_group(mgyro, maccel, mR0, mR0i, mw_rel, gyro_prev, True, gE3, cdt, x, z1, z2, c, ybw,
-                             sq, sw, ssig, sdsig, sq_t, sw_t, ssig_t, wn, wn_s, slew, q_d, W_d, dW_d,
+                             sq, sw, ssig, sdsig, sq_t, sw_t, ssig_t, sq_e, ssig_e, sleft, wn, wn_s, slew,
+                             q_d, W_d, dW_d,
                              J, m, p, r, b_T, b_m, g, k_q, k_w, gamma, slim, u, u_raw, psi, sat, fault)
         for k in range(54):
             rec_y[j, k] = y[k]

@@ -6,7 +6,7 @@ from __future__ import annotations
 
 import numpy as np
 
-__all__ = ["psi0_many", "psi_true", "nutation_rate", "nutation_spectrum"]
+__all__ = ["psi0_many", "psi_true", "nutation_rate", "nutation_spectrum", "nutation_peak"]
 
 
 def psi0_many(R0: np.ndarray, R0_d: np.ndarray) -> np.ndarray:
@@ -38,3 +38,21 @@ def nutation_spectrum(t: np.ndarray, rate: np.ndarray, t_from: float) -> tuple[n
     sel = t >= t_from
     fs = 1.0 / (t[1] - t[0])
     return welch(rate[sel] - rate[sel].mean(), fs=fs, nperseg=min(int(fs), int(sel.sum())))
+
+
+def nutation_peak(f: np.ndarray, pxx: np.ndarray, band: tuple[float, float] = (120.0, 360.0),
+                  guard_hz: float = 5.0) -> tuple[float, float]:
+    """(peak [Hz], ratio) of a nutation spectrum: the plain maximum of the band, refined by a parabola
+    through the log PSD of the three bins around it, and the ratio of its PSD to the largest PSD of
+    the band more than guard_hz from it (how far the line stands above everything else there, the
+    500 - 2 spin / 2 pi line of the pose rate included)."""
+    sel = (f >= band[0]) & (f <= band[1])
+    idx = np.flatnonzero(sel)
+    k = int(idx[np.argmax(pxx[idx])])
+    peak = float(f[k])
+    if 0 < k < len(f) - 1:
+        y0, y1, y2 = np.log(pxx[k - 1 : k + 2])
+        peak = float(f[k] + 0.5 * (y0 - y2) / (y0 - 2 * y1 + y2) * (f[1] - f[0]))
+    rest = sel & (np.abs(f - f[k]) > guard_hz)
+    ratio = float(pxx[k] / pxx[rest].max()) if np.any(rest) else float("inf")
+    return peak, ratio

@@ -27,7 +27,7 @@ from flightstack.navigator import PoseSetpoint, PoseTrajectory, PoseWaypoint, fi
 from flightstack.navigator.modes import hold_setpoint
 from sim.dynamics import PlantState, w_rel_from_state
 from sim.harness.fastloop import run_periods
-from sim.harness.metrics import nutation_rate, nutation_spectrum, psi0_many, psi_true
+from sim.harness.metrics import nutation_peak, nutation_rate, nutation_spectrum, psi0_many, psi_true
 from sim.plant import INITIAL_SPIN, Plant
 from sim.sensors import EncoderConfig, SensorSuite
 from sim.wind import ConstantWind, DefaultGust, wind_from_spec
@@ -286,9 +286,9 @@ class _CompiledPeriods:
                      plant._anchors, plant.ground, plant.acc, plant.u_applied, plant.stats)
         sh, bw, o = chain.shaper, chain._sig_f, chain._out
         self._chain_args = (chain._gyro_prev, chain.gE3, chain.dt, chain._sig_x, bw._z1, bw._z2, bw._c, bw._y,
-                            sh.q, sh.w, sh.spin, sh.spin_rate, sh.q_t, sh.w_t, sh.spin_t, sh.wn, sh.wn_s,
-                            sh.spin_slew, chain._q_d, chain._W_d, chain._dW_d, *chain._vec_args,
-                            *chain._vec_gains, chain._lim, o.u, o.u_raw, o.psi, o.saturated,
+                            sh.q, sh.w, sh.spin, sh.spin_rate, sh.q_t, sh.w_t, sh.spin_t, sh.q_e, sh.spin_e,
+                            sh.left, sh.wn, sh.wn_s, sh.spin_slew, chain._q_d, chain._W_d, chain._dW_d,
+                            *chain._vec_args, *chain._vec_gains, chain._lim, o.u, o.u_raw, o.psi, o.saturated,
                             o.vectoring_fault)
         m = meas
         self._meas_args = (m.x0, m.v0, m.R0, m.gyro, m.accel, m.R0i, m.w_rel)
@@ -417,19 +417,15 @@ def compute_metrics(name: str, rec: _Recorder, chain: ControlChain, plant: Plant
     if name == "pitch90":
         rate = nutation_rate(a.R[:, 1], a.w[:, 1])
         f, pxx = nutation_spectrum(t, rate, 5.0)
-        band = (f >= 120.0) & (f <= 360.0)
-        peak = float(f[band][np.argmax(pxx[band])])
-        # refine the peak by a parabola through the three bins around it
-        k = int(np.flatnonzero(band)[np.argmax(pxx[band])])
-        if 0 < k < len(f) - 1:
-            y0, y1, y2 = np.log(pxx[k - 1 : k + 2])
-            dk = 0.5 * (y0 - y2) / (y0 - 2 * y1 + y2)
-            peak = float(f[k] + dk * (f[1] - f[0]))
+        # the plain maximum of 120-360 Hz (refined by a parabola) and its PSD over the band's largest
+        # more than 5 Hz from it
+        peak, ratio = nutation_peak(f, pxx, (120.0, 360.0), 5.0)
         spin2 = float(a.w[t >= 5.0, 1, 2].mean())
         est = spin2 / np.pi  # Eq. (19)
         m["nutation_peak_hz"] = peak
         m["nutation_estimate_hz"] = est
         m["nutation_deviation_pct"] = float(100.0 * (peak - est) / est)
+        m["nutation_peak_ratio"] = ratio
         m["spin_ta2_mean_rad_s"] = spin2
     return m
 
