@@ -440,6 +440,7 @@ def _default_flight(path: Path, seconds: float = 1.0) -> tuple[FlightLogger, dic
         t = k / 2000
         lg.log_local_position(t, x0, v0, a0, R0)
         lg.log_attitude(t, R0, w0)
+        lg.log_groundtruth(t, R0)
         lg.log_setpoint(t, x0 + 0.01, v0, a0, R0, w0)
         lg.log_wrench(t, np.array([0.0, 0.0, 24.0]), np.array([0.01, 0.02, 0.03]), R0)
         lg.log_ta_states(t, q_d, np.array([1e-4, 2e-4, 3e-4]), u, q=q_d, u_raw=1.5 * u, w_rel=w_rel,
@@ -468,6 +469,9 @@ def test_default_topics_in_px4_frames(tmp_path: Path) -> None:
     assert len(att["timestamp"]) == 250
     q = np.array([att[f"q[{k}]"][0] for k in range(4)])
     np.testing.assert_array_equal(q, frames.quat_ned_frd_from_R0(v["R0"]).astype(f32))
+    gt = ulog.get_dataset("vehicle_attitude_groundtruth").data
+    assert len(gt["timestamp"]) == 100  # 100 Hz over the 1 s flight
+    np.testing.assert_array_equal(np.array([gt[f"q[{k}]"][0] for k in range(4)]), q)
     yaw, pitch, roll = frames.euler_zyx_from_R(frames.R_from_quat(q.astype(float)))
     assert math.isclose(math.degrees(pitch), -30.0, abs_tol=1e-4) and abs(yaw) < 1e-6 and abs(roll) < 1e-6
     av = ulog.get_dataset("vehicle_angular_velocity").data

@@ -26,6 +26,9 @@ vehicle_local_position_setpoint 100  x, y, z [m]; vx, vy, vz [m/s]; acceleration
 vehicle_attitude                250  q[4] (w, x, y, z) FRD -> NED
 vehicle_angular_velocity        250  xyz[3] [rad/s] body FRD
 vehicle_attitude_setpoint       250  q_d[4] (w, x, y, z) FRD_d -> NED
+vehicle_attitude_groundtruth    100  q[4] (w, x, y, z) FRD -> NED: the plant's TRUE attitude (PX4 SITL's
+                                     topic), logged only when the plant sends truth (SITL, scenarios);
+                                     the stack never flies on it
 vehicle_rates_setpoint          250  roll, pitch, yaw [rad/s] body FRD (desired body rate)
 vehicle_thrust_setpoint         100  xyz[3] [N] body FRD (force of the pose law in the body; not
                                      normalised as PX4's is)
@@ -133,6 +136,7 @@ DEFAULT_RATES_HZ: dict[str, float] = {
     "vehicle_attitude": 250.0,
     "vehicle_angular_velocity": 250.0,
     "vehicle_attitude_setpoint": 250.0,
+    "vehicle_attitude_groundtruth": 100.0,
     "vehicle_rates_setpoint": 250.0,
     "vehicle_thrust_setpoint": 100.0,
     "vehicle_torque_setpoint": 100.0,
@@ -274,6 +278,7 @@ def default_topics(rates: Mapping[str, float] | None = None,
         "vehicle_attitude": ([("q", 4)], r["vehicle_attitude"]),
         "vehicle_angular_velocity": ([("xyz", 3)], r["vehicle_angular_velocity"]),
         "vehicle_attitude_setpoint": ([("q_d", 4)], r["vehicle_attitude_setpoint"]),
+        "vehicle_attitude_groundtruth": ([("q", 4)], r["vehicle_attitude_groundtruth"]),
         "vehicle_rates_setpoint": (["roll", "pitch", "yaw"], r["vehicle_rates_setpoint"]),
         "vehicle_thrust_setpoint": ([("xyz", 3)], r["vehicle_thrust_setpoint"]),
         "vehicle_torque_setpoint": ([("xyz", 3)], r["vehicle_torque_setpoint"]),
@@ -695,6 +700,15 @@ class FlightLogger:
             return ok
         except Exception as e:  # noqa: BLE001
             return self._fail("vehicle_attitude", e)
+
+    def log_groundtruth(self, t: float, R0: np.ndarray) -> bool:
+        """vehicle_attitude_groundtruth q (w, x, y, z; FRD -> NED) from the plant's true R0 = ^I R_0
+        (the flight's true attitude error against vehicle_attitude_setpoint, for tests and reviews)."""
+        try:
+            tp, ts = self._due("vehicle_attitude_groundtruth", t)
+            return False if tp is None else self._put(tp, ts, quat_ned_frd(R0))
+        except Exception as e:  # noqa: BLE001
+            return self._fail("vehicle_attitude_groundtruth", e)
 
     def log_setpoint(self, t: float, x: np.ndarray, v: np.ndarray | None = None, a: np.ndarray | None = None,
                      R_d: np.ndarray | None = None, w_d: np.ndarray | None = None) -> bool:

@@ -374,6 +374,9 @@ class FlightStack:
             self.log_feed.poll(t)
         L.log_local_position(t, est.x0, est.v0, est.dv0, est.R0)
         L.log_attitude(t, est.R0, est.w0)
+        tr = self.bundle.truth if self.bundle is not None else None
+        if tr is not None:  # the plant's truth, logged for review only (never flown on)
+            L.log_groundtruth(t, tr.R0)
         if self.commander.armed and self.navigator.last is not None:
             sp = self.navigator.last
             L.log_setpoint(t, sp.x, sp.v, sp.a, sp.R_d, sp.w_d)
