@@ -40,6 +40,7 @@ log = logging.getLogger("sim.node")
 __all__ = ["PlantNodeConfig", "PlantNode"]
 
 RESEND_S = 0.25  # wall seconds before an unanswered lockstep exchange is sent again
+FIRST_ANSWER_S = 10.0  # wall seconds for the answer to exchange 0 once the stack said it is ready
 
 
 @dataclass
@@ -234,8 +235,13 @@ class PlantNode:
 
         def watch() -> None:
             silent = time.perf_counter() - state["last"]
-            # without the start-up handshake the first answer may wait for the stack's imports
-            limit = self.cfg.peer_timeout if self.k > 0 or self.peer_ready else self.cfg.startup_timeout
+            # exchange 0: the stack is ready (the start-up handshake) but its answer may still wait for
+            # zenoh's routes to the new subscriptions (in the HIL bench, through the devices process
+            # too): a longer first wait; without the handshake, the stack's start-up as well
+            if self.k > 0:
+                limit = self.cfg.peer_timeout
+            else:
+                limit = FIRST_ANSWER_S if self.peer_ready else self.cfg.startup_timeout
             if self.stop_event.is_set():
                 done.set()
             elif silent > limit:
