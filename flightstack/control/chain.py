@@ -147,6 +147,7 @@ class ControlChain:
 
     def __init__(self, params_hat: VehicleParams, gains: Gains, limits: ActuatorLimits | None = None,
                  paper_laws: bool = False) -> None:
+        self.paper_laws = paper_laws
         if paper_laws:
             gains = replace(gains, integral=replace(gains.integral, enabled=False))
         self.P = params_hat
@@ -196,6 +197,19 @@ class ControlChain:
         self.alignment: GimbalAlignment | None = None
         self._align_goal = np.tile(E3, (3, 1))
         self._align_spin = np.zeros(3)
+
+    def set_gains(self, gains: Gains) -> None:
+        """New gains, from the next period on (PX4's ``parameters_updated()``): the pose law's, the
+        vectoring law's (Eq. 28a) and the delay compensation's. The rates, the shaper and the filters keep
+        the values they were built with until the next start; ``paper_laws`` keeps the integral off."""
+        if self.paper_laws:
+            gains = replace(gains, integral=replace(gains.integral, enabled=False))
+        self.gains = gains
+        self.pose.gains = gains
+        vg = gains.vectoring
+        self._vec_gains = (vg.k_q, vg.k_omega, vg.gamma)
+        if vg.delay_comp != self.predictor.tau:
+            self.predictor.set_delay(vg.delay_comp)
 
     # --- start ---------------------------------------------------------------------------------
     def hover_allocation(self, R0: np.ndarray,

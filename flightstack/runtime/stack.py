@@ -491,17 +491,8 @@ class FlightStack:
             self._params_ok = False
             return
         self._params_ok = True
-        if self.cfg.paper_laws:
-            from dataclasses import replace
-
-            g = replace(g, integral=replace(g.integral, enabled=False))
-        self.gains = g
-        ch = self.chain
-        ch.gains = g
-        ch.pose.gains = g
-        ch._vec_gains = (g.vectoring.k_q, g.vectoring.k_omega, g.vectoring.gamma)
-        if g.vectoring.delay_comp != ch.predictor.tau:
-            ch.predictor.set_delay(g.vectoring.delay_comp)
+        self.chain.set_gains(g)
+        self.gains = self.chain.gains
         self.commander.params = commander_params_from_store(self.param_store, self.commander.params)
 
     # --- process loop ---------------------------------------------------------------------------
