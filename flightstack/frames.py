@@ -33,7 +33,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from typing import TypeAlias
+from typing import Any, TypeAlias
 
 import numpy as np
 
@@ -59,6 +59,10 @@ __all__ = [
     "euler_rates_from_body_rate_frd",
     "body_accel_frd_from_euler",
     "R0_w0_dw0_from_h_deg",
+    "to_ned",
+    "R_ned_frd",
+    "quat_ned_frd",
+    "yaw_ned",
 ]
 
 #: a scalar angle / rate, or an array of them (broadcast together)
@@ -395,3 +399,59 @@ def R0_w0_dw0_from_h_deg(
     dr = cp * cr * ydd - sr * pdd + (-sp * cr * pd - cp * sr * rd) * yd - cr * rd * pd
     # RFU = P FRD: [q, p, -r]
     return R0, np.array([q, p, -r]), np.array([dq, dp, -dr])
+
+
+# --- scalar fast paths: one vector or matrix in plain floats, for per-sample writers (the logger) ---------
+# The permutation P as index and sign: (P x)[i] = _S[i] * x[_I[i]], derived from P (the one definition);
+# tests check these against enu_to_ned, body_rfu_to_frd, R0_to_ned_frd and quat_ned_frd_from_R0.
+_I = tuple(int(np.argmax(np.abs(row))) for row in P)
+_S = tuple(float(P[i, _I[i]]) for i in range(3))
+if sorted(_I) != [0, 1, 2] or any(abs(abs(x) - 1.0) > 0 for x in _S):
+    raise ImportError("P is not a signed permutation")
+
+
+def to_ned(v: Any) -> tuple[float, float, float]:
+    """P v for one 3-vector: ENU -> NED (x_ned = P x_enu) or RFU -> FRD (omega_frd = P w0)."""
+    a = v.tolist() if isinstance(v, np.ndarray) else list(v)
+    return (_S[0] * a[_I[0]], _S[1] * a[_I[1]], _S[2] * a[_I[2]])
+
+
+def R_ned_frd(R0: Any) -> list[list[float]]:
+    """P R0 P (FRD -> NED) of the paper's R0 = ^I R_0 (RFU -> ENU), as nested lists."""
+    m = R0.tolist() if isinstance(R0, np.ndarray) else [list(r) for r in R0]
+    return [[_S[i] * _S[j] * m[_I[i]][_I[j]] for j in range(3)] for i in range(3)]
+
+
+def quat_ned_frd(R0: Any) -> tuple[float, float, float, float]:
+    """(w, x, y, z), w >= 0, unit, of R_ned_frd = P R0 P for the paper's R0 = ^I R_0 (3, 3).
+
+    The same Shepperd extraction as :func:`flightstack.frames.quat_from_R` (pivot on the largest of
+    w^2, x^2, y^2, z^2), for one matrix in scalar math, far cheaper than frames' batch form
+    (docs/measured.md, Costs).
+    """
+    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R_ned_frd(R0)
+    tr = m00 + m11 + m22
+    c = (tr, m00 - m11 - m22, m11 - m00 - m22, m22 - m00 - m11)
+    k = max(range(4), key=c.__getitem__)
+    r = math.sqrt(max(1.0 + c[k], 1e-300))
+    h = 0.5 / r
+    if k == 0:
+        q = (0.5 * r, (m21 - m12) * h, (m02 - m20) * h, (m10 - m01) * h)
+    elif k == 1:
+        q = ((m21 - m12) * h, 0.5 * r, (m01 + m10) * h, (m02 + m20) * h)
+    elif k == 2:
+        q = ((m02 - m20) * h, (m01 + m10) * h, 0.5 * r, (m12 + m21) * h)
+    else:
+        q = ((m10 - m01) * h, (m02 + m20) * h, (m12 + m21) * h, 0.5 * r)
+    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
+    if q[0] < 0.0:
+        n = -n
+    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
+def yaw_ned(R0: Any) -> float:
+    """Yaw [rad] (ZYX, of FRD in NED) of the paper's R0: atan2(R_ned[1][0], R_ned[0][0])."""
+    m = R0.tolist() if isinstance(R0, np.ndarray) else R0
+    r00 = m[_I[0]][_I[0]]  # _S[0]^2 = 1
+    r10 = _S[1] * _S[0] * m[_I[1]][_I[0]]
+    return math.atan2(r10, r00)
