@@ -322,10 +322,10 @@ _OTHER_PARAMS: list[ParamDef] = [
 
 def _module_params() -> list[ParamDef]:
     """The parameters declared beside the module that reads them (each module's ``PARAMS``)."""
-    from flightstack.mission import store
-    from flightstack.navigator import shaper
+    from flightstack.mission import plan, store
+    from flightstack.navigator import manager, shaper
 
-    return list(shaper.PARAMS) + list(store.PARAMS)
+    return list(shaper.PARAMS) + list(store.PARAMS) + list(plan.PARAMS) + list(manager.PARAMS)
 
 
 def _gains_validator(candidate: dict[str, float]) -> str | None:

@@ -256,3 +256,74 @@ def test_mis_tko_land_req_has_px4s_meanings() -> None:
     p = build_param_store()
     d = p.definition("MIS_TKO_LAND_REQ")
     assert (d.default, d.min, d.max, d.ptype) == (0, 0, 5, "INT32")
+
+
+def _wp(seq: int, north: float, east: float, up: float, hold: float = 0.0, radius: float = 0.0,
+        yaw: float = math.nan) -> MissionItem:
+    """A plain NAV_WAYPOINT in local NED from north, east, up [m]; param1 hold [s], param2 acceptance
+    radius [m], param4 yaw [deg] (NaN: MAVSDK's default)."""
+    return MissionItem(seq, MavFrame.LOCAL_NED, MavCmd.NAV_WAYPOINT, param1=hold, param2=radius,
+                       param4=yaw, x=north, y=east, z=-up)
+
+
+def test_a_nan_yaw_follows_mpc_yaw_mode_with_px4s_meanings() -> None:
+    geo = GeoFrame()
+    start = StartPose(np.array([0.0, 0.0, 2.0]), np.eye(3))  # at home (2 m up), facing north (yaw 0)
+    # north 2 m, then east 2 m, then back towards home (south-west)
+    items = [_wp(0, 2.0, 0.0, 2.0), _wp(1, 2.0, 2.0, 2.0), _wp(2, 0.0, 1.0, 2.0)]
+
+    def yaws(mode: int) -> list[float]:
+        plan = plan_mission(items, geo, MissionLimits(yaw_mode=mode), start)
+        return [float(w.h[0]) for w in plan.waypoints]
+
+    # 0 (the default) and 3: each waypoint faces the way its leg goes (NED yaw: 0 north, 90 east), turning
+    # the shortest way; the first leg starts at the yaw the vehicle has
+    south_west = math.degrees(math.atan2(-1.0, -2.0))  # the third leg's bearing (-153.4 = 206.6 deg)
+    for mode in (0, 3):
+        assert yaws(mode) == pytest.approx([0.0, 0.0, 90.0, 360.0 + south_west])
+    assert MissionLimits.from_params(build_param_store()).yaw_mode == 0
+    # 1: towards home from each waypoint; 2: away from home
+    to_home = [math.degrees(math.atan2(-e, -n)) for n, e in ((2, 0), (2, 2), (0, 1))]
+    got = yaws(1)
+    off = [(g - w + 180.0) % 360.0 - 180.0 for g, w in zip(got[1:], to_home, strict=True)]
+    assert off == pytest.approx([0.0] * 3)
+    got = yaws(2)
+    assert [(g - w) % 360.0 for g, w in zip(got[1:], to_home, strict=True)] == pytest.approx([180.0] * 3)
+    # 5: the heading is kept
+    assert yaws(5) == pytest.approx([0.0] * 4)
+    # 4: towards the waypoint, turning on the spot first (an extra stop knot where the leg starts)
+    plan = plan_mission(items, geo, MissionLimits(yaw_mode=4), start)
+    xs = [w.x for w in plan.waypoints]
+    hs = [float(w.h[0]) for w in plan.waypoints]
+    assert plan.knot_seq == [-1, 0, -1, 1, -1, 2]
+    assert np.allclose(xs[2], xs[1]) and hs[2] == pytest.approx(90.0) and hs[3] == pytest.approx(90.0)
+    # a given yaw wins over the mode
+    plan = plan_mission([_wp(0, 2.0, 0.0, 2.0, yaw=45.0)], geo, MissionLimits(yaw_mode=0), start)
+    assert plan.waypoints[-1].h[0] == pytest.approx(45.0)
+
+
+def test_acceptance_radius_from_param2_else_nav_acc_rad_and_the_hold_time() -> None:
+    """PX4: a waypoint's param2 > 0 is its acceptance radius, else NAV_ACC_RAD; param1 > 0 stops there
+    for that long, 0 flies through (the minimum-snap trajectory keeps its speed at the knot)."""
+    geo = GeoFrame()
+    start = StartPose(np.array([0.0, 0.0, 2.0]), np.eye(3))
+    items = [_wp(0, 2.0, 0.0, 2.0, hold=0.0, radius=3.0), _wp(1, 4.0, 0.0, 2.0, hold=2.0),
+             _wp(2, 6.0, 0.0, 2.0)]
+    L = MissionLimits(acc_rad=0.25)
+    plan = plan_mission(items, geo, L, start)
+    assert plan.knot_seq == [-1, 0, 1, -1, 2]
+    assert plan.knot_acc_rad == [0.25, 3.0, 0.25, 0.25, 0.25]
+    traj, w = plan.trajectory, plan.waypoints
+    # item 0 (hold 0) is flown through: moving north at its knot
+    assert traj.evaluate(w[1].t).v[1] > 0.1
+    # item 1 (hold 2 s): at rest on arrival and for the 2 s after
+    assert w[3].t - w[2].t == pytest.approx(2.0)
+    for t in np.linspace(w[2].t, w[3].t, 9):
+        sp = traj.evaluate(t)
+        assert np.allclose(sp.x, [0.0, 4.0, 2.0], atol=1e-6) and np.linalg.norm(sp.v) < 1e-6
+    # the progress uses each knot's radius: 2.9 m short of item 0 at its time is "reached" (3 m), 0.3 m
+    # short of item 1 at its time is not (NAV_ACC_RAD 0.25 m), until the next knot's time comes
+    prog = MissionProgress(plan, L.acc_rad)
+    assert prog.update(w[1].t, np.array([0.0, 2.0 - 2.9, 2.0])) == [0]
+    assert prog.update(w[2].t, np.array([0.0, 4.0 - 0.3, 2.0])) == []
+    assert prog.update(w[2].t + 0.1, np.array([0.0, 4.0 - 0.2, 2.0])) == [1]

@@ -192,3 +192,59 @@ def test_a_plain_waypoint_mission_started_on_the_ground_takes_off_in_place_first
     assert top is not None and top[2] == pytest.approx(alt, abs=0.05)
     assert V.nav.mission_status() == 5  # flown to the end
     assert np.linalg.norm(V.x - np.array([1.0, 0.0, 2.0])) < 0.1  # ENU of the last item (N 0, E 1)
+
+
+@pytest.mark.parametrize("ret, desc, delay", [(4.0, 1.0, 2.0), (3.0, 2.0, 0.0), (0.5, 0.5, -1.0)])
+def test_rtl_follows_rtl_return_alt_rtl_descend_alt_and_rtl_land_delay(ret: float, desc: float,
+                                                                       delay: float) -> None:
+    """PX4's return: climb to RTL_RETURN_ALT above home when lower (else keep the altitude), fly to above
+    home, descend to RTL_DESCEND_ALT (at most the return altitude), hover RTL_LAND_DELAY s (-1: until told
+    otherwise), land (the kinematic stand-in flies the real navigator's shaped setpoints)."""
+    from flightstack.mavlink.standin import KinematicStandIn
+    from flightstack.msg.messages import NavState
+
+    clock = {"t": 0.0}
+    V = KinematicStandIn(clock=lambda: clock["t"])
+    for name, value in (("RTL_RETURN_ALT", ret), ("RTL_DESCEND_ALT", desc), ("RTL_LAND_DELAY", delay)):
+        assert V.params.set(name, value)[0]
+    home = V.mission_store.geo.home_enu.copy()
+    assert V.arm(False)[0] and V.takeoff(1.5)[0]
+
+    def run(seconds: float) -> list[tuple[float, np.ndarray, NavState]]:
+        out = []
+        for _ in range(round(seconds / 0.02)):
+            clock["t"] += 0.02
+            V.step()
+            out.append((clock["t"], V.x.copy(), V.commander.nav))
+        return out
+
+    run(12.0)
+    ok, why = V.reposition(home + np.array([2.0, 1.0, 1.5]), -1.0, math.nan)  # 2 m E, 1 m N, 1.5 m up
+    assert ok, why
+    run(12.0)
+    x_start = V.x.copy()
+    assert V.rtl()[0]
+    path = run(40.0)
+    z_ret = max(x_start[2], home[2] + ret)
+    z_desc = min(home[2] + desc, z_ret)
+    xs = np.array([p[1] for p in path])
+    modes = [p[2] for p in path]
+    # never above the return altitude; the climb (if any) happens where the vehicle was
+    assert xs[:, 2].max() <= z_ret + 0.02
+    far = np.hypot(xs[:, 0] - home[0], xs[:, 1] - home[1]) > np.hypot(*(x_start[:2] - home[:2])) - 0.02
+    if z_ret > x_start[2] + 0.05:
+        k_top = int(np.argmax(xs[:, 2] >= z_ret - 0.02))
+        assert far[: k_top + 1].all()  # the climb first, then the way home
+    # above home at the return altitude, then down to the descend altitude and the hover there
+    above = np.hypot(xs[:, 0] - home[0], xs[:, 1] - home[1]) < 0.02
+    assert above.any() and abs(xs[np.argmax(above), 2] - z_ret) < 0.05
+    hover = [t for (t, x, m), a in zip(path, above, strict=True)
+             if a and abs(x[2] - z_desc) < 0.02 and m == NavState.RTL]
+    if delay < 0.0:  # hovers above home until told otherwise
+        assert modes[-1] == NavState.RTL and hover and hover[-1] >= path[-1][0] - 0.05
+    else:
+        assert NavState.LAND in modes and V.commander.land.name == "ON_GROUND" or not V.armed
+        # within 2 cm of the descend point: the shaped approach's last 0.8-1.2 s, then the delay
+        assert hover and delay <= hover[-1] - hover[0] <= delay + 1.5
+        k_land = modes.index(NavState.LAND)
+        assert abs(xs[k_land, 2] - z_desc) < 0.05

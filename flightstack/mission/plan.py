@@ -47,8 +47,10 @@ from flightstack.mission.items import (
     MissionResult,
 )
 from flightstack.navigator.trajectory import PoseTrajectory, PoseWaypoint
+from flightstack.params import INT32, ParamDef
 
 __all__ = [
+    "PARAMS",
     "MissionLimits",
     "StartPose",
     "MissionError",
@@ -72,6 +74,21 @@ _NAV = {
     MavCmd.WAYPOINT_USER_1,
 }
 _SUPPORTED = _NAV | {MavCmd.DO_CHANGE_SPEED}
+
+#: the planner's parameters (PX4's names and meanings)
+PARAMS: list[ParamDef] = [
+    ParamDef(
+        "MPC_YAW_MODE",
+        INT32,
+        0,
+        0,
+        5,
+        "",
+        "Heading of a position item whose yaw is NaN (PX4's meanings): 0 towards the waypoint, 1 towards "
+        "home, 2 away from home, 3 along the trajectory, 4 towards the waypoint, turning first, 5 fixed",
+        group="mission",
+    ),
+]
 
 
 class MissionError(ValueError):
@@ -106,6 +123,7 @@ class MissionLimits:
     margin: float = 0.8
     min_segment: float = 1.0
     max_items: int = 1000
+    yaw_mode: int = 0  # MPC_YAW_MODE
 
     @classmethod
     def from_params(cls, p: object) -> MissionLimits:
@@ -120,6 +138,7 @@ class MissionLimits:
             gf_hor=float(p["GF_MAX_HOR_DIST"]),
             gf_ver=float(p["GF_MAX_VER_DIST"]),
             margin=float(p["TRI_MIS_MARGIN"]),
+            yaw_mode=int(p["MPC_YAW_MODE"]) if "MPC_YAW_MODE" in p else 0,
         )
 
 
@@ -154,6 +173,8 @@ class MissionPlan:
     trajectory: PoseTrajectory
     report: object = None
     knot_stop: list[bool] = field(default_factory=list)
+    #: acceptance radius [m] of each knot: the item's param2 when > 0 (a position item), else NAV_ACC_RAD
+    knot_acc_rad: list[float] = field(default_factory=list)
 
     @property
     def duration(self) -> float:
@@ -311,16 +332,19 @@ def plan_mission(
     knots: list[tuple[float, np.ndarray, np.ndarray, bool, int]] = [
         (0.0, x_cur.copy(), h_cur.copy(), True, -1)
     ]
+    acc_rad: list[float] = [limits.acc_rad]  # per knot
     item_time: dict[int, float] = {}
     v_xy, v_up, v_down = limits.v_xy, limits.v_up, limits.v_down
     yaw_offset: float | None = None
     final_action = "hold"
     ended_by: int | None = None
 
-    def add(T: float, x: np.ndarray, h: np.ndarray, stop: bool, seq: int) -> None:
+    def add(T: float, x: np.ndarray, h: np.ndarray, stop: bool, seq: int,
+            radius: float | None = None) -> None:
         nonlocal t_cur, x_cur, h_cur
         t_cur = t_cur + T
         knots.append((t_cur, x.copy(), h.copy(), stop, seq))
+        acc_rad.append(limits.acc_rad if radius is None else radius)
         x_cur, h_cur = x.copy(), h.copy()
 
     def target_xyz(it: MissionItem, keep_z: bool = False) -> np.ndarray:
@@ -337,9 +361,32 @@ def plan_mission(
             x[2] = x_cur[2]
         return x
 
-    def yaw_to(param4: float) -> float:
+    def bearing(a: np.ndarray, b: np.ndarray) -> float | None:
+        """The NED yaw [deg] of the horizontal line from a to b (ENU x east, y north: atan2(east,
+        north)); None when they are within NAV_ACC_RAD of each other (no direction to face: PX4 keeps
+        the heading there too)."""
+        d = b - a
+        if math.hypot(d[0], d[1]) <= limits.acc_rad:
+            return None
+        return math.degrees(math.atan2(d[0], d[1]))
+
+    def yaw_to(param4: float, x1: np.ndarray | None = None) -> float:
+        """The item's yaw, unwrapped to the shortest turn from the present one. NaN: MPC_YAW_MODE
+        (PX4's meanings) for a position item (x1 given), else the present yaw: 0 and 4 towards the
+        waypoint, 3 along the trajectory (the same on the straight leg of a knot-to-knot segment), 1
+        towards home and 2 away from home (from the waypoint), 5 fixed."""
         if not _finite(param4):
-            return float(h_cur[0])
+            mode = int(limits.yaw_mode)
+            yaw = None
+            if x1 is not None and mode in (0, 3, 4):
+                yaw = bearing(x_cur, x1)
+            elif x1 is not None and mode == 1:
+                yaw = bearing(x1, geo.home_enu)
+            elif x1 is not None and mode == 2:
+                yaw = bearing(geo.home_enu, x1)
+            if yaw is None:
+                return float(h_cur[0])
+            param4 = yaw
         return float(h_cur[0] + _wrap180(param4 - h_cur[0]))
 
     for it in run:
@@ -404,7 +451,8 @@ def plan_mission(
             add(t1 - t_cur, x1, h1, True, s)
         elif cmd in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_TAKEOFF, MavCmd.NAV_LOITER_TIME):
             x1 = target_xyz(it)
-            h1 = np.array([yaw_to(it.param4), 0.0, 0.0])
+            positional = cmd != MavCmd.NAV_TAKEOFF  # a takeoff climbs holding its heading, as PX4's
+            h1 = np.array([yaw_to(it.param4, x1 if positional else None), 0.0, 0.0])
             if cmd == MavCmd.NAV_TAKEOFF and x1[2] <= x_cur[2] + 0.05:
                 item_time[s] = t_cur  # already at or above the takeoff altitude: reached (as PX4)
                 continue
@@ -412,13 +460,19 @@ def plan_mission(
             if cmd in (MavCmd.NAV_WAYPOINT, MavCmd.NAV_LOITER_TIME) and _finite(it.param1):
                 hold = float(it.param1)
             stop = cmd != MavCmd.NAV_WAYPOINT or hold > 0.0
+            # PX4's acceptance radius: the waypoint's param2 when set (> 0), else NAV_ACC_RAD
+            radius = float(it.param2) if cmd == MavCmd.NAV_WAYPOINT and _finite(it.param2) \
+                and it.param2 > 0.0 else None
+            if positional and not _finite(it.param4) and limits.yaw_mode == 4 and h1[0] != h_cur[0]:
+                # MPC_YAW_MODE 4: turn towards the waypoint on the spot first, then fly the leg
+                add(_segment_time(x_cur, h_cur, x_cur, h1, limits, v_xy, v_up, v_down), x_cur, h1, True, -1)
             T = _segment_time(x_cur, h_cur, x1, h1, limits, v_xy, v_up, v_down)
             if cmd == MavCmd.NAV_LOITER_TIME and float(np.linalg.norm(x1 - x_cur)) < 1e-6 and len(knots) > 1:
                 T = 0.0  # loiter here: only the wait
             if T > 0.0:
-                add(T, x1, h1, stop, s)
+                add(T, x1, h1, stop, s, radius)
             if hold > 0.0:
-                add(hold, x1, h1, True, -1 if T > 0.0 else s)
+                add(hold, x1, h1, True, -1 if T > 0.0 else s, radius)
         elif cmd in (MavCmd.NAV_LAND, MavCmd.NAV_RETURN_TO_LAUNCH):
             if cmd == MavCmd.NAV_LAND:
                 x1 = target_xyz(it, keep_z=True)
@@ -458,6 +512,7 @@ def plan_mission(
         first_item=first_item,
         trajectory=traj,
         knot_stop=[k[3] for k in knots],
+        knot_acc_rad=acc_rad,
     )
 
 
@@ -485,7 +540,9 @@ class MissionProgress:
             k = self._next
             if t < self._times[k] - 1e-9:
                 break
-            near = float(np.linalg.norm(np.asarray(x) - self.plan.waypoints[k].x)) <= self.acc_rad
+            radii = self.plan.knot_acc_rad
+            rad = radii[k] if k < len(radii) else self.acc_rad
+            near = float(np.linalg.norm(np.asarray(x) - self.plan.waypoints[k].x)) <= rad
             late = k + 1 < n and t >= self._times[k + 1]
             final_late = k + 1 == n and t >= self._times[k] + 5.0
             if not (near or late or final_late):

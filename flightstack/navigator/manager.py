@@ -31,9 +31,22 @@ from flightstack.msg.messages import ArmingState, Failsafe, NavState
 from flightstack.navigator.modes import hold_setpoint, transition
 from flightstack.navigator.shaper import SetpointShaper, ShapeLimits, derived_limits, limits_from_params
 from flightstack.navigator.trajectory import PoseSetpoint, PoseTrajectory
-from flightstack.params import ParamStore
+from flightstack.params import REAL32, ParamDef, ParamStore
 
-__all__ = ["Navigator", "Result"]
+__all__ = ["Navigator", "Result", "PARAMS"]
+
+#: the return's parameters (PX4's names and meanings; defaults for a vehicle flown in a lab, inside
+#: GF_MAX_VER_DIST 10 m, where PX4's 60 m / 30 m would leave the geofence)
+PARAMS: list[ParamDef] = [
+    ParamDef("RTL_RETURN_ALT", REAL32, 1.0, 0.0, 100.0, "m",
+             "Return altitude above home: climb to it first when lower (higher: return at the present "
+             "altitude)", group="return"),
+    ParamDef("RTL_DESCEND_ALT", REAL32, 1.0, 0.0, 100.0, "m",
+             "Above home, descend to this altitude (at most the return altitude) before the landing delay",
+             group="return"),
+    ParamDef("RTL_LAND_DELAY", REAL32, 0.0, -1.0, 300.0, "s",
+             "Hover above home this long before landing (-1: hover until told otherwise)", group="return"),
+]
 
 Result = tuple[bool, str]
 
@@ -86,6 +99,8 @@ class Navigator:
         # COM_SPOOLUP_TIME)
         self.actuators_ready = True
         self._deferred = None  # the request to re-plan when the actuators are ready
+        self._rtl_legs: list[tuple[np.ndarray, float]] = []  # the return's legs still to fly
+        self._rtl_land_at: float | None = None  # when the return's hover above home ends
         params.on_change(self._on_param)
 
     # --- shaping limits --------------------------------------------------------------------------
@@ -221,15 +236,43 @@ class Navigator:
             return True, ""
 
     def rtl(self) -> Result:
+        """PX4's return (RTL_TYPE 0): climb to RTL_RETURN_ALT above home when lower (else keep the
+        altitude), fly to above home at it, descend to RTL_DESCEND_ALT (at most the return altitude),
+        hover RTL_LAND_DELAY s (-1: until told otherwise), land. Level, heading held; each leg a
+        shaped rest-to-rest transition at the mission speeds (MPC_Z_V_AUTO_UP, MPC_XY_CRUISE,
+        MPC_Z_V_AUTO_DN)."""
         with self.lock:
             if not self.armed:
                 return False, "Return denied: not armed"
+            P = self.params
             home = self.mission_store.geo.home_enu
             self.commander.set_mode(self.t, NavState.RTL)
-            x1 = np.array([home[0], home[1], max(self.x[2], home[2] + 1.0)])
-            self.fly_to(x1, float(self.params["MPC_XY_CRUISE"]), "land", R1=self.level())
+            start = self.shaper.x if self._shaping else self.x
+            z_ret = max(float(start[2]), float(home[2]) + float(P["RTL_RETURN_ALT"]))
+            z_desc = min(float(home[2]) + float(P["RTL_DESCEND_ALT"]), z_ret)
+            legs = []
+            if z_ret > start[2] + 0.05:
+                legs.append((np.array([start[0], start[1], z_ret]), float(P["MPC_Z_V_AUTO_UP"])))
+            legs.append((np.array([home[0], home[1], z_ret]), float(P["MPC_XY_CRUISE"])))
+            if z_desc < z_ret - 0.05:
+                legs.append((np.array([home[0], home[1], z_desc]), float(P["MPC_Z_V_AUTO_DN"])))
+            self._rtl_legs = legs
+            self._rtl_land_at = None
+            self._rtl_next(self.t)
             self.progress = None
             return True, ""
+
+    def _rtl_next(self, t: float) -> None:
+        """The return's next leg, or (legs flown) the landing delay, then the landing."""
+        if self._rtl_legs:
+            x1, v = self._rtl_legs.pop(0)
+            self.fly_to(x1, v, "rtl", R1=self.level())
+            return
+        delay = float(self.params["RTL_LAND_DELAY"])
+        if delay == 0.0:
+            self.land()
+        elif delay > 0.0:
+            self._rtl_land_at = t + delay  # hovering (update() lands then, if still returning)
 
     def reposition(self, x1: np.ndarray, speed: float = -1.0, yaw_deg: float = math.nan) -> Result:
         """MAV_CMD_DO_REPOSITION as PX4 flies it: switch to HOLD and fly to x1 (3,) ENU [m] (a NaN
@@ -442,6 +485,8 @@ class Navigator:
                         c.set_mode(t, NavState.HOLD)
                 elif after == "land":
                     self.land()
+                elif after == "rtl" and c.nav == NavState.RTL:
+                    self._rtl_next(t)
                 elif after == "landed":
                     pass  # on the ground: the commander's auto-disarm follows
                 elif (c.nav == NavState.TAKEOFF and c.land == LandState.ON_GROUND
@@ -452,6 +497,11 @@ class Navigator:
                     self.land()
                 elif c.nav in (NavState.TAKEOFF, NavState.MISSION, NavState.RTL):
                     c.set_mode(t, NavState.HOLD)
+            if self._rtl_land_at is not None and (c.nav != NavState.RTL or t >= self._rtl_land_at):
+                land_now = c.nav == NavState.RTL
+                self._rtl_land_at = None
+                if land_now:
+                    self.land()
             if not self.armed:
                 self.traj = None
                 self.hold_x, self.hold_R = self.x.copy(), self.R0.copy()
