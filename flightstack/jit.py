@@ -1,7 +1,7 @@
 """Compiling the numba kernels before a process calls itself ready.
 
 Every kernel is compiled with ``cache=True``, so only the first run on a machine (a cold cache)
-compiles: about a minute and a quarter of one CPU for all of them. A process that compiled in the
+compiles (how long: docs/measured.md and the README's set-up). A process that compiled in the
 middle of a flight would stall its lockstep exchange or its command timeout for seconds, so each
 process runs its *warm-up stages* (named calls that exercise every kernel it will run, with the
 argument types it will run them with) before it reports ready, and ``CompileCounter`` watches
