@@ -88,11 +88,10 @@ def main() -> None:
     print(f"IntFlag: one Fault | Fault: {best(lambda: f1 | f2, N):.2f} us "
           f"(a plain int |: {best(lambda: i1 | i2, N):.3f} us)")
 
-    from flightstack.frames import quat_ned_frd_from_R0
-    from flightstack.logger.logger import quat_ned_frd
+    from flightstack.frames import quat_ned_frd, quat_ned_frd_from_R0
 
     R0 = np.eye(3)
-    print(f"quaternion of one matrix: logger.quat_ned_frd {best(lambda: quat_ned_frd(R0), N // 10):.1f} us, "
+    print(f"quaternion of one matrix: frames.quat_ned_frd {best(lambda: quat_ned_frd(R0), N // 10):.1f} us, "
           f"frames.quat_ned_frd_from_R0 {best(lambda: quat_ned_frd_from_R0(R0), N // 10):.1f} us")
 
     from pymavlink.dialects.v20 import common as mav
