@@ -13,6 +13,7 @@ plant stops (lockstep) or keeps flying its last command with the motors braked (
 
 from __future__ import annotations
 
+import hashlib
 import logging
 import os
 import resource
@@ -105,6 +106,7 @@ class PlantNode:
         self.stop_event = threading.Event()
         self._u = np.zeros((3, 3))
         self.commands = 0
+        self._commands_sha = hashlib.sha256()  # every applied command, in order (see _apply)
         self.resent = 0
         self.unanswered = 0  # exchanges the command delay model left unanswered
         self._draw_delay = None if cfg.command_delay is None else cfg.command_delay.sampler(cfg.seed, cfg.dt)
@@ -143,6 +145,8 @@ class PlantNode:
         else:
             self._u[:] = 0.0  # disarmed (or a broken command): no torque, motors brake by drag
         self.commands += 1
+        # the flight's fingerprint: a refactoring of the stack that flies bit for bit the same keeps it
+        self._commands_sha.update(self._u.tobytes())
 
     def period(self, cmd: msg.ActuatorCommand) -> None:
         """Integrate one exchange period answered by ``cmd`` and advance the exchange index.
@@ -339,6 +343,8 @@ class PlantNode:
             "first_exchange_unix_s": self.first_exchange_unix_s,
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "final_position_m": self.plant.y[0:3].tolist(),
+            "commands_sha256": self._commands_sha.hexdigest(),
+            "final_state_sha256": hashlib.sha256(np.ascontiguousarray(self.plant.y).tobytes()).hexdigest(),
             "saturated": self.plant.saturated,
             "envelope_exceeded": self.plant.envelope_exceeded,
             "gc": self.gc_config,
