@@ -6,6 +6,8 @@ as ``fn.py_func``. Vectors are float arrays of shape (3,), rotations (3, 3).
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 from numba import njit
 
@@ -13,6 +15,7 @@ __all__ = [
     "S",
     "S_inv",
     "exp_so3",
+    "exp_so3_into",
     "exp_axis_angle",
     "log_so3",
     "rotation_angle",
@@ -58,43 +61,77 @@ def exp_axis_angle(a: float, xi: np.ndarray) -> np.ndarray:
     return np.eye(3) + K * np.sin(a) + (K @ K) * (1.0 - np.cos(a))
 
 
-@njit(cache=True)
-def exp_so3(phi: np.ndarray) -> np.ndarray:
-    """exp(S(phi)) for a rotation vector phi (3,) [rad]; exact Rodrigues with a series near 0."""
-    th2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
-    K = S(phi)
+@njit(cache=True, inline="always")
+def exp_so3_into(p0: float, p1: float, p2: float, E: np.ndarray) -> None:
+    """E (3, 3) = exp(S(p)) of the rotation vector p = (p0, p1, p2) [rad], written in place.
+
+    Rodrigues, Eq. (A19) with a = |p| and xi = p / |p|, expanded in scalars (no temporaries, so the
+    estimator's kernels inline it); the series near 0 avoids 0/0.
+    """
+    th2 = p0 * p0 + p1 * p1 + p2 * p2
     if th2 < 1e-12:
         a = 1.0 - th2 / 6.0
         b = 0.5 - th2 / 24.0
     else:
-        th = np.sqrt(th2)
-        a = np.sin(th) / th
-        b = (1.0 - np.cos(th)) / th2
-    return np.eye(3) + a * K + b * (K @ K)
+        th = math.sqrt(th2)
+        a = math.sin(th) / th
+        b = (1.0 - math.cos(th)) / th2
+    E[0, 0] = 1.0 - b * (p1 * p1 + p2 * p2)
+    E[1, 1] = 1.0 - b * (p0 * p0 + p2 * p2)
+    E[2, 2] = 1.0 - b * (p0 * p0 + p1 * p1)
+    E[0, 1] = -a * p2 + b * p0 * p1
+    E[1, 0] = a * p2 + b * p0 * p1
+    E[0, 2] = a * p1 + b * p0 * p2
+    E[2, 0] = -a * p1 + b * p0 * p2
+    E[1, 2] = -a * p0 + b * p1 * p2
+    E[2, 1] = a * p0 + b * p1 * p2
+
+
+@njit(cache=True)
+def exp_so3(phi: np.ndarray) -> np.ndarray:
+    """exp(S(phi)) (3, 3) of a rotation vector phi (3,) [rad] (``exp_so3_into``)."""
+    E = np.empty((3, 3))
+    exp_so3_into(phi[0], phi[1], phi[2], E)
+    return E
 
 
 @njit(cache=True)
 def log_so3(R: np.ndarray) -> np.ndarray:
-    """Rotation vector phi (3,) with exp_so3(phi) == R, angle in [0, pi]."""
+    """Rotation vector phi (3,) [rad] with exp_so3(phi) == R (3, 3), angle in [0, pi].
+
+    The angle is atan2(|S_inv(R)|, (tr R - 1) / 2), well conditioned near 0 and pi (arccos of the
+    trace alone loses half the digits near 0).
+    """
     c = 0.5 * (R[0, 0] + R[1, 1] + R[2, 2] - 1.0)
     c = min(1.0, max(-1.0, c))
-    th = np.arccos(c)
-    w = S_inv(R)
+    w0 = 0.5 * (R[2, 1] - R[1, 2])
+    w1 = 0.5 * (R[0, 2] - R[2, 0])
+    w2 = 0.5 * (R[1, 0] - R[0, 1])
+    s = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
+    th = math.atan2(s, c)
+    out = np.empty(3)
     if th < 1e-6:
-        return w * (1.0 + th * th / 6.0)
-    if np.pi - th < 1e-4:
-        # near pi: axis from the symmetric part
-        B = 0.5 * (R + np.eye(3))
+        f = 1.0 + th * th / 6.0
+        out[0], out[1], out[2] = w0 * f, w1 * f, w2 * f
+        return out
+    if math.pi - th < 1e-4:
+        # near pi: the axis from the symmetric part (R + 1) / 2 = a a^T (up to O(pi - th)), its sign
+        # from the skew part
         k = 0
         for j in range(1, 3):
-            if B[j, j] > B[k, k]:
+            if R[j, j] > R[k, k]:
                 k = j
-        axis = B[:, k] / np.sqrt(max(B[k, k], 1e-300))
-        axis = axis / np.linalg.norm(axis)
-        if axis[0] * w[0] + axis[1] * w[1] + axis[2] * w[2] < 0.0:
-            axis = -axis
-        return th * axis
-    return w * (th / np.sin(th))
+        a0 = 0.5 * (R[0, k] + R[k, 0]) + (1.0 if k == 0 else 0.0)
+        a1 = 0.5 * (R[1, k] + R[k, 1]) + (1.0 if k == 1 else 0.0)
+        a2 = 0.5 * (R[2, k] + R[k, 2]) + (1.0 if k == 2 else 0.0)
+        n = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
+        if a0 * w0 + a1 * w1 + a2 * w2 < 0.0:
+            n = -n
+        out[0], out[1], out[2] = th * a0 / n, th * a1 / n, th * a2 / n
+        return out
+    f = th / s
+    out[0], out[1], out[2] = w0 * f, w1 * f, w2 * f
+    return out
 
 
 @njit(cache=True)

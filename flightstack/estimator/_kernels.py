@@ -2,7 +2,10 @@
 
 numba's on-disk cache keys a function on its own file only, so helpers called from another
 module's kernels would not invalidate them when edited; keeping every kernel and helper of the
-package here avoids stale caches. Scalar loops throughout: numba's small matmuls and temporaries
+package here avoids stale caches. The one exception is SO(3)'s exp and log, which come from
+``flightstack.geometry`` so that the whole stack has one of each: a numeric change there must
+also touch this file (tests/test_geometry.py compares these kernels with their plain-Python
+bodies to catch a stale cache). Scalar loops throughout: numba's small matmuls and temporaries
 cost more (docs/measured.md, Costs).
 
 Notation (docs/frames.md): ``R`` = ^I R_0 (3, 3); one joint error state (15,)
@@ -18,6 +21,8 @@ import math
 import numpy as np
 from numba import njit
 
+from flightstack.geometry import exp_so3_into, log_so3
+
 # status codes of imu_step
 IMU_OK = 0
 IMU_FIRST = 1  # first sample after a (re)start: stored, nothing propagated
@@ -27,71 +32,7 @@ IMU_STATE_NONFINITE = 3  # the state became non-finite (reported; the caller rai
 TWO_PI = 2.0 * math.pi
 
 
-# --- SO(3) helpers -----------------------------------------------------------------------------------
-
-
-@njit(cache=True, inline="always")
-def _exp_into(p0: float, p1: float, p2: float, E: np.ndarray) -> None:
-    """E (3, 3) = exp(S(p)), Rodrigues (Eq. (A19) with a = |p|, xi = p / |p|), series near 0."""
-    th2 = p0 * p0 + p1 * p1 + p2 * p2
-    if th2 < 1e-12:
-        a = 1.0 - th2 / 6.0
-        b = 0.5 - th2 / 24.0
-    else:
-        th = math.sqrt(th2)
-        a = math.sin(th) / th
-        b = (1.0 - math.cos(th)) / th2
-    E[0, 0] = 1.0 - b * (p1 * p1 + p2 * p2)
-    E[1, 1] = 1.0 - b * (p0 * p0 + p2 * p2)
-    E[2, 2] = 1.0 - b * (p0 * p0 + p1 * p1)
-    E[0, 1] = -a * p2 + b * p0 * p1
-    E[1, 0] = a * p2 + b * p0 * p1
-    E[0, 2] = a * p1 + b * p0 * p2
-    E[2, 0] = -a * p1 + b * p0 * p2
-    E[1, 2] = -a * p0 + b * p1 * p2
-    E[2, 1] = a * p0 + b * p1 * p2
-
-
-@njit(cache=True)
-def exp_so3(phi: np.ndarray) -> np.ndarray:
-    """exp(S(phi)) (3, 3) of a rotation vector phi (3,) [rad]."""
-    E = np.empty((3, 3))
-    _exp_into(phi[0], phi[1], phi[2], E)
-    return E
-
-
-@njit(cache=True)
-def log_so3(M: np.ndarray) -> np.ndarray:
-    """Rotation vector (3,) [rad] of the rotation M (3, 3), angle in [0, pi] (robust near 0 and pi)."""
-    c = 0.5 * (M[0, 0] + M[1, 1] + M[2, 2] - 1.0)
-    c = min(1.0, max(-1.0, c))
-    w0 = 0.5 * (M[2, 1] - M[1, 2])
-    w1 = 0.5 * (M[0, 2] - M[2, 0])
-    w2 = 0.5 * (M[1, 0] - M[0, 1])
-    s = math.sqrt(w0 * w0 + w1 * w1 + w2 * w2)
-    th = math.atan2(s, c)
-    out = np.empty(3)
-    if th < 1e-6:
-        f = 1.0 + th * th / 6.0
-        out[0], out[1], out[2] = w0 * f, w1 * f, w2 * f
-        return out
-    if math.pi - th < 1e-4:
-        # near pi: the axis from the symmetric part (M + 1) / 2 = a a^T (up to O(pi - th))
-        k = 0
-        for j in range(1, 3):
-            if M[j, j] > M[k, k]:
-                k = j
-        a0 = 0.5 * (M[0, k] + M[k, 0]) + (1.0 if k == 0 else 0.0)
-        a1 = 0.5 * (M[1, k] + M[k, 1]) + (1.0 if k == 1 else 0.0)
-        a2 = 0.5 * (M[2, k] + M[k, 2]) + (1.0 if k == 2 else 0.0)
-        n = math.sqrt(a0 * a0 + a1 * a1 + a2 * a2)
-        if a0 * w0 + a1 * w1 + a2 * w2 < 0.0:
-            n = -n
-        out[0], out[1], out[2] = th * a0 / n, th * a1 / n, th * a2 / n
-        return out
-    f = th / s
-    out[0], out[1], out[2] = w0 * f, w1 * f, w2 * f
-    return out
+# --- SO(3) helpers (exp and log: flightstack.geometry) ----------------------------------------------
 
 
 @njit(cache=True, inline="always")
@@ -323,7 +264,7 @@ def imu_step(
         d1 = h * (u1 + w1) + c12 * (u2 * w0 - u0 * w2)
         d2 = h * (u2 + w2) + c12 * (u0 * w1 - u1 * w0)
         E = np.empty((3, 3))
-        _exp_into(d0, d1, d2, E)
+        exp_so3_into(d0, d1, d2, E)
         Rn = np.empty((3, 3))
         _mul_into(R, E, Rn)
         R[:, :] = Rn
@@ -432,7 +373,7 @@ def block_update(
             P[j, i] = s
     # correction of the nominal state
     E = np.empty((3, 3))
-    _exp_into(dx[0], dx[1], dx[2], E)
+    exp_so3_into(dx[0], dx[1], dx[2], E)
     Rn = np.empty((3, 3))
     _mul_into(R, E, Rn)
     R[:, :] = Rn
@@ -711,12 +652,12 @@ def ta_observer_predict(
             p0 = 0.5 * h * (om0 + n0) + c12 * (om1 * n2 - om2 * n1)
             p1 = 0.5 * h * (om1 + n1) + c12 * (om2 * n0 - om0 * n2)
             p2 = 0.5 * h * (om2 + n2) + c12 * (om0 * n1 - om1 * n0)
-            _exp_into(p0, p1, p2, E)
+            exp_so3_into(p0, p1, p2, E)
             _mul_into(Rr[i], E, T)
             w00 = w0a[0] + fa * (w0b[0] - w0a[0])
             w01 = w0a[1] + fa * (w0b[1] - w0a[1])
             w02 = w0a[2] + fa * (w0b[2] - w0a[2])
-            _exp_into(-h * w00, -h * w01, -h * w02, E)
+            exp_so3_into(-h * w00, -h * w01, -h * w02, E)
             _mul_into(E, T, Rr[i])
             x[i, 0], x[i, 1], x[i, 2] = n0, n1, n2
         _renormalise(Rr[i])
@@ -789,7 +730,7 @@ def ta_observer_update(
         for a in range(OBS_N):
             for b in range(OBS_N):
                 Pt[i, a, b] = T[a, b]
-        _exp_into(dx[0], dx[1], dx[2], E)
+        exp_so3_into(dx[0], dx[1], dx[2], E)
         _mul_into(Rr[i], E, Rn)
         Rr[i] = Rn
         for k in range(5):
