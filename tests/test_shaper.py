@@ -248,3 +248,45 @@ def test_rtl_follows_rtl_return_alt_rtl_descend_alt_and_rtl_land_delay(ret: floa
         assert hover and delay <= hover[-1] - hover[0] <= delay + 1.5
         k_land = modes.index(NavState.LAND)
         assert abs(xs[k_land, 2] - z_desc) < 0.05
+
+
+def test_a_missions_return_item_flies_rtl_modes_return_with_its_parameters() -> None:
+    """MAV_CMD_NAV_RETURN_TO_LAUNCH in a mission: the items before it flown, then RTL mode's return
+    (announced), climbing to RTL_RETURN_ALT first (it is above the last item), home, descend to
+    RTL_DESCEND_ALT, land, disarm; no mission leg flies it at the item's altitude."""
+    from flightstack.mavlink.standin import KinematicStandIn
+    from flightstack.mission.items import MavCmd, MavFrame, MissionItem
+    from flightstack.msg.messages import NavState
+
+    clock = {"t": 0.0}
+    V = KinematicStandIn(clock=lambda: clock["t"])
+    for name, value in (("RTL_RETURN_ALT", 3.0), ("RTL_DESCEND_ALT", 1.0), ("RTL_LAND_DELAY", 1.0)):
+        assert V.params.set(name, value)[0]
+    home = V.mission_store.geo.home_enu.copy()
+    items = [MissionItem(seq=0, frame=int(MavFrame.LOCAL_NED), command=int(MavCmd.NAV_WAYPOINT),
+                         param4=float("nan"), x=2.0, y=1.0, z=-1.5),
+             MissionItem(seq=1, frame=int(MavFrame.LOCAL_NED), command=int(MavCmd.NAV_RETURN_TO_LAUNCH))]
+    chk = V.mission_store.replace(items)
+    assert chk.ok, chk.text
+    assert V.arm(False)[0] and V.mission_start(0)[0]
+    path, texts = [], []
+    for _ in range(round(90.0 / 0.02)):
+        clock["t"] += 0.02
+        V.step()
+        path.append((V.x.copy(), V.commander.nav))
+        tel = V.telemetry()
+        texts += [str(x) for x in tel.text]
+        if not tel.armed:
+            break
+    modes = [m for _, m in path]
+    assert NavState.RTL in modes and "Mode RTL" in texts, texts
+    k = modes.index(NavState.RTL)
+    xs = np.array([x for x, _ in path])
+    wp = home + np.array([1.0, 2.0, 1.5])  # ENU of N 2, E 1, 1.5 m up
+    assert np.linalg.norm(xs[k] - wp) < 0.1  # the waypoint was flown first
+    top = int(np.argmax(xs[k:, 2] >= home[2] + 3.0 - 0.02)) + k
+    assert xs[top, 2] >= home[2] + 3.0 - 0.02  # the return altitude ...
+    assert np.linalg.norm(xs[top, :2] - wp[:2]) < 0.05  # ... climbed where it was
+    assert xs[k:, 2].max() <= home[2] + 3.0 + 0.02
+    assert NavState.LAND in modes[k:] and not tel.armed  # landed and disarmed at home
+    assert np.hypot(*(xs[-1, :2] - home[:2])) < 0.05

@@ -14,9 +14,10 @@ Supported items (anything else is refused with MAV_MISSION_UNSUPPORTED):
   yaw (already as high or higher: reached at once). MAV_CMD_NAV_LAND (21): fly level to above x, y
   (unset -> here) and land there (the mission's trajectory ends above the spot; the stack's land mode
   descends). MAV_CMD_NAV_LOITER_TIME (19): go to
-  x, y, z (unset -> here) and wait param1 s. MAV_CMD_NAV_RETURN_TO_LAUNCH (20): fly to above home and
-  land. MAV_CMD_DO_CHANGE_SPEED (178): param1 speed type (0/1 horizontal, 2 climb, 3 descent), param2
-  speed [m/s] for the untimed segments that follow. Items after a land or return are refused.
+  x, y, z (unset -> here) and wait param1 s. MAV_CMD_NAV_RETURN_TO_LAUNCH (20): the mission ends and
+  the vehicle returns as in RTL mode (RTL_RETURN_ALT, RTL_DESCEND_ALT, RTL_LAND_DELAY), as PX4 hands
+  a mission's return item to its RTL mode. MAV_CMD_DO_CHANGE_SPEED (178): param1 speed type (0/1
+  horizontal, 2 climb, 3 descent), param2 speed [m/s] for the untimed segments that follow. Items after a land or return are refused.
 
 "Unset" x, y: NaN, or lat = lon = 0 in a global frame (as PX4). Untimed segments last
 
@@ -161,7 +162,8 @@ class MissionPlan:
 
     knot_seq[k]: item seq reached at knot k (-1: the start, or an extra knot of a hold);
     item_time: relative arrival time [s] of every item of the run (DO items: when they take effect);
-    final_action: "hold" or "land" once the trajectory ends; start_time [s] (stack clock).
+    final_action: "hold", "land" or "rtl" (the RTL mode's return) once the trajectory ends;
+    start_time [s] (stack clock).
     """
 
     waypoints: list[PoseWaypoint]
@@ -473,16 +475,15 @@ def plan_mission(
                 add(T, x1, h1, stop, s, radius)
             if hold > 0.0:
                 add(hold, x1, h1, True, -1 if T > 0.0 else s, radius)
-        elif cmd in (MavCmd.NAV_LAND, MavCmd.NAV_RETURN_TO_LAUNCH):
-            if cmd == MavCmd.NAV_LAND:
-                x1 = target_xyz(it, keep_z=True)
-                h1 = np.array([yaw_to(it.param4), 0.0, 0.0])
-            else:
-                x1 = np.array([geo.home_enu[0], geo.home_enu[1], x_cur[2]])
-                h1 = np.array([h_cur[0], 0.0, 0.0])
-            T = _segment_time(x_cur, h_cur, x1, h1, limits, v_xy, v_up, v_down)
-            add(T, x1, h1, True, s)
+        elif cmd == MavCmd.NAV_LAND:
+            x1 = target_xyz(it, keep_z=True)
+            h1 = np.array([yaw_to(it.param4), 0.0, 0.0])
+            add(_segment_time(x_cur, h_cur, x1, h1, limits, v_xy, v_up, v_down), x1, h1, True, s)
             final_action = "land"
+            ended_by = s
+        elif cmd == MavCmd.NAV_RETURN_TO_LAUNCH:
+            # the return is the RTL mode's (its climb, descent and landing delay), not a mission leg
+            final_action = "rtl"
             ended_by = s
         if s not in item_time:
             item_time[s] = t_cur

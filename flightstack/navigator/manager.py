@@ -410,7 +410,7 @@ class Navigator:
                 self.mission_state = 3
                 return True, ""
             self.traj = plan.trajectory
-            self.after = "land" if plan.final_action == "land" else "hold"
+            self.after = {"land": "land", "rtl": "mission_rtl"}.get(plan.final_action, "hold")
             self.progress = MissionProgress(plan, float(self.params["NAV_ACC_RAD"]))
             self.mission_state = 3
             return True, ""
@@ -485,6 +485,8 @@ class Navigator:
                         c.set_mode(t, NavState.HOLD)
                 elif after == "land":
                     self.land()
+                elif after == "mission_rtl" and c.nav == NavState.MISSION:
+                    self.rtl()  # a mission's return item: RTL mode's return, with its parameters
                 elif after == "rtl" and c.nav == NavState.RTL:
                     self._rtl_next(t)
                 elif after == "landed":
