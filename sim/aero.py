@@ -11,8 +11,8 @@ import math
 
 from numba import njit
 
+from flightstack.tuple3 import m_vec, mt_vec, v_add, v_cross, v_sub
 from sim.dynamics import I_R, I_R0, I_V0, I_W, I_W0, P_P, P_R, _mat3, _vec3
-from sim.tuple3 import m_vec, mt_vec, v_add, v_cross, v_sub
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")

@@ -23,7 +23,7 @@ import numpy as np
 from numba import njit
 
 from flightstack.model import VehicleParams
-from sim.tuple3 import (
+from flightstack.tuple3 import (
     m_add,
     m_mul,
     m_skew,

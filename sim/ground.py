@@ -16,8 +16,8 @@ import numpy as np
 from numba import njit
 
 from flightstack.model import VehicleParams
+from flightstack.tuple3 import m_vec, mt_vec, v_add, v_cross
 from sim.dynamics import I_R0, I_V0, I_W0, I_X0, _mat3, _vec3
-from sim.tuple3 import m_vec, mt_vec, v_add, v_cross
 
 
 @dataclass(frozen=True)

@@ -13,10 +13,10 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
+from flightstack.tuple3 import dexp_inv, m_exp, m_mul, m_vec, mt_mul, mt_vec, v_cross, v_dot, v_norm, v_scale
 from sim.aero import drag_kernel
 from sim.dynamics import I_R, I_R0, I_W, I_W0, I_X0, N_STATE, P_R, _mat3, _vec3, accel_kernel
 from sim.ground import ground_kernel, update_anchors
-from sim.tuple3 import dexp_inv, m_exp, m_mul, m_vec, mt_mul, mt_vec, v_cross, v_dot, v_norm, v_scale
 
 MODE_PAPER = 0
 MODE_GIMBAL = 1

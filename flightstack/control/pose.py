@@ -28,8 +28,8 @@ from dataclasses import dataclass, field
 import numpy as np
 from numba import njit
 
-from flightstack.control._linalg import add, cross, dot, mtv, mtv3, mv, mv3, row, scl, sub, vec
 from flightstack.model import VehicleParams
+from flightstack.tuple3 import add, cross, dot, mtv, mtv3, mv, mv3, row, scl, sub, vec
 
 __all__ = [
     "pack_params",

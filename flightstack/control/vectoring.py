@@ -33,7 +33,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit
 
-from flightstack.control._linalg import (
+from flightstack.tuple3 import (
     add,
     cross,
     dot,

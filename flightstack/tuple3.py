@@ -1,7 +1,18 @@
-"""Allocation-free 3-vector and 3x3-matrix algebra for the compiled plant kernels.
+"""Allocation-free 3-vector and 3x3-matrix algebra on tuples, for compiled kernels.
 
-Vectors are 3-tuples, matrices 9-tuples in row-major order. numba keeps tuples in registers,
-so a kernel built from these helpers allocates nothing on the heap in its hot loop.
+Vectors are 3-tuples; a matrix is either a 9-tuple in row-major order (the plant) or an ordinary
+(3, 3) array, or an (n, 3, 3) stack indexed by TA (the control laws). numba keeps tuples in
+registers, so a kernel built from these helpers allocates nothing on the heap in its hot loop.
+
+Two flavours, each formula written once:
+
+- the unprefixed helpers (``add``, ``dot``, ``mv`` ...) are inlined by numba into their caller and
+  take its floating-point semantics: the flight stack's laws are IEEE (no reassociation, no fused
+  multiply-add), and cost what hand-expanded scalar code costs;
+- the ``v_`` and ``m_`` helpers are compiled on their own with ``fastmath``: the plant's kernels
+  call them from IEEE and fastmath kernels alike and get the same contracted arithmetic in both
+  (the plant's tests and its recorded flights were validated with it).
+
 Each helper also runs as plain Python (``fn.py_func``), which the tests use.
 """
 
@@ -9,45 +20,136 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 from numba import njit
 
 # ruff: noqa: E501
 
+Vec = tuple[float, float, float]
+
+# --- inlined into the caller (its floating-point semantics) ------------------------------------------
+
+
+@njit(cache=True, inline="always")
+def vec(a: np.ndarray) -> Vec:
+    """(3,) array -> tuple."""
+    return (a[0], a[1], a[2])
+
+
+@njit(cache=True, inline="always")
+def row(a: np.ndarray, i: int) -> Vec:
+    """Row i of a (n, 3) array as a tuple."""
+    return (a[i, 0], a[i, 1], a[i, 2])
+
+
+@njit(cache=True, inline="always")
+def add(a: Vec, b: Vec) -> Vec:
+    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+
+
+@njit(cache=True, inline="always")
+def sub(a: Vec, b: Vec) -> Vec:
+    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+
+
+@njit(cache=True, inline="always")
+def scl(s: float, a: Vec) -> Vec:
+    return (s * a[0], s * a[1], s * a[2])
+
+
+@njit(cache=True, inline="always")
+def dot(a: Vec, b: Vec) -> float:
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@njit(cache=True, inline="always")
+def cross(a: Vec, b: Vec) -> Vec:
+    """a x b = S(a) b, Eq. (A1)."""
+    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+
+
+@njit(cache=True, inline="always")
+def mv(M: np.ndarray, v: Vec) -> Vec:
+    """M v for M (3, 3)."""
+    return (
+        M[0, 0] * v[0] + M[0, 1] * v[1] + M[0, 2] * v[2],
+        M[1, 0] * v[0] + M[1, 1] * v[1] + M[1, 2] * v[2],
+        M[2, 0] * v[0] + M[2, 1] * v[1] + M[2, 2] * v[2],
+    )
+
+
+@njit(cache=True, inline="always")
+def mtv(M: np.ndarray, v: Vec) -> Vec:
+    """M^T v for M (3, 3)."""
+    return (
+        M[0, 0] * v[0] + M[1, 0] * v[1] + M[2, 0] * v[2],
+        M[0, 1] * v[0] + M[1, 1] * v[1] + M[2, 1] * v[2],
+        M[0, 2] * v[0] + M[1, 2] * v[1] + M[2, 2] * v[2],
+    )
+
+
+@njit(cache=True, inline="always")
+def mv3(M: np.ndarray, i: int, v: Vec) -> Vec:
+    """M[i] v for a stack M (n, 3, 3)."""
+    return (
+        M[i, 0, 0] * v[0] + M[i, 0, 1] * v[1] + M[i, 0, 2] * v[2],
+        M[i, 1, 0] * v[0] + M[i, 1, 1] * v[1] + M[i, 1, 2] * v[2],
+        M[i, 2, 0] * v[0] + M[i, 2, 1] * v[1] + M[i, 2, 2] * v[2],
+    )
+
+
+@njit(cache=True, inline="always")
+def mtv3(M: np.ndarray, i: int, v: Vec) -> Vec:
+    """M[i]^T v for a stack M (n, 3, 3)."""
+    return (
+        M[i, 0, 0] * v[0] + M[i, 1, 0] * v[1] + M[i, 2, 0] * v[2],
+        M[i, 0, 1] * v[0] + M[i, 1, 1] * v[1] + M[i, 2, 1] * v[2],
+        M[i, 0, 2] * v[0] + M[i, 1, 2] * v[1] + M[i, 2, 2] * v[2],
+    )
+
+
+@njit(cache=True, inline="always")
+def finite3(a: Vec) -> bool:
+    return np.isfinite(a[0]) and np.isfinite(a[1]) and np.isfinite(a[2])
+
+
+# --- compiled on their own with fastmath (the plant's kernels) ---------------------------------------
+
 
 @njit(cache=True, fastmath=True, error_model="numpy")
 def v_add(a, b):
-    return (a[0] + b[0], a[1] + b[1], a[2] + b[2])
+    return add(a, b)
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
 def v_sub(a, b):
-    return (a[0] - b[0], a[1] - b[1], a[2] - b[2])
+    return sub(a, b)
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
 def v_scale(s, a):
-    return (s * a[0], s * a[1], s * a[2])
+    return scl(s, a)
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
 def v_axpy(s, a, b):
     """s * a + b."""
-    return (s * a[0] + b[0], s * a[1] + b[1], s * a[2] + b[2])
+    return add(scl(s, a), b)
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
 def v_dot(a, b):
-    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+    return dot(a, b)
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
 def v_cross(a, b):
-    return (a[1] * b[2] - a[2] * b[1], a[2] * b[0] - a[0] * b[2], a[0] * b[1] - a[1] * b[0])
+    return cross(a, b)
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
 def v_norm(a):
-    return math.sqrt(a[0] * a[0] + a[1] * a[1] + a[2] * a[2])
+    return math.sqrt(dot(a, a))
 
 
 @njit(cache=True, fastmath=True, error_model="numpy")
