@@ -9,9 +9,9 @@ Two flavours, each formula written once:
 - the unprefixed helpers (``add``, ``dot``, ``mv`` ...) are inlined by numba into their caller and
   take its floating-point semantics: the flight stack's laws are IEEE (no reassociation, no fused
   multiply-add), and cost what hand-expanded scalar code costs;
-- the ``v_`` and ``m_`` helpers are compiled on their own with ``fastmath``: the plant's kernels
-  call them from IEEE and fastmath kernels alike and get the same contracted arithmetic in both
-  (the plant's tests and its recorded flights were validated with it).
+- the ``v_`` and ``m_`` helpers are compiled with ``fastmath`` themselves, so the plant's IEEE
+  kernels that call them get contracted arithmetic too (the plant's recorded flights and their
+  fingerprints were made with it).
 
 Each helper also runs as plain Python (``fn.py_func``), which the tests use.
 """
