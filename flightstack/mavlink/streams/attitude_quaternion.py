@@ -1,0 +1,22 @@
+"""ATTITUDE_QUATERNION: body FRD in local NED as a quaternion (w, x, y, z) and the body rates (FRD)."""
+
+from __future__ import annotations
+
+import numpy as np
+from pymavlink.dialects.v20 import common as mavlink2
+
+from flightstack import frames
+from flightstack.mavlink.streams.base import Stream, StreamContext, time_boot_ms
+from flightstack.mavlink.vehicle import Telemetry
+
+MAV = mavlink2
+
+
+def build(ctx: StreamContext, mav: MAV.MAVLink, tel: Telemetry, now: float) -> object:
+    Rn = frames.R0_to_ned_frd(np.asarray(tel.R0))
+    w = frames.body_rfu_to_frd(np.asarray(tel.w0))
+    q = frames.quat_from_R(Rn)
+    return mav.attitude_quaternion_encode(time_boot_ms(now), *q, *w)
+
+
+STREAM = Stream("ATTITUDE_QUATERNION", build, rate_gcs=10.0, rate_api=50.0)
