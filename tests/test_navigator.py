@@ -436,7 +436,7 @@ def test_evaluate_many_matches_evaluate_in_any_order():
 def test_determinacy_is_decided_from_the_fixed_pairs_not_from_a_pivot():
     """The snap cost's null space is the global cubics: determined exactly when the fixed (knot, order)
     pairs pin a cubic (rank 4), whatever the knot spacing."""
-    from flightstack.navigator.minsnap import fixes_global_cubics
+    from flightstack.trajectory.minsnap import fixes_global_cubics
 
     t = np.array([0.0, 1.0, 2.0, 3.0, 4.0])
     vals = np.zeros((5, 4))

@@ -18,8 +18,8 @@ from flightstack.mission.feasibility import FeasibilityReport, VehicleModel, che
 from flightstack.mission.geo import GeoFrame
 from flightstack.mission.items import MissionItem, MissionResult
 from flightstack.mission.plan import MissionError, MissionLimits, MissionPlan, StartPose, plan_mission
-from flightstack.navigator.trajectory import PoseTrajectory
 from flightstack.params import INT32, ParamDef
+from flightstack.trajectory.pose import PoseTrajectory
 
 __all__ = ["MissionCheck", "MissionStore", "validate", "PARAMS", "takeoff_land_refusal"]
 

@@ -1,17 +1,18 @@
-"""Navigator: pose trajectories for the pose controller (PX4 calls its trajectory module navigator).
+"""Navigator: the modes that turn missions, offboard and hold points into shaped pose setpoints (PX4
+calls its trajectory module navigator).
 
-Pure computation (docs/architecture.md, "Packages and layers"): minimum-snap polynomials
-(:mod:`.minsnap`) and full-pose trajectories through waypoints (:mod:`.trajectory`), in the paper's
-frames (ENU, body-0 RFU).
+The trajectories it flies are computed below it, in ``flightstack.trajectory`` (docs/architecture.md,
+"Packages and layers"); their types are re-exported here, as the navigator's outputs.
 """
 
-from flightstack.navigator.minsnap import MinSnapSpline, solve_min_snap
-from flightstack.navigator.trajectory import (
+from flightstack.trajectory import (
     AXIS_NAMES,
+    MinSnapSpline,
     PoseSetpoint,
     PoseTrajectory,
     PoseWaypoint,
     figure_r_waypoints,
+    solve_min_snap,
 )
 
 __all__ = [

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightstack.frames import R0_to_ned_frd, euler_zyx_from_R
-from flightstack.navigator.trajectory import PoseSetpoint, PoseTrajectory, PoseWaypoint
+from flightstack.trajectory.pose import PoseSetpoint, PoseTrajectory, PoseWaypoint
 
 __all__ = ["hold_setpoint", "transition", "SetpointSource", "TrajectorySource", "HoldSource"]
 

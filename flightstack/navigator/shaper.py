@@ -40,8 +40,8 @@ import numpy as np
 
 from flightstack.frames import R0_to_ned_frd, euler_zyx_from_R
 from flightstack.geometry import exp_so3, log_so3
-from flightstack.navigator.trajectory import PoseSetpoint
 from flightstack.params import INT32, REAL32, ParamDef
+from flightstack.trajectory.pose import PoseSetpoint
 
 __all__ = [
     "ShapeLimits",
