@@ -1,11 +1,14 @@
-"""The stack's parameter store: typed parameters with PX4-style names, ranges, defaults and descriptions.
+"""Typed parameters with PX4-style names, ranges, defaults and descriptions, and their store.
 
-The MAVLink parameter protocol (flightstack.mavlink.bridge) serves this store; the stack reads its
-gains, rates, failsafe timeouts and mission limits from it. Names follow PX4 where the meaning matches
-(COM_OF_LOSS_T, COM_DL_LOSS_T, MIS_TAKEOFF_ALT, MPC_XY_VEL_MAX, GF_MAX_HOR_DIST, NAV_ACC_RAD, ...);
-parameters read by one module are declared beside it (its ``PARAMS`` list, e.g.
-flightstack.navigator.shaper) and collected here (``_module_params``);
-the tricopter's own laws use the prefix ``TRI_`` (the gains of flightstack/params/gains.toml).
+Every parameter is declared once, beside the module that reads it, as a :class:`ParamDef` in that
+module's ``PARAMS`` list (the control laws' rates and gains in flightstack.control.gains and
+flightstack.control.integral, the mission limits in flightstack.mission.plan, ...);
+flightstack.paramtable collects them into the stack's store, the table the MAVLink parameter
+protocol serves, the flight log records and docs/parameters.md lists. This module sits below every
+module that declares parameters and imports none of them.
+
+Names follow PX4 where the meaning matches (COM_OF_LOSS_T, COM_DL_LOSS_T, MIS_TAKEOFF_ALT,
+MPC_XY_VEL_MAX, GF_MAX_HOR_DIST, NAV_ACC_RAD, ...); the tricopter's own laws use the prefix ``TRI_``.
 Names are at most 16 characters (MAVLink's param_id).
 
 Types: ``REAL32`` (float) and ``INT32`` (int; booleans are INT32 0/1), as MAVLink's MAV_PARAM_TYPE.
@@ -32,8 +35,7 @@ __all__ = [
     "INT32",
     "ParamDef",
     "ParamStore",
-    "build_param_store",
-    "gains_from_store",
+    "params_dataclass",
     "commander_params_from_store",
     "NAME_MAX",
 ]
@@ -49,7 +51,9 @@ class ParamDef:
 
     name: PX4-style id (<= 16 characters); ptype: REAL32 or INT32; default, min, max in ``unit``;
     description: one line for ground stations; reboot: True when the stack applies a change only at
-    its next start (rates). ``group`` is the section it maps to (e.g. "pose" of gains.toml).
+    its next start (rates). ``group``: the section it belongs to (e.g. "pose", the ``pose`` field of
+    flightstack.control.gains.Gains); ``field``: the attribute of that section's dataclass it fills
+    (e.g. "K_x" of PoseGains; empty when the module reads the store by name).
     """
 
     name: str
@@ -61,6 +65,7 @@ class ParamDef:
     description: str = ""
     reboot: bool = False
     group: str = ""
+    field: str = ""
 
     def __post_init__(self) -> None:
         if not self.name or len(self.name) > NAME_MAX:
@@ -203,49 +208,29 @@ class ParamStore:
                 self._values[n] = int(d.default) if d.ptype == INT32 else float(d.default)
 
 
-# --------------------------------------------------------------------------- the stack's parameters
-# (name, gains section, field, min, max, unit, description, reboot)
-_GAIN_PARAMS: list[tuple[str, str, str, float, float, str, str, bool]] = [
-    ("TRI_VEC_HZ", "rates", "vectoring_hz", 500.0, 10000.0, "Hz", "Vectoring loop rate, Eq. (28a) x3", True),
-    ("TRI_POSE_HZ", "rates", "pose_hz", 50.0, 2000.0, "Hz", "Pose law and allocation rate, Eq. (37)", True),
-    ("TRI_KX", "pose", "K_x", 0.1, 2000.0, "1/s^2", "Position gain K_x, Eq. (37)", False),
-    ("TRI_KV", "pose", "K_v", 0.1, 500.0, "1/s", "Velocity gain K_v, Eq. (37)", False),
-    ("TRI_KR", "pose", "K_R", 0.1, 500.0, "", "Attitude gain K_R, Eq. (37)", False),
-    ("TRI_KOMEGA", "pose", "K_Omega", 0.01, 100.0, "", "Body-rate gain K_Omega, Eq. (37)", False),
-    ("TRI_ZETA", "pose", "zeta", 0.01, 50.0, "1/s", "Composite-error decay rate zeta, Eq. (37b)", False),
-    ("TRI_KQ", "vectoring", "k_q", 1.0, 1e6, "", "Pointing gain k_q, Eq. (28a)", False),
-    ("TRI_KW", "vectoring", "k_omega", 0.1, 1e4, "", "Pointing-rate gain k_omega, Eq. (28a)", False),
-    ("TRI_GAMMA", "vectoring", "gamma", 1.0, 1e5, "1/s", "Sliding-surface gain gamma, Eq. (28a)", False),
-    ("TRI_VEC_DLY", "vectoring", "delay_comp", 0.0, 0.005, "s", "Vectoring delay compensation",
-     False),
-    (
-        "TRI_INT_LX",
-        "integral",
-        "lambda_x",
-        0.1,
-        50.0,
-        "rad/s",
-        "Disturbance observer pole, translation",
-        False,
-    ),
-    ("TRI_INT_LR", "integral", "lambda_R", 0.1, 50.0, "rad/s", "Disturbance observer pole, rotation", False),
-    ("TRI_INT_AMAX", "integral", "a_max", 0.01, 9.8, "m/s^2", "Clamp of the translational estimate", False),
-    (
-        "TRI_INT_ALMAX",
-        "integral",
-        "alpha_max",
-        0.01,
-        100.0,
-        "rad/s^2",
-        "Clamp of the rotational estimate",
-        False,
-    ),
-    ("TRI_SHP_FN", "shaper", "f_n", 0.5, 500.0, "Hz", "q_d shaper natural frequency", False),
-    ("TRI_SHP_FSPIN", "shaper", "f_spin", 0.5, 500.0, "Hz", "Spin reference-model frequency", False),
-    ("TRI_SHP_SLEW", "shaper", "spin_slew", 10.0, 1e5, "rad/s^2", "Spin slew limit", False),
-    ("TRI_FLT_FC", "filter", "fc", 1.0, 500.0, "Hz", "Butterworth cutoff for w0, dw0, dv0", False),
-    ("TRI_ALLOC_FMAX", "allocation", "f_max", 1.0, 100.0, "N", "Per-TA thrust counted as saturated", False),
-]
+def params_dataclass(name: str, defs: list[ParamDef], doc: str, module: str) -> type:
+    """A frozen dataclass with one field per declaration: ``d.field`` with ``d.default``.
+
+    REAL32 fields are floats; an INT32 declared 0..1 is a switch (a bool field), any other INT32 an
+    int. Each field's metadata holds its ParamDef under "param", so a loader can check the declared
+    range. ``module`` is the declaring module's ``__name__`` (the class pickles by that name).
+    """
+    specs = []
+    for d in defs:
+        if not d.field:
+            raise ValueError(f"{d.name}: no field to fill in {name}")
+        if d.ptype == REAL32:
+            typ, default = float, float(d.default)
+        elif (d.min, d.max) == (0, 1):
+            typ, default = bool, bool(d.default)
+        else:
+            typ, default = int, int(d.default)
+        specs.append((d.field, typ, dataclasses.field(default=default, metadata={"param": d})))
+    cls = dataclasses.make_dataclass(name, specs, frozen=True)
+    cls.__doc__ = doc
+    cls.__module__ = module
+    return cls
+
 
 # (name, CommanderParams field, ptype, min, max, unit, description)
 _COMMANDER_PARAMS: list[tuple[str, str, str, float, float, str, str]] = [
@@ -264,125 +249,14 @@ _COMMANDER_PARAMS: list[tuple[str, str, str, float, float, str, str]] = [
     ("GF_MAX_VER_DIST", "GF_MAX_VER_DIST", REAL32, 0.0, 10000.0, "m", "Geofence height above home (0: off)"),
 ]
 
-# parameters of the bridge, navigator and mission timing (no dataclass of their own)
-_OTHER_PARAMS: list[ParamDef] = [
-    ParamDef("TRI_INT_EN", INT32, 1, 0, 1, "", "Integral action (disturbance estimate) on", group="integral"),
-    ParamDef(
-        "NAV_DLL_ACT",
-        INT32,
-        1,
-        0,
-        3,
-        "",
-        "GCS link loss action: 0 none, 1 hold, 2 return, 3 land",
-        group="failsafe",
-    ),
-    ParamDef(
-        "COM_OBL_ACT",
-        INT32,
-        0,
-        0,
-        2,
-        "",
-        "Offboard loss action: 0 position hold, 1 land, 2 return",
-        group="failsafe",
-    ),
-    ParamDef("MPC_XY_CRUISE", REAL32, 1.0, 0.05, 20.0, "m/s", "Horizontal cruise speed of missions",
-             group="mission"),
-    ParamDef("MPC_Z_V_AUTO_UP", REAL32, 0.5, 0.05, 8.0, "m/s", "Climb speed of missions", group="mission"),
-    ParamDef("MPC_Z_V_AUTO_DN", REAL32, 0.5, 0.05, 4.0, "m/s", "Descent speed of missions", group="mission"),
-    ParamDef(
-        "MPC_ACC_HOR", REAL32, 1.0, 0.05, 10.0, "m/s^2", "Acceleration for mission timing", group="mission"
-    ),
-    ParamDef(
-        "MPC_YAWRAUTO_MAX",
-        REAL32,
-        30.0,
-        1.0,
-        360.0,
-        "deg/s",
-        "Attitude-angle rate (yaw, pitch, roll) for mission timing",
-        group="mission",
-    ),
-    ParamDef(
-        "NAV_ACC_RAD", REAL32, 0.25, 0.01, 10.0, "m", "Acceptance radius of a waypoint", group="mission"
-    ),
-    ParamDef(
-        "TRI_MIS_MARGIN",
-        REAL32,
-        0.8,
-        0.1,
-        1.0,
-        "",
-        "Fraction of thrust, torque and gimbal limits a mission may use",
-        group="mission",
-    ),
+# failsafe actions of the commander's rules (declared here beside its parameters until they move
+# into flightstack.commander with them)
+_COMMANDER_FAILSAFE_PARAMS: list[ParamDef] = [
+    ParamDef("NAV_DLL_ACT", INT32, 1, 0, 3, "", "GCS link loss action: 0 none, 1 hold, 2 return, 3 land",
+             group="failsafe"),
+    ParamDef("COM_OBL_ACT", INT32, 0, 0, 2, "", "Offboard loss action: 0 position hold, 1 land, 2 return",
+             group="failsafe"),
 ]
-
-
-def _module_params() -> list[ParamDef]:
-    """The parameters declared beside the module that reads them (each module's ``PARAMS``)."""
-    from flightstack.mission import plan, store
-    from flightstack.navigator import manager, shaper
-
-    return list(shaper.PARAMS) + list(store.PARAMS) + list(plan.PARAMS) + list(manager.PARAMS)
-
-
-def _gains_validator(candidate: dict[str, float]) -> str | None:
-    from flightstack.control.gains import GainsError, gains_from_dict
-
-    try:
-        gains_from_dict(_gains_dict(candidate))
-    except GainsError as exc:
-        return str(exc)
-    return None
-
-
-def _gains_dict(values: dict[str, float]) -> dict[str, dict[str, Any]]:
-    data: dict[str, dict[str, Any]] = {}
-    for name, section, fld, *_ in _GAIN_PARAMS:
-        if name in values:
-            data.setdefault(section, {})[fld] = float(values[name])
-    if "TRI_INT_EN" in values:
-        data.setdefault("integral", {})["enabled"] = bool(values["TRI_INT_EN"])
-    return data
-
-
-def build_param_store(gains: Any = None, commander: Any = None) -> ParamStore:
-    """The store seeded with the stack's real parameters.
-
-    ``gains``: a flightstack.control.gains.Gains (default: ``load_gains()``, i.e. gains.toml);
-    ``commander``: a flightstack.commander.CommanderParams (default: its defaults). Their values become
-    the defaults; the ranges are this module's. A validator runs gains.toml's own cross-checks
-    (vectoring rate a multiple of the pose rate, filter and shaper limits) on every change.
-    """
-    from flightstack.commander import CommanderParams
-    from flightstack.control.gains import load_gains
-
-    G = load_gains() if gains is None else gains
-    C = CommanderParams() if commander is None else commander
-    store = ParamStore()
-    for name, section, fld, lo, hi, unit, desc, reboot in _GAIN_PARAMS:
-        v = float(getattr(getattr(G, section), fld))
-        store.define(ParamDef(name, REAL32, v, min(lo, v), max(hi, v), unit, desc, reboot, section))
-    for name, fld, ptype, lo, hi, unit, desc in _COMMANDER_PARAMS:
-        v = float(getattr(C, fld))
-        store.define(ParamDef(name, ptype, v, min(lo, v), max(hi, v), unit, desc, False, "commander"))
-    for d in _OTHER_PARAMS:
-        if d.name == "TRI_INT_EN":
-            d = dataclasses.replace(d, default=int(bool(G.integral.enabled)))
-        store.define(d)
-    for d in _module_params():
-        store.define(d)
-    store.add_validator(_gains_validator)
-    return store
-
-
-def gains_from_store(store: ParamStore) -> Any:
-    """A validated flightstack.control.gains.Gains from the store's present values."""
-    from flightstack.control.gains import gains_from_dict
-
-    return gains_from_dict(_gains_dict(store.as_dict()))
 
 
 def commander_params_from_store(store: ParamStore, base: Any = None) -> Any:

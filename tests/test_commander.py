@@ -74,7 +74,7 @@ def test_takeoff_that_never_leaves_the_ground_lands_and_disarms(climbs: bool) ->
     from flightstack.mission import MissionStore
     from flightstack.mission.feasibility import VehicleModel
     from flightstack.navigator.manager import Navigator
-    from flightstack.params import build_param_store
+    from flightstack.paramtable import build_param_store
 
     store = build_param_store(load_gains(), CommanderParams())
     c = Commander()

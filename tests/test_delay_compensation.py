@@ -13,7 +13,7 @@ from flightstack.bus import InProcessBus
 from flightstack.control.gains import GainsError, gains_from_dict, load_gains
 from flightstack.control.prediction import DelayPredictor
 from flightstack.model import VehicleParams
-from flightstack.params import build_param_store
+from flightstack.paramtable import build_param_store
 from flightstack.runtime import FlightStack, StackConfig
 from sim.delay import CommandDelay
 from sim.dynamics import w_rel_from_state

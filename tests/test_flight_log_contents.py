@@ -18,7 +18,7 @@ from flightstack.commander import CommanderParams
 from flightstack.logger.feed import store_params
 from flightstack.mission.items import MavCmd, MavFrame, MissionItem
 from flightstack.model import PAPER_ERRORS, VehicleParams
-from flightstack.params import build_param_store
+from flightstack.paramtable import build_param_store
 from flightstack.runtime import FlightStack, StackConfig
 from sim.harness.logtools import log_info, mission_waypoints
 from sim.harness.scenario import RunConfig, gains_with_overrides, make_scenario, run_scenario

@@ -24,7 +24,7 @@ from flightstack.mission import (
     validate,
 )
 from flightstack.navigator import PoseTrajectory, figure_r_waypoints
-from flightstack.params import build_param_store
+from flightstack.paramtable import build_param_store
 
 FIG_R = [
     (0, [0, 0, 0.0965], [0, 0, 0]),

@@ -23,7 +23,7 @@ from flightstack.navigator.shaper import (
     limits_from_params,
     max_speed_from_distance,
 )
-from flightstack.params import build_param_store
+from flightstack.paramtable import build_param_store
 
 DT = 0.002  # the pose group's period
 

@@ -33,25 +33,40 @@ from dataclasses import dataclass
 import numpy as np
 from numba import njit
 
-__all__ = ["IntegralGains", "IntegralState", "integral_update", "integral_accel"]
+from flightstack.params import INT32, REAL32, ParamDef, params_dataclass
 
+__all__ = ["PARAMS", "IntegralGains", "IntegralState", "integral_update", "integral_accel"]
 
-@dataclass(frozen=True)
-class IntegralGains:
-    """Disturbance-estimate (integral) gains and limits.
+PARAMS: list[ParamDef] = [
+    # It integrates the part of z (38) that the closed loop z_dot = -zeta z does not predict, so steady
+    # offsets vanish (e_x, e_R -> 0 under constant model errors or wind) while a step command does not
+    # wind it up (a plain integral of e_x, e_R overshot a 0.5 m / 30 deg step by 0.1 m / 6 deg).
+    # Off = the paper's law.
+    ParamDef("TRI_INT_EN", INT32, 1, 0, 1, "", "Integral action (disturbance estimate) on",
+             group="integral", field="enabled"),
+    # Observer double poles: s^2 + (zeta + l_1) s + K l_2 = (s + lambda)^2. 3 rad/s is just above the
+    # zeta = 2 rad/s tracking pole (offsets removed in ~2 s) and far below the vectoring and filter
+    # bandwidths, so TA tracking errors and noise average out.
+    ParamDef("TRI_INT_LX", REAL32, 3.0, 0.1, 50.0, "rad/s", "Disturbance observer pole, translation",
+             group="integral", field="lambda_x"),
+    ParamDef("TRI_INT_LR", REAL32, 3.0, 0.1, 50.0, "rad/s", "Disturbance observer pole, rotation",
+             group="integral", field="lambda_R"),
+    # Anti-windup clamps of each estimate component. 2 m/s^2 is 20 % of g (the paper's m0_hat = 0.9 m0
+    # needs ~1 m/s^2); 4 rad/s^2 is ~0.5 N m in yaw, 6x the b_m_hat = 0.68 b_m shortfall.
+    ParamDef("TRI_INT_AMAX", REAL32, 2.0, 0.01, 9.8, "m/s^2", "Clamp of the translational estimate",
+             group="integral", field="a_max"),
+    ParamDef("TRI_INT_ALMAX", REAL32, 4.0, 0.01, 100.0, "rad/s^2", "Clamp of the rotational estimate",
+             group="integral", field="alpha_max"),
+]
+
+IntegralGains = params_dataclass("IntegralGains", PARAMS, """Disturbance-estimate (integral) gains and limits.
 
     enabled     switch; False = the paper's laws exactly
     lambda_x    [rad/s]   observer double pole of the translational channel (>= zeta / 2)
     lambda_R    [rad/s]   observer double pole of the rotational channel (>= zeta / 2)
     a_max       [m/s^2]   clamp of each component of the translational estimate
     alpha_max   [rad/s^2] clamp of each component of the rotational estimate
-    """
-
-    enabled: bool = True
-    lambda_x: float = 3.0
-    lambda_R: float = 3.0
-    a_max: float = 2.0
-    alpha_max: float = 4.0
+    """, __name__)
 
 
 @dataclass(frozen=True)

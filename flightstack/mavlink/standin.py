@@ -31,7 +31,8 @@ from flightstack.mavlink.vehicle import OffboardSetpoint, Result, Telemetry
 from flightstack.mission import MissionStore
 from flightstack.msg.messages import ArmingState, Failsafe
 from flightstack.navigator.manager import Navigator
-from flightstack.params import ParamStore, build_param_store, commander_params_from_store
+from flightstack.params import ParamStore, commander_params_from_store
+from flightstack.paramtable import build_param_store
 
 __all__ = ["KinematicStandIn", "StandInRunner", "main"]
 

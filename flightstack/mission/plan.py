@@ -48,7 +48,7 @@ from flightstack.mission.items import (
     MissionResult,
 )
 from flightstack.navigator.trajectory import PoseTrajectory, PoseWaypoint
-from flightstack.params import INT32, ParamDef
+from flightstack.params import INT32, REAL32, ParamDef
 
 __all__ = [
     "PARAMS",
@@ -76,8 +76,20 @@ _NAV = {
 }
 _SUPPORTED = _NAV | {MavCmd.DO_CHANGE_SPEED}
 
-#: the planner's parameters (PX4's names and meanings)
+#: the planner's parameters (PX4's names and meanings; MissionLimits.from_params reads them)
 PARAMS: list[ParamDef] = [
+    ParamDef("MPC_XY_CRUISE", REAL32, 1.0, 0.05, 20.0, "m/s", "Horizontal cruise speed of missions",
+             group="mission"),
+    ParamDef("MPC_Z_V_AUTO_UP", REAL32, 0.5, 0.05, 8.0, "m/s", "Climb speed of missions", group="mission"),
+    ParamDef("MPC_Z_V_AUTO_DN", REAL32, 0.5, 0.05, 4.0, "m/s", "Descent speed of missions", group="mission"),
+    ParamDef("MPC_ACC_HOR", REAL32, 1.0, 0.05, 10.0, "m/s^2", "Acceleration for mission timing",
+             group="mission"),
+    ParamDef("MPC_YAWRAUTO_MAX", REAL32, 30.0, 1.0, 360.0, "deg/s",
+             "Attitude-angle rate (yaw, pitch, roll) for mission timing", group="mission"),
+    ParamDef("NAV_ACC_RAD", REAL32, 0.25, 0.01, 10.0, "m", "Acceptance radius of a waypoint",
+             group="mission"),
+    ParamDef("TRI_MIS_MARGIN", REAL32, 0.8, 0.1, 1.0, "",
+             "Fraction of thrust, torque and gimbal limits a mission may use", group="mission"),
     ParamDef(
         "MPC_YAW_MODE",
         INT32,

@@ -43,7 +43,8 @@ from flightstack.msg.topics import (
     SENSORS,
 )
 from flightstack.navigator.manager import Navigator
-from flightstack.params import build_param_store, commander_params_from_store, gains_from_store
+from flightstack.params import commander_params_from_store
+from flightstack.paramtable import build_param_store, gains_from_store
 from flightstack.scheduler import LockstepClock, MonotonicClock, Scheduler, Task, freeze_gc, spread_phases
 
 log = logging.getLogger("flightstack.runtime")

@@ -241,7 +241,7 @@ def _open_log(path: Path, name: str, cfg: RunConfig, gains: Gains, truth: Vehicl
     from flightstack.commander import CommanderParams
     from flightstack.logger import actuator_limit_params, open_flight_logger
     from flightstack.logger.feed import sim_info_entries, store_params
-    from flightstack.params import build_param_store
+    from flightstack.paramtable import build_param_store
     from sim.siminfo import sim_info
 
     path.parent.mkdir(parents=True, exist_ok=True)
