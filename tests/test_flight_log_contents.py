@@ -79,7 +79,7 @@ def test_scenario_log_carries_every_parameter_the_mission_and_the_truth(tmp_path
     path = out / "flight.ulg"
     ulog = ULog(str(path))
     assert not ulog.file_corruption
-    # values: the store with this flight's gains (K_R overridden); defaults: gains.toml's
+    # values: the store with this flight's gains (K_R overridden); defaults: the declared gains
     flown, _ = store_params(build_param_store(gains_with_overrides(cfg.gains_overrides), CommanderParams()))
     _, defaults = store_params(build_param_store())
     assert flown["TRI_KR"] == 45.0 and defaults["TRI_KR"] != 45.0

@@ -1,4 +1,4 @@
-"""Pose law, Eqs. (35)-(38) with (A11)-(A17); integral action; the gains file."""
+"""Pose law, Eqs. (35)-(38) with (A11)-(A17); integral action; the gains."""
 
 from __future__ import annotations
 
@@ -316,7 +316,7 @@ def test_integral_off_is_the_paper_law():
     assert np.linalg.norm(cmd_on.f0_d - ref[0]) > 1e-6
 
 
-# --- gains file ------------------------------------------------------------------------------------
+# --- gains ----------------------------------------------------------------------------------------
 
 
 def test_gains_file_loads_with_the_documented_values():

@@ -76,7 +76,7 @@ def spec_from_dict(data: dict[str, Any], source: str = "spec") -> CampaignSpec:
     """Validate a spec (the parsed YAML/TOML); a malformed one raises SpecError naming the key.
 
     Every bound of every distribution is checked against what a run accepts (relative errors > -1,
-    wind scale >= 0, wind profiles that load, gains that gains.toml's loader accepts)."""
+    wind scale >= 0, wind profiles that load, gains that flightstack.control.gains accepts)."""
     from flightstack.control.gains import GainsError
     from sim.wind import wind_from_spec
 

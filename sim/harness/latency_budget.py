@@ -31,7 +31,7 @@ One line per case:
     python -m sim.harness.latency_budget --delays "lognormal:p50=0.3ms,p99=0.6ms,skip=0.001" --ideal
 
 ``--ideal`` (no noise, wind or parameter errors), ``--paper-laws`` (no integral action), ``--gain
-SECTION.KEY=VALUE`` (gains.toml overrides) and ``--w-rel bundle`` (the plant's TA rates instead of the
+SECTION.KEY=VALUE`` (gain overrides) and ``--w-rel bundle`` (the plant's TA rates instead of the
 estimator's model-aided observer) are there to find what the delay tolerance depends on.
 """
 
@@ -195,7 +195,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ideal", action="store_true", help="no noise, wind or parameter errors")
     ap.add_argument("--paper-laws", action="store_true", help="no integral action")
     ap.add_argument("--gain", action="append", default=[], metavar="SECTION.KEY=VALUE",
-                    help="gains.toml override, e.g. vectoring.gamma=300 (repeatable)")
+                    help="gain override (control.gains.Gains), e.g. vectoring.gamma=300 (repeatable)")
     ap.add_argument("--w-rel", choices=("estimator", "bundle"), default="estimator",
                     help="TA rates from the estimator's observer (default) or the plant's feedback")
     args = ap.parse_args(argv)

@@ -106,7 +106,7 @@ class RunConfig:
     Campaigns (sim.harness.campaign) also set: ``errors`` (relative errors of the stack's estimates,
     VehicleParams.with_errors; None: PAPER_ERRORS), ``wind_scale`` (of DefaultGust), ``wind`` (a
     sim.wind.wind_from_spec spec replacing DefaultGust; then wind_scale must stay 1) and
-    ``gains_overrides`` ({"section.key": value} over gains.toml). ``ideal`` overrides all of them
+    ``gains_overrides`` ({"section.key": value} over the declared gains). ``ideal`` overrides all of them
     but the gains."""
 
     seed: int = 0
@@ -124,7 +124,7 @@ class RunConfig:
 
 
 def gains_with_overrides(overrides: dict[str, float | bool] | None = None) -> Gains:
-    """load_gains() with {"section.key": value} overrides, validated as gains.toml is (GainsError names
+    """load_gains() with {"section.key": value} overrides, validated by their declarations (GainsError names
     the key)."""
     gains = load_gains()
     if not overrides:
@@ -133,7 +133,7 @@ def gains_with_overrides(overrides: dict[str, float | bool] | None = None) -> Ga
     for name, value in overrides.items():
         section, _, key = name.partition(".")
         if section not in data or key not in data[section]:
-            raise GainsError(f"{name}: unknown gain (expected section.key of gains.toml)")
+            raise GainsError(f"{name}: unknown gain (expected section.key of control.gains.Gains)")
         data[section][key] = value
     return gains_from_dict(data, source="gains overrides")
 
@@ -236,7 +236,7 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
 def _open_log(path: Path, name: str, cfg: RunConfig, gains: Gains, truth: VehicleParams, hat: VehicleParams,
               wind, chain: ControlChain, scen: Scenario):
     """flight.ulg as the stack's own log has it: every parameter of the stack's store with the values
-    this flight's gains give it (defaults: gains.toml's), the TA limits, the scenario's waypoints
+    this flight's gains give it (defaults: the declared gains), the TA limits, the scenario's waypoints
     (``mission_waypoint``) and the seed, true parameters and wind as ``sim_*`` info."""
     from flightstack.commander import CommanderParams
     from flightstack.logger import actuator_limit_params, open_flight_logger

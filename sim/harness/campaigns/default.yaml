@@ -24,4 +24,4 @@ wind:
   scale: 1.0               # multiplies the default profile
 noise:
   seed: per-run            # each run's own sensor-noise seed; an integer fixes one noise draw for all runs
-gains: {}                  # section.key of flightstack/params/gains.toml -> value or distribution
+gains: {}                  # section.key of flightstack.control.gains.Gains -> value or distribution
