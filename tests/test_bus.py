@@ -17,6 +17,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 import zenoh
+from random_messages import random_message
 
 import flightstack.msg as fm
 from flightstack.bus import (
@@ -30,7 +31,6 @@ from flightstack.bus import (
     topic_key,
 )
 from flightstack.bus.bench import ping, sample_bundle
-from flightstack.msg.testing import random_message
 from flightstack.msg.topics import ACTUATOR_COMMAND, SENSORS, TOPICS
 
 pytestmark = pytest.mark.timeout(90)

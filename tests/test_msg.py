@@ -7,11 +7,11 @@ import timeit
 
 import numpy as np
 import pytest
+from random_messages import random_message
 
 import flightstack.msg as fm
 from flightstack.msg import codec
 from flightstack.msg.schema import FRAMES, UNITS, Message, array, record, scalar
-from flightstack.msg.testing import random_message
 
 pytestmark = pytest.mark.timeout(60)
 
