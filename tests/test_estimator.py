@@ -321,7 +321,7 @@ def test_step_30_deg_rms_target(step: dict) -> None:
 
 
 def test_filtered_signals_track_the_truth_through_the_25_hz_butterworth(step: dict) -> None:
-    from flightstack.control.filters import Butterworth2
+    from flightstack.butterworth import Butterworth2
 
     bw_w, bw_a = Butterworth2(RATE, 25.0, 3), Butterworth2(RATE, 25.0, 3)
     bw_w.reset(step["w0_true"][0])

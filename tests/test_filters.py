@@ -8,7 +8,8 @@ import numpy as np
 import pytest
 from scipy import signal
 
-from flightstack.control.filters import Butterworth2, QdShaper, butter2_coefficients
+from flightstack.butterworth import Butterworth2, butter2_coefficients
+from flightstack.control.filters import QdShaper
 from flightstack.geometry import exp_so3
 
 E3 = np.array([0.0, 0.0, 1.0])

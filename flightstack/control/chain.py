@@ -16,8 +16,9 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 from numba import njit
 
+from flightstack.butterworth import Butterworth2, _bw_step
 from flightstack.control.allocation import allocate, allocation_matrix, allocation_saturated
-from flightstack.control.filters import Butterworth2, QdShaper, _bw_step, _shaper_step
+from flightstack.control.filters import QdShaper, _shaper_step
 from flightstack.control.gains import Gains
 from flightstack.control.pose import PoseController
 from flightstack.control.prediction import DelayPredictor

@@ -32,7 +32,7 @@ accelerometer bias: nominal R_hat = ^I R_0, b_g, p, v, b_a propagated at the IMU
     the navigation equations, where the acceleration is accounted for.
 Signals for the controllers (Section 5.1.2): w0 = gyro - b_hat, dw0 = the gyro's first difference
     and dv0 = R_hat (f - b_a_hat) - g E3, each through the paper's 25 Hz 2nd-order Butterworth
-    (``flightstack.control.filters.Butterworth2``).
+    (``flightstack.butterworth.Butterworth2``).
 TAs: ^0 R_i as the encoders report it. ^i omega_{i/0} (w_rel) from a model-aided observer per TA
     when the applied torques arrive (``on_command``; b = 0): the TA's Euler equations with the
     stack's J_hat, a torque gain kap = J_hat / J and a spin-axis torque error as states (a uniform
@@ -55,7 +55,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from flightstack.control.filters import Butterworth2
+from flightstack.butterworth import Butterworth2
 from flightstack.estimator import _kernels as kn
 from flightstack.estimator.encoders import quantum, rate_noise, rate_response, tracker_gain
 from flightstack.estimator.health import Fault, Health
