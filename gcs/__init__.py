@@ -1,7 +1,9 @@
 """Ground-station library and CLI: speaks only MAVLink, imports neither ``flightstack`` nor ``sim``.
 
 ``gcs.Vehicle`` (connection, commands, modes, full-pose goto through offboard, missions, parameters,
-watch); ``gcs.missionfile`` (QGC WPL 110 and pose-mission YAML/JSON); ``tricopter-gcs`` (gcs.cli).
+watch), composed of one module per concern (``gcs.link``, ``telemetry``, ``commands``, ``offboard``,
+``missions``, ``parameters``; see ``gcs.vehicle``); ``gcs.missionfile`` (QGC WPL 110 and pose-mission
+YAML/JSON); ``tricopter-gcs`` (gcs.cli).
 """
 
 from gcs.vehicle import (

@@ -30,7 +30,7 @@ from pathlib import Path
 import pymap3d
 import yaml
 
-from gcs.vehicle import MissionItem
+from gcs.missions import MissionItem
 
 __all__ = [
     "load_mission",

@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 import gcs
-from flightstack.mavlink.testing import LossyUdpProxy, StandInHarness, free_udp_port
 from gcs.missionfile import MissionFileError, format_wpl, load_mission, parse_wpl, pose_items
+from sim.harness.mavlink_testing import LossyUdpProxy, StandInHarness, free_udp_port
 
 pytestmark = pytest.mark.timeout(180)
 ROOT = Path(__file__).resolve().parent.parent
@@ -244,3 +244,84 @@ def test_cli(tmp_path: Path) -> None:
         assert r.returncode == 1 and "no setpoint stream" in r.stderr
     r = _cli(free_udp_port(), "status")
     assert r.returncode == 1 and "no vehicle heartbeat" in r.stderr
+
+
+class _Msg:
+    """A received MAVLink message, as the link hands it over."""
+
+    def __init__(self, kind: str, **fields: object) -> None:
+        self._kind = kind
+        self.__dict__.update(fields)
+
+    def get_type(self) -> str:
+        return self._kind
+
+
+class _ScriptedLink:
+    """The link side of one mission upload: the vehicle's answers in order (None: silence)."""
+
+    def __init__(self, answers: list[_Msg | None]) -> None:
+        from types import SimpleNamespace
+
+        self.answers, self.sent = list(answers), []
+        self.target_system, self.target_component = 1, 1
+        self.conn = SimpleNamespace(mav=SimpleNamespace(srcSystem=255))
+
+    def send(self, name: str, *args: object) -> None:
+        self.sent.append((name, *args))
+
+    def get(self, timeout: float) -> _Msg | None:
+        return self.answers.pop(0) if self.answers else None
+
+    def expect(self, types, pred=None):
+        import contextlib
+
+        return contextlib.nullcontext(self)
+
+    def _recent_reason(self, since: float, wait: float = 0.3) -> str:
+        return "the vehicle's reason"
+
+
+def _upload(answers: list[_Msg | None], items: list[gcs.MissionItem]) -> _ScriptedLink:
+    from gcs.missions import _Upload
+
+    link = _ScriptedLink(answers)
+    _Upload(link, items, item_timeout=0.0, bar=None).run()
+    return link
+
+
+def test_upload_answers_each_request_in_its_form_and_ignores_a_stale_ack() -> None:
+    items = circle_items(2)
+    ack = _Msg("MISSION_ACK", type=0, target_system=255)
+    link = _upload(
+        [
+            ack,  # stale: of an earlier attempt, before any item went out
+            _Msg("MISSION_REQUEST_INT", seq=0, target_system=255),
+            _Msg("MISSION_REQUEST", seq=1, target_system=255),
+            _Msg("MISSION_REQUEST", seq=7, target_system=255),  # out of range: not answered
+            ack,
+        ],
+        items,
+    )
+    names = [s[0] for s in link.sent]
+    assert names == ["mission_count", "mission_item_int", "mission_item"]
+    assert link.sent[0][3] == 2
+    assert link.sent[2][12:14] == (items[1].x, items[1].y)  # the float form: physical x, y
+    assert link.sent[1][12:14] == items[0].xy_int()
+
+
+def test_upload_repeats_the_last_message_five_times_then_gives_up() -> None:
+    items = circle_items(2)
+    with pytest.raises(gcs.GcsTimeoutError, match="no request after item 0"):
+        _upload([_Msg("MISSION_REQUEST_INT", seq=0, target_system=255)], items)
+    link = _ScriptedLink([_Msg("MISSION_REQUEST_INT", seq=0, target_system=255)])
+    from gcs.missions import _Upload
+
+    with pytest.raises(gcs.GcsTimeoutError):
+        _Upload(link, items, item_timeout=0.0, bar=None).run()
+    assert [s[0] for s in link.sent] == ["mission_count"] + ["mission_item_int"] * 6
+
+
+def test_upload_refusal_carries_the_vehicle_s_reason() -> None:
+    with pytest.raises(gcs.MissionRejectedError, match="INVALID_SEQUENCE.*the vehicle's reason"):
+        _upload([_Msg("MISSION_ACK", type=13, target_system=255)], circle_items(2))
