@@ -24,7 +24,7 @@ from flightstack.control.pose import PoseController
 from flightstack.control.prediction import DelayPredictor
 from flightstack.control.vectoring import vectoring_law
 from flightstack.model import XL430, ActuatorLimits, VehicleParams, saturate
-from flightstack.navigator.trajectory import PoseSetpoint
+from flightstack.trajectory.pose import PoseSetpoint
 
 __all__ = ["Measurement", "ControlChain", "ChainOutput", "GimbalAlignment"]
 
