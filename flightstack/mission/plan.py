@@ -17,7 +17,8 @@ Supported items (anything else is refused with MAV_MISSION_UNSUPPORTED):
   x, y, z (unset -> here) and wait param1 s. MAV_CMD_NAV_RETURN_TO_LAUNCH (20): the mission ends and
   the vehicle returns as in RTL mode (RTL_RETURN_ALT, RTL_DESCEND_ALT, RTL_LAND_DELAY), as PX4 hands
   a mission's return item to its RTL mode. MAV_CMD_DO_CHANGE_SPEED (178): param1 speed type (0/1
-  horizontal, 2 climb, 3 descent), param2 speed [m/s] for the untimed segments that follow. Items after a land or return are refused.
+  horizontal, 2 climb, 3 descent), param2 speed [m/s] for the untimed segments that follow. Items
+  after a land or return are refused.
 
 "Unset" x, y: NaN, or lat = lon = 0 in a global frame (as PX4). Untimed segments last
 

@@ -39,6 +39,10 @@ def build_parser() -> argparse.ArgumentParser:
 
     campaign.add_parser(sub)
 
+    from sim.harness.flows import cli as flows_cli
+
+    flows_cli.add_parser(sub)
+
     from sim.harness import processes
 
     processes.add_parsers(sub)
@@ -69,6 +73,10 @@ def main(argv: list[str] | None = None) -> int:
         from flightstack.bus.router import main as router_main
 
         return router_main(args)
+    if args.command == "flows":
+        from sim.harness.flows.cli import main as flows_main
+
+        return flows_main(args)
     if args.command == "campaign":
         from sim.harness.campaign import main as campaign_main
 
