@@ -9,6 +9,9 @@ waiting and applies each command as soon as it arrives (at the next 0.1 ms plant
 
 A stack that stops answering for ``peer_timeout`` wall seconds is reported as lost and the
 plant stops (lockstep) or keeps flying its last command with the motors braked (real time).
+
+``bus`` carries the exchange: zenoh, or (``flightstack.bus.shm.ExchangeBus``) a shared-memory
+mailbox for ``sensors`` and ``actuator_command`` that behaves as zenoh's subscription and poller.
 """
 
 from __future__ import annotations
@@ -181,8 +184,8 @@ class PlantNode:
         """Run until the duration, a stop request or a lost stack; return the report."""
         cfg = self.cfg
         # real time polls between plant steps: a Poller (zenoh's ring channel, no GIL on the receiving
-        # side); lockstep replaces this mailbox by its callback or poller once the stack is there
-        mb = (self.bus.poller if cfg.realtime else self.bus.mailbox)(ACTUATOR_COMMAND, depth=256)
+        # side, or the shared-memory mailbox's ring); lockstep takes the commands by its callback or poller
+        mb = self.bus.poller(ACTUATOR_COMMAND, depth=256) if cfg.realtime else None
         if hasattr(self.bus, "wait_subscribed"):
             if not self.bus.wait_subscribed(SENSORS, timeout=cfg.startup_timeout):
                 log.error("no flight stack subscribed to %r within %.0f s", SENSORS, cfg.startup_timeout)
@@ -194,21 +197,21 @@ class PlantNode:
             if cfg.realtime:
                 self._run_realtime(mb, wall0)
             else:
-                self._run_lockstep(mb, wall0)
+                self._run_lockstep(wall0)
         finally:
-            mb.close()
+            if mb is not None:
+                mb.close()
         return self.report(time.perf_counter() - wall0)
 
     def _done(self) -> bool:
         d = self.cfg.duration
         return self.stop_event.is_set() or (d is not None and self.plant.t >= d - 1e-12)
 
-    def _run_lockstep(self, mb, wall0: float) -> None:
+    def _run_lockstep(self, wall0: float) -> None:
         """Lockstep. ``spin`` off: driven from the command callback: receiving the answer to exchange
         k applies it, integrates the period and publishes exchange k+1 in the bus' delivery thread
         (no thread hand-off on the hot path) while this thread watches for a silent stack.
         ``spin`` on: this thread busy-waits for each answer (Poller.spin_for) and does both."""
-        mb.close()  # the callback or the poller replaces the mailbox on these paths
         lock = threading.Lock()
         done = threading.Event()
         state = {"bundle": None, "t_pub": 0, "last": time.perf_counter()}

@@ -1,5 +1,6 @@
 """The process commands of ``tricopter``: ``sim`` (the plant alone), ``stack`` (the flight stack
-alone: the two can run on two machines), ``sitl`` (both, over zenoh) and ``status``."""
+alone: the two can run on two machines), ``sitl`` (both, over zenoh, the per-sample exchange over a
+shared-memory mailbox on one host) and ``status``."""
 
 from __future__ import annotations
 
@@ -35,6 +36,9 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--duration", type=float, default=None, help="simulated seconds, then stop")
     p.add_argument("--realtime", action="store_true", help="wall clock, no lockstep")
     p.add_argument("--report", default=None, help="write a JSON report here")
+    p.add_argument("--exchange", choices=("auto", "shm", "zenoh"), default="auto",
+                   help="the per-sample exchange (SensorBundle, ActuatorCommand): a shared-memory mailbox "
+                        "when plant and stack share a host (auto), shm (or fail) or zenoh (default auto)")
     p.add_argument("--spin", action=argparse.BooleanOptionalAction, default=False,
                    help="busy-wait for each exchange instead of blocking: a CPU at 100 %%, no idle wake-ups; "
                         "the process' other threads (the MAVLink bridge) then wait for the GIL (default off)")
@@ -204,6 +208,16 @@ def _startup_report(warm, counter, waited: float, why: str | None) -> dict:
     return {"warm_up": warm.as_dict(), "peer_wait_s": waited, "peer_failed": why, "jit": counter.report()}
 
 
+def _exchange_report(bus, why: str | None) -> dict:
+    """How the samples and commands travelled, and the mailbox's counters."""
+    mb = bus.shm
+    if mb is None:
+        return {"mode": "zenoh", "why": why}
+    return {"mode": "shm", "segment": mb.name, "wake": mb.wake, "spin_s": mb.in_ring.spin_s,
+            "read_overruns": mb.in_ring.overruns, "blocked_waits": mb.in_ring.wakeups,
+            "records_written": mb.out_ring.written}
+
+
 def cmd_sim(args) -> int:
     from flightstack.jit import compile_counter
     from sim.node import PlantNode, PlantNodeConfig, install_signal_handlers
@@ -214,12 +228,26 @@ def cmd_sim(args) -> int:
     cfg = PlantNodeConfig(seed=args.seed, ideal=args.ideal, speed=args.speed, realtime=args.realtime,
                           duration=args.duration, publish_truth=not args.no_truth, spin=bool(args.spin),
                           actuators=args.actuators or ("gimbal" if args.gimbal else "paper"))
-    with _bus(args) as bus:
-        beacon, watch, warm = _start_up(bus, "plant", "stack", plant_stages())
+    from flightstack.bus.shm import ExchangeBus
+    from flightstack.bus.startup import ExchangeError, ExchangeOffer
+
+    with _bus(args) as zbus, ExchangeBus(zbus) as bus:
+        beacon, watch, warm = _start_up(zbus, "plant", "stack", plant_stages())
+        # the servo bench's commands come from the devices bridge over zenoh, not from the stack
+        offer = ExchangeOffer(zbus, args.exchange, zenoh_only="the actuator commands come from the devices "
+                              "bridge" if cfg.actuators == "servo" else None)
         node = PlantNode(bus, cfg)
         counter.mark_ready()
         install_signal_handlers(node.stop_event)
         waited, why = _wait_for_peer(watch, beacon, cfg.startup_timeout, node.stop_event, "sim")
+        if why is None:
+            try:
+                mb = offer.negotiate(stop=node.stop_event)
+            except ExchangeError as exc:
+                why = str(exc)
+            else:
+                if mb is not None:
+                    bus.use(mb)
         if why is None:
             node.peer_ready = True  # the stack is ready: the dead-peer timeout holds from exchange 0
             report = node.run()
@@ -229,6 +257,8 @@ def cmd_sim(args) -> int:
                 node.stack_lost = True
             report = node.report(0.0)
         report["startup"] = _startup_report(warm, counter, waited, why)
+        report["exchange"] = _exchange_report(bus, offer.why)
+        offer.close()
         beacon.close()
         watch.close()
     _write(report, args.report)
@@ -247,8 +277,13 @@ def cmd_stack(args) -> int:
     cfg = StackConfig(vehicle=args.vehicle, hover=args.hover, ideal=args.ideal, paper_laws=args.paper_laws,
                       realtime=args.realtime, duration=args.duration, log_dir=args.log_dir or None,
                       mavlink=_mavlink_cfg(args), spin=bool(args.spin), params=tuple(args.param))
-    with _bus(args) as bus:
-        beacon, watch, warm = _start_up(bus, "stack", "plant", stack_stages())
+    from flightstack.bus.shm import ExchangeBus
+    from flightstack.bus.startup import ExchangeAnswer, ExchangeError
+
+    with _bus(args) as zbus, ExchangeBus(zbus) as bus:
+        beacon, watch, warm = _start_up(zbus, "stack", "plant", stack_stages())
+        answer = ExchangeAnswer(zbus, args.exchange, zenoh_only="the actuator commands go to the hardware "
+                                "HAL" if getattr(args, "hal", "sim") == "hardware" else None)
         hal = make_hal(args)  # None: the "sim" HAL (commands on the bus); after the warm-up (its I/O runs)
         try:
             stack = FlightStack(bus, cfg, hal=hal)
@@ -265,6 +300,14 @@ def cmd_stack(args) -> int:
         install_signal_handlers(stack.stop_event)
         waited, why = _wait_for_peer(watch, beacon, cfg.startup_timeout, stack.stop_event, "stack")
         if why is None:
+            try:
+                mb = answer.negotiate(stop=stack.stop_event)
+            except ExchangeError as exc:
+                why = str(exc)
+            else:
+                if mb is not None:
+                    bus.use(mb)
+        if why is None:
             report = stack.run()
         else:
             if not stack.stop_event.is_set():
@@ -274,6 +317,8 @@ def cmd_stack(args) -> int:
         if hal is not None:
             report["hal"] = hal.report()
         report["startup"] = _startup_report(warm, counter, waited, why)
+        report["exchange"] = _exchange_report(bus, answer.why)
+        answer.close()
         beacon.close()
         watch.close()
     _write(report, args.report)
@@ -286,7 +331,7 @@ def cmd_sitl(args) -> int:
     cfg = SitlConfig(speed=args.speed, realtime=args.realtime, seed=args.seed, ideal=args.ideal,
                      hover=args.hover, duration=args.duration, endpoint=args.endpoint, vehicle=args.vehicle,
                      report=args.report, paper_laws=args.paper_laws, low_latency=args.low_latency,
-                     spin=bool(args.spin),
+                     spin=bool(args.spin), exchange=args.exchange,
                      extra_stack_args=["--log-dir", args.log_dir, *_mavlink_argv(args),
                                        *(f"--param={n}={v!r}" for n, v in args.param)])
     report = run_sitl(cfg)

@@ -8,7 +8,9 @@ last error it logged), here and in the report; its peer detects the loss by its 
 
 Each child compiles what it needs of numba's kernels before it says it is ready (``flightstack.jit``,
 under one lock per cache: the first compiles, the other waits and loads); the plant begins the
-lockstep exchange once both are ready (``flightstack.bus.startup``).
+lockstep exchange once both are ready (``flightstack.bus.startup``). On one host the two then agree on a
+shared-memory mailbox for the per-sample exchange (``--exchange auto``, the default; ``shm`` or
+``zenoh`` force one), and zenoh carries everything else.
 """
 
 from __future__ import annotations
@@ -84,6 +86,7 @@ class SitlConfig:
     report: str | None = None
     paper_laws: bool = False
     spin: bool = False
+    exchange: str = "auto"  # the per-sample exchange: auto (a mailbox on one host), shm or zenoh
     low_latency: bool = True
     extra_stack_args: list[str] = field(default_factory=list)
     extra_sim_args: list[str] = field(default_factory=list)
@@ -101,6 +104,7 @@ def process_args(cfg: SitlConfig, endpoint: str, sim_report: str, stack_report: 
     if cfg.realtime:
         common.append("--realtime")
     common.append("--spin" if cfg.spin else "--no-spin")
+    common += ["--exchange", cfg.exchange]
     if cfg.low_latency:
         common.append("--low-latency")
     sim = [*exe, "sim", *common, "--listen", endpoint, "--report", sim_report,
@@ -181,6 +185,7 @@ def run_sitl(cfg: SitlConfig) -> dict:
         "stack_lost": plant.get("stack_lost"),
         "plant_lost": stack.get("plant_lost"),
         "startup": {"plant": plant.get("startup"), "stack": stack.get("startup")},
+        "exchange": plant.get("exchange"),
     })
     if cfg.report:
         Path(cfg.report).write_text(json.dumps(report, indent=2) + "\n")
