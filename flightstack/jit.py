@@ -184,6 +184,45 @@ class WarmReport:
                            for s in self.stages]}
 
 
+def _unloadable_cache_entries(exc: BaseException) -> list[Path]:
+    """The numba cache index files an exception came from, when numba failed to LOAD a cached kernel
+    (a damaged file, or one written by an older version of the code that pickled a module which has
+    since moved: numba then raises instead of compiling again). Empty for any other exception."""
+    found: list[Path] = []
+    tb = exc.__traceback__
+    while tb is not None:
+        frame = tb.tb_frame
+        if frame.f_code.co_filename.replace(os.sep, "/").endswith("numba/core/caching.py"):
+            owner = frame.f_locals.get("self")
+            cache_file = getattr(owner, "_cache_file", None) or owner
+            index = getattr(cache_file, "_index_path", None)
+            if index is not None and Path(index) not in found:
+                found.append(Path(index))
+        tb = tb.tb_next
+    return found
+
+
+def _run_stage(st: Stage, prefix: str, out) -> None:
+    """Run a stage; a cached kernel numba cannot load is dropped from the cache (its index and data
+    files) and the stage runs again, compiling it."""
+    for _ in range(8):  # one entry per retry; a stage touches a few dozen kernels at most
+        try:
+            st.run()
+            return
+        except Exception as exc:
+            stale = _unloadable_cache_entries(exc)
+            if not stale:
+                raise
+            for index in stale:
+                for f in index.parent.glob(index.stem.rsplit(".", 1)[0] + ".*.nbc"):
+                    f.unlink(missing_ok=True)
+                index.unlink(missing_ok=True)
+            names = ", ".join(p.name for p in stale)
+            print(f"{prefix}a cached kernel could not be loaded ({type(exc).__name__}: {exc}); dropped "
+                  f"{names} from the cache, compiling it again", file=out, flush=True)
+    st.run()
+
+
 def compile_stages(stages: Sequence[Stage], *, who: str = "",
                    progress: Callable[[int, int, str], None] | None = None, out=None) -> WarmReport:
     """Run ``stages`` in order under the cache lock; print the compile progress to ``out`` (stderr)
@@ -218,7 +257,7 @@ def compile_stages(stages: Sequence[Stage], *, who: str = "",
 
             c0, ts = counter.compiled, time.perf_counter()
             with counter.watching(hook):
-                st.run()
+                _run_stage(st, prefix, out)
             rep.stages.append(StageTiming(st.name, time.perf_counter() - ts, counter.compiled - c0))
     rep.seconds = time.perf_counter() - t0
     rep.compiled = sum(s.compiled for s in rep.stages)

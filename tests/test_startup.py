@@ -211,3 +211,58 @@ def test_a_failing_process_reports_its_error_through_the_launcher(tmp_path) -> N
     rep = json.loads(report.read_text())
     assert "NOT_A_PARAM" in rep["errors"]["stack"]
     assert Path(report).exists()
+
+
+KERNEL_PKG = '''
+from numba import njit
+
+
+@njit(cache=True)
+def g(x):
+    return x + 1.0
+
+
+@njit(cache=True)
+def f(x):
+    return g(x) * 2.0
+'''
+
+WARM = '''
+import sys
+from flightstack.jit import Stage, compile_stages
+import kpkg.k as k
+rep = compile_stages([Stage("kpkg", lambda: k.f(1.0))], who="test")
+print("RESULT", k.f(1.0), rep.compiled)
+'''
+
+
+def test_a_cached_kernel_numba_cannot_load_is_dropped_and_compiled_again(tmp_path) -> None:
+    """numba raises (instead of compiling again) when a cache entry cannot be loaded: a damaged file, or
+    one an older version of the code wrote. The warm-up drops that entry, says so, and compiles it."""
+    pkg = tmp_path / "kpkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "k.py").write_text(KERNEL_PKG)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(Path(__file__).parents[1])])}
+    env.pop("NUMBA_CACHE_DIR", None)
+
+    def run() -> subprocess.CompletedProcess:
+        return subprocess.run([sys.executable, "-c", WARM], cwd=tmp_path, env=env, capture_output=True,
+                              text=True, timeout=300)
+
+    first = run()
+    assert first.returncode == 0 and "RESULT 4.0" in first.stdout, first.stderr[-2000:]
+    data = sorted((pkg / "__pycache__").glob("k.f-*.nbc"))
+    assert data, list((pkg / "__pycache__").iterdir())
+    for d in data:
+        d.write_bytes(b"damaged\n")
+    # numba alone fails on it
+    bare = subprocess.run([sys.executable, "-c", "import kpkg.k as k; k.f(1.0)"], cwd=tmp_path, env=env,
+                          capture_output=True, text=True, timeout=300)
+    assert bare.returncode != 0
+    second = run()
+    assert second.returncode == 0 and "RESULT 4.0" in second.stdout, second.stderr[-2000:]
+    assert "could not be loaded" in second.stderr and "compiling it again" in second.stderr, second.stderr
+    third = run()  # the new entry loads: nothing to compile, nothing dropped
+    assert third.returncode == 0 and third.stdout.split()[-1] == "0", third.stdout + third.stderr
+    assert "could not be loaded" not in third.stderr
