@@ -232,38 +232,9 @@ def params_dataclass(name: str, defs: list[ParamDef], doc: str, module: str) -> 
     return cls
 
 
-# (name, CommanderParams field, ptype, min, max, unit, description)
-_COMMANDER_PARAMS: list[tuple[str, str, str, float, float, str, str]] = [
-    ("COM_DISARM_LAND", "COM_DISARM_LAND", REAL32, 0.0, 60.0, "s", "Auto-disarm this long after landing"),
-    ("LNDMC_Z_VEL_MAX", "LNDMC_Z_VEL_MAX", REAL32, 0.01, 2.0, "m/s", "Land detector vertical speed"),
-    ("LNDMC_ALT_MAX", "LNDMC_ALT_MAX", REAL32, 0.001, 1.0, "m", "Height above the gear counted as landed"),
-    ("MIS_TAKEOFF_ALT", "MIS_TAKEOFF_ALT", REAL32, 0.2, 50.0, "m", "Default takeoff height above home"),
-    ("MPC_TKO_SPEED", "MPC_TKO_SPEED", REAL32, 0.05, 5.0, "m/s", "Takeoff climb rate"),
-    ("MPC_LAND_SPEED", "MPC_LAND_SPEED", REAL32, 0.05, 3.0, "m/s", "Landing descent rate"),
-    ("COM_OF_LOSS_T", "COM_OF_LOSS_T", REAL32, 0.1, 60.0, "s", "Offboard setpoints lost after this long"),
-    ("COM_DL_LOSS_T", "COM_DL_LOSS_T", REAL32, 1.0, 300.0, "s", "GCS link lost after this long"),
-    ("SAT_HOLD_T", "SAT_HOLD_T", REAL32, 0.1, 60.0, "s", "Actuator saturation held this long: land"),
-    ("COM_POS_FS_DELAY", "COM_POS_FS_DELAY", REAL32, 0.0, 60.0, "s",
-     "Estimator fault held this long: failsafe"),
-    ("GF_MAX_HOR_DIST", "GF_MAX_HOR_DIST", REAL32, 0.0, 10000.0, "m", "Geofence radius from home (0: off)"),
-    ("GF_MAX_VER_DIST", "GF_MAX_VER_DIST", REAL32, 0.0, 10000.0, "m", "Geofence height above home (0: off)"),
-]
-
-# failsafe actions of the commander's rules (declared here beside its parameters until they move
-# into flightstack.commander with them)
-_COMMANDER_FAILSAFE_PARAMS: list[ParamDef] = [
-    ParamDef("NAV_DLL_ACT", INT32, 1, 0, 3, "", "GCS link loss action: 0 none, 1 hold, 2 return, 3 land",
-             group="failsafe"),
-    ParamDef("COM_OBL_ACT", INT32, 0, 0, 2, "", "Offboard loss action: 0 position hold, 1 land, 2 return",
-             group="failsafe"),
-]
-
-
 def commander_params_from_store(store: ParamStore, base: Any = None) -> Any:
-    """A flightstack.commander.CommanderParams with the present values (others from ``base``)."""
-    from flightstack.commander import CommanderParams
+    """flightstack.commander.params_from_store, for the callers that still import it from here (the
+    commander declares its parameters beside it, flightstack.commander.PARAMS)."""
+    from flightstack.commander import params_from_store
 
-    base = CommanderParams() if base is None else base
-    vals = store.as_dict()
-    changes = {fld: float(vals[name]) for name, fld, *_ in _COMMANDER_PARAMS if name in vals}
-    return dataclasses.replace(base, **changes)
+    return params_from_store(store, base)

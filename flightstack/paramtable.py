@@ -17,7 +17,7 @@ import sys
 from pathlib import Path
 from typing import Any
 
-from flightstack import params as _params
+from flightstack import commander as _commander
 from flightstack.control import gains as _gains
 from flightstack.control import integral as _integral
 from flightstack.mission import plan as _plan
@@ -34,17 +34,6 @@ DOC_PATH = Path(__file__).resolve().parent.parent / "docs" / "parameters.md"
 _GAIN_MODULES = (_gains.__name__, _integral.__name__)
 
 
-def _commander_params(commander: Any = None) -> list[ParamDef]:
-    from flightstack.commander import CommanderParams
-
-    C = CommanderParams() if commander is None else commander
-    defs = []
-    for name, fld, ptype, lo, hi, unit, desc in _params._COMMANDER_PARAMS:
-        v = float(getattr(C, fld))
-        defs.append(ParamDef(name, ptype, v, min(lo, v), max(hi, v), unit, desc, False, "commander"))
-    return defs + list(_params._COMMANDER_FAILSAFE_PARAMS)
-
-
 def declarations(commander: Any = None) -> list[tuple[str, list[ParamDef]]]:
     """(module, its declarations) for every module that declares parameters, in the store's order.
 
@@ -54,7 +43,7 @@ def declarations(commander: Any = None) -> list[tuple[str, list[ParamDef]]]:
     return [
         (_gains.__name__, list(_gains.PARAMS)),
         (_integral.__name__, list(_integral.PARAMS)),
-        ("flightstack.commander", _commander_params(commander)),
+        (_commander.__name__, _commander.declarations(commander)),
         (_shaper.__name__, list(_shaper.PARAMS)),
         (_store.__name__, list(_store.PARAMS)),
         (_plan.__name__, list(_plan.PARAMS)),

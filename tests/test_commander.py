@@ -1,4 +1,5 @@
-"""Commander state machine: arming checks, land detection, auto-disarm, failsafes."""
+"""Commander state machine: arming checks, land detection, auto-disarm, failsafes (each failsafe
+rule on its own: tests/test_failsafe.py)."""
 
 from __future__ import annotations
 
@@ -62,6 +63,18 @@ def test_estimator_fault_lands_and_saturation_held_too_long_lands() -> None:
         c2.update(0.2 + 0.02 * k, np.array([0.0, 0.0, 1.0]), np.zeros(3), saturated=True)
     assert c2.nav == NavState.LAND and c2.failsafe & Failsafe.ACTUATOR
     assert any("saturated" in s for s in c2.text)
+
+
+def test_the_commanders_own_preflight_checks_name_the_first_that_fails() -> None:
+    """Arming checks live in the commander: the health it was told, checked in a fixed order."""
+    c = Commander()
+    c.health.params_ok = False
+    assert c.request_arm(0.0) == (False, "Arming denied: parameters valid")
+    c.health.estimator_ok = False
+    assert c.request_arm(0.0) == (False, "Arming denied: estimator healthy") and not c.armed
+    c.health.extra = {"preflight": True}
+    assert c.request_arm(0.0, force=True) == (True, "") and c.armed
+    assert c.request_disarm(0.1) == (True, "") and not c.armed
 
 
 @pytest.mark.parametrize("climbs", [True, False])

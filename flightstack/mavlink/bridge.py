@@ -10,8 +10,10 @@ Services: HEARTBEAT (1 Hz, MAV_AUTOPILOT_PX4, MAV_TYPE_TRICOPTER, PX4 custom_mod
 telemetry streams with default rates, SET_MESSAGE_INTERVAL / GET_MESSAGE_INTERVAL / REQUEST_MESSAGE,
 the command protocol (COMMAND_LONG and COMMAND_INT, COMMAND_ACK), the parameter protocol, the mission
 protocol (upload with 250 ms item re-requests up to 5 retries, download, clear, set current) and
-offboard pairing (SET_POSITION_TARGET_LOCAL_NED + SET_ATTITUDE_TARGET -> one full-pose setpoint),
-offboard loss (COM_OF_LOSS_T) and GCS link loss (COM_DL_LOSS_T, NAV_DLL_ACT) failsafes.
+offboard pairing (SET_POSITION_TARGET_LOCAL_NED + SET_ATTITUDE_TARGET -> one full-pose setpoint).
+The bridge decides no failsafe: it forwards each GCS heartbeat and each offboard setpoint as it
+arrives (``VehicleApi.gcs_heartbeat``, ``VehicleApi.offboard_setpoint``), and the commander stamps
+them on its own clock and applies the loss timers (flightstack.commander.failsafe).
 
 One protocol per module, as PX4's mavlink module (the bridge composes them and keeps the dispatch):
 
@@ -24,7 +26,7 @@ One protocol per module, as PX4's mavlink module (the bridge composes them and k
   and their registry.
 
 This module keeps the socket loop, the message-type -> handler table, the action queue served from
-:meth:`Bridge.poll`, the stream scheduler and (for now) the offboard-loss and GCS-link-loss timers.
+:meth:`Bridge.poll` and the stream scheduler.
 
 Threads (see also flightstack.mavlink.vehicle):
 
@@ -34,9 +36,9 @@ Threads (see also flightstack.mavlink.vehicle):
   message-interval requests, and it stores offboard setpoints. Its timers run on ``vehicle.now()``.
 - :meth:`Bridge.poll` is called by the stack on its own thread (50-100 Hz): it takes the telemetry
   snapshot, executes the queued vehicle actions (commands, PARAM_SET, MISSION_SET_CURRENT) on the
-  VehicleApi and answers them, forwards the paired offboard setpoint, runs the offboard and link-loss
-  timers and sends the telemetry that is due. So every VehicleApi call except ``now()`` happens on the
-  stack's thread; shared bridge state is guarded by one lock, each socket's sends by another.
+  VehicleApi and answers them, forwards the paired offboard setpoint and sends the telemetry that is
+  due. So every VehicleApi call except ``now()`` and ``gcs_heartbeat()`` (which only enqueue) happens
+  on the stack's thread; shared bridge state is guarded by one lock, each socket's sends by another.
 
 Telemetry: ATTITUDE, ATTITUDE_QUATERNION, LOCAL_POSITION_NED, ODOMETRY (pose in local NED, velocity in
 body FRD, as PX4), GLOBAL_POSITION_INT, VFR_HUD, SYS_STATUS, EXTENDED_SYS_STATE, HOME_POSITION,
@@ -68,8 +70,8 @@ from flightstack.mavlink.missions import Missions
 from flightstack.mavlink.offboard import Offboard
 from flightstack.mavlink.parameters import Parameters
 from flightstack.mavlink.streams import DEFAULT_RATES_API, DEFAULT_RATES_GCS, heartbeat
-from flightstack.mavlink.vehicle import Severity, Telemetry, VehicleApi
-from flightstack.msg.messages import Failsafe, NavState
+from flightstack.mavlink.vehicle import Telemetry, VehicleApi
+from flightstack.msg.messages import NavState
 
 __all__ = ["Bridge", "BridgeConfig", "DEFAULT_RATES_GCS", "DEFAULT_RATES_API", "MAV"]
 
@@ -155,10 +157,7 @@ class Bridge:
         self.parameters = Parameters(vehicle, self.io)
         self.missions = Missions(vehicle, self.io, telemetry)
         self.offboard = Offboard(vehicle, self.io, telemetry)
-        self.commands = Commands(
-            vehicle, self.io, telemetry, self.stream_context, self.offboard, self._offboard_entered
-        )
-        self._init_failsafe_timers()
+        self.commands = Commands(vehicle, self.io, telemetry, self.stream_context, self.offboard)
         # message type -> handler, on the receive thread (the queued ones run in poll(), see _executors)
         self._handlers: dict[str, Handler] = {
             "COMMAND_LONG": self._command,
@@ -302,7 +301,7 @@ class Bridge:
             return  # our own echo
         if t == "HEARTBEAT":
             if m.type == _MAV_TYPE_GCS:
-                self._gcs_heartbeat()
+                self.vehicle.gcs_heartbeat()  # the commander stamps it and runs the link-loss timer
             return
         if hasattr(m, "target_system") and not self._for_us(m):
             return
@@ -347,11 +346,9 @@ class Bridge:
                 self._executors[act.kind](act.link, act.addr, act.msg)
             except Exception as exc:
                 self._log_exc(f"action_{act.kind}", exc)
-        sp, of_last = self.offboard.take(now)
+        sp, _ = self.offboard.take(now)
         if sp is not None:
-            V.offboard_setpoint(sp)
-        self._offboard_timer(now, tel, of_last)
-        self._link_timer(now, tel)
+            V.offboard_setpoint(sp)  # an arrival: the commander stamps it and runs the offboard-loss timer
         if self._prev_nav is not None and tel.nav_state != self._prev_nav:
             # announce a mode change at once
             self.io.send_all(lambda lk: heartbeat.build(self.stream_context, lk.mav, tel, now))
@@ -390,71 +387,3 @@ class Bridge:
                     lk.heartbeat_wall = wall
                 elif mid == mission_current:
                     self.missions.mission_current_sent(lk)
-
-    # ------------------------------------------------------------------- failsafe timers (for now)
-    # The offboard-loss (COM_OF_LOSS_T, COM_OBL_ACT) and GCS-link-loss (COM_DL_LOSS_T, NAV_DLL_ACT)
-    # decisions, kept here as they were until they move into the commander: their state, the two
-    # events that feed them (a GCS heartbeat; offboard entered) and the two timers poll() runs.
-    def _init_failsafe_timers(self) -> None:
-        self._of_lost_announced = False
-        self._gcs_hb: float | None = None
-        self._gcs_lost = False
-
-    def _gcs_heartbeat(self) -> None:
-        now = self.vehicle.now()
-        with self._lock:
-            self._gcs_hb = now
-
-    def _offboard_entered(self) -> None:
-        with self._lock:
-            self._of_lost_announced = False
-        self.vehicle.set_failsafe(Failsafe.OFFBOARD_LOST, False)
-
-    def _offboard_timer(self, now: float, tel: Telemetry, of_last: float | None) -> None:
-        if tel.nav_state != NavState.OFFBOARD or self._of_lost_announced:
-            return
-        loss_t = float(self.vehicle.params["COM_OF_LOSS_T"])
-        if of_last is not None and now - of_last <= loss_t:
-            return
-        with self._lock:
-            self._of_lost_announced = True
-        act = int(self.vehicle.params["COM_OBL_ACT"])
-        self.vehicle.set_failsafe(Failsafe.OFFBOARD_LOST, True)
-        if act == 1:
-            ok, why = self.vehicle.land()
-            what = "landing"
-        elif act == 2:
-            ok, why = self.vehicle.rtl()
-            what = "returning"
-        else:
-            ok, why = self.vehicle.hold()
-            what = "holding position"
-        self.statustext(
-            f"Failsafe: offboard setpoints lost for {loss_t:g} s, {what}" + ("" if ok else f" ({why})"),
-            Severity.CRITICAL,
-        )
-
-    def _link_timer(self, now: float, tel: Telemetry) -> None:
-        with self._lock:
-            hb = self._gcs_hb
-            lost = self._gcs_lost
-        if hb is None:
-            return  # no ground station ever seen: nothing to lose (as PX4)
-        loss_t = float(self.vehicle.params["COM_DL_LOSS_T"])
-        if not lost and now - hb > loss_t:
-            with self._lock:
-                self._gcs_lost = True
-            self.vehicle.set_failsafe(Failsafe.GCS_LINK_LOST, True)
-            act = int(self.vehicle.params["NAV_DLL_ACT"])
-            text = f"Failsafe: GCS link lost for {loss_t:g} s"
-            if tel.armed and not tel.landed and act:
-                ok, why = {1: self.vehicle.hold, 2: self.vehicle.rtl, 3: self.vehicle.land}[act]()
-                text += {1: ", holding position", 2: ", returning", 3: ", landing"}[act]
-                if not ok:
-                    text += f" ({why})"
-            self.statustext(text, Severity.CRITICAL)
-        elif lost and now - hb <= loss_t:
-            with self._lock:
-                self._gcs_lost = False
-            self.vehicle.set_failsafe(Failsafe.GCS_LINK_LOST, False)
-            self.statustext("GCS link regained", Severity.INFO)

@@ -71,8 +71,7 @@ class Commands:
     """Commands to the VehicleApi (see module doc).
 
     ``telemetry()``: the bridge's latest snapshot; ``stream_context``: what REQUEST_MESSAGE builds with;
-    ``offboard``: the setpoint halves that entering offboard needs; ``offboard_entered()``: called once
-    the vehicle accepted offboard (the bridge's offboard-loss timer re-arms).
+    ``offboard``: the setpoint halves that entering offboard needs.
     """
 
     def __init__(
@@ -82,7 +81,6 @@ class Commands:
         telemetry: Callable[[], Telemetry | None],
         stream_context: streams.StreamContext,
         offboard: Offboard,
-        offboard_entered: Callable[[], None],
     ) -> None:
         self.vehicle = vehicle
         self.links = links
@@ -90,7 +88,6 @@ class Commands:
         self._telemetry = telemetry
         self._ctx = stream_context
         self._offboard = offboard
-        self._offboard_entered = offboard_entered
 
     def _ack(self, link: Link, addr: tuple[str, int], m: object, result: int, text: str = "") -> None:
         self.links.send(
@@ -331,7 +328,4 @@ class Commands:
                 "SET_ATTITUDE_TARGET first)"
             )
         self.vehicle.offboard_setpoint(sp)
-        ok, why = self.vehicle.set_offboard(True)
-        if ok:
-            self._offboard_entered()
-        return ok, why
+        return self.vehicle.set_offboard(True)

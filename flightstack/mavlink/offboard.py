@@ -7,7 +7,9 @@ into one full-pose :class:`~flightstack.mavlink.vehicle.OffboardSetpoint` (the a
 wins over the position yaw). Frames: local NED (also LOCAL_OFFSET_NED, BODY_NED, BODY_OFFSET_NED relative
 to the vehicle's position, BODY_* rotated by its yaw) and body FRD. Setpoints with NaN or inf in a used
 field, an unsupported frame or a quaternion far from unit norm are dropped and counted, announced at most
-once per 5 s. The halves are stored on the receive thread; the bridge forwards the pair from ``poll``.
+once per 5 s. The halves are stored on the receive thread, and each accepted one is forwarded at once as
+an arrival (``VehicleApi.offboard_setpoint_arrived``: the commander's offboard-loss timer); the bridge
+forwards the pair from ``poll``.
 """
 
 from __future__ import annotations
@@ -114,6 +116,7 @@ class Offboard:
             self._pos_half = half  # each message replaces the position half (ignored = not commanded)
             self.last = now
             self._new = True
+        self.vehicle.offboard_setpoint_arrived()
 
     def attitude_target(self, link: object, addr: object, m: object) -> None:
         """SET_ATTITUDE_TARGET: the attitude half."""
@@ -143,6 +146,7 @@ class Offboard:
             self._att_half = {"R_d": R_d, "w_d": w}
             self.last = now
             self._new = True
+        self.vehicle.offboard_setpoint_arrived()
 
     def paired(self, now: float) -> OffboardSetpoint:
         """Latest position half + latest attitude half (its attitude wins over the position yaw).

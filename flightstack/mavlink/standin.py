@@ -25,13 +25,13 @@ from collections.abc import Callable
 
 import numpy as np
 
-from flightstack.commander import Commander, LandState
+from flightstack.commander import Commander, LandState, params_from_store
 from flightstack.geometry import exp_so3, log_so3
 from flightstack.mavlink.vehicle import OffboardSetpoint, Result, Telemetry
 from flightstack.mission import MissionStore
-from flightstack.msg.messages import ArmingState, Failsafe
+from flightstack.msg.messages import ArmingState
 from flightstack.navigator.manager import Navigator
-from flightstack.params import ParamStore, commander_params_from_store
+from flightstack.params import ParamStore
 from flightstack.paramtable import build_param_store
 
 __all__ = ["KinematicStandIn", "StandInRunner", "main"]
@@ -56,7 +56,7 @@ class KinematicStandIn:
         self._clock = clock or (lambda: time.monotonic() - t0)
         self.params = build_param_store() if params is None else params
         self.mission_store = MissionStore(params=self.params) if mission_store is None else mission_store
-        self.commander = Commander(params=commander_params_from_store(self.params))
+        self.commander = Commander(params=params_from_store(self.params))
         self.nav = Navigator(self.commander, self.params, self.mission_store, ground_z)
         self.tau = float(tau)
         self.ground_z = float(ground_z)
@@ -88,13 +88,19 @@ class KinematicStandIn:
     def arm(self, force: bool) -> Result:
         with self._lock:
             self._sync()
-            return self.nav.arm(force, {"estimator healthy": True, "plant connected": True,
-                                        "preflight": self.preflight_ok})
+            self.commander.health.extra = {"preflight": self.preflight_ok}
+            ok, why = self.commander.request_arm(self.nav.t, force)
+            if ok:
+                self.nav.hold_here()
+            return ok, why
 
     def disarm(self, force: bool) -> Result:
         with self._lock:
             self._sync()
-            return self.nav.disarm(force)
+            ok, why = self.commander.request_disarm(self.nav.t, force)
+            if ok:
+                self.nav.disarmed()
+            return ok, why
 
     def takeoff(self, alt_m: float) -> Result:
         with self._lock:
@@ -129,6 +135,12 @@ class KinematicStandIn:
     def offboard_setpoint(self, sp: OffboardSetpoint) -> None:
         self.nav.offboard_setpoint(sp)
 
+    def offboard_setpoint_arrived(self) -> None:
+        self.commander.offboard_setpoint_arrived(self.now())
+
+    def gcs_heartbeat(self) -> None:
+        self.commander.gcs_heartbeat(self.now())
+
     def mission_start(self, first_item: int = 0) -> Result:
         with self._lock:
             self._sync()
@@ -136,9 +148,6 @@ class KinematicStandIn:
 
     def set_mission_current(self, seq: int) -> Result:
         return self.mission_store.set_current(seq)
-
-    def set_failsafe(self, flag: Failsafe, active: bool) -> None:
-        self.nav.set_failsafe(flag, active)
 
     def telemetry(self) -> Telemetry:
         with self._lock:

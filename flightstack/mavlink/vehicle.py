@@ -6,8 +6,14 @@ Every time is on the stack's clock (``now()``, seconds: simulated time in lockst
 time); the bridge never reads the wall clock for a timer.
 
 Threads: ``now()`` must be callable from any thread (the bridge's receive thread runs the mission
-protocol's timers on it). Every other method is called only from ``Bridge.poll()``, i.e. on the thread
-the stack calls ``poll`` from (its commander rate group). ``params`` (flightstack.params.ParamStore) and
+protocol's timers on it), and so must ``gcs_heartbeat()`` and ``offboard_setpoint_arrived()``, which
+only enqueue the arrival. Every other
+method is called only from ``Bridge.poll()``, i.e. on the thread the stack calls ``poll`` from (its
+commander rate group).
+
+Failsafes: the bridge decides none. It forwards arrivals (a GCS heartbeat, an offboard setpoint); the
+vehicle's commander stamps them on its own clock at its own rate and applies the loss timers
+(COM_DL_LOSS_T, COM_OF_LOSS_T). ``params`` (flightstack.params.ParamStore) and
 ``mission_store`` (flightstack.mission.MissionStore) are thread-safe objects the bridge reads from its
 receive thread too.
 
@@ -175,6 +181,16 @@ class VehicleApi(Protocol):
         """The latest paired offboard setpoint (given whether or not offboard is active)."""
         ...
 
+    def offboard_setpoint_arrived(self) -> None:
+        """An offboard setpoint (either half) arrived and was accepted: any thread; enqueued, stamped on
+        the stack's clock, for the commander's offboard-loss timer (COM_OF_LOSS_T)."""
+        ...
+
+    def gcs_heartbeat(self) -> None:
+        """A ground station's HEARTBEAT arrived: any thread; enqueued, stamped on the stack's clock, for
+        the commander's GCS-link-loss timer (COM_DL_LOSS_T)."""
+        ...
+
     def mission_start(self, first_item: int = 0) -> Result:
         """Start the stored mission from ``first_item`` at the present pose (mission_store.start)."""
         ...
@@ -183,6 +199,3 @@ class VehicleApi(Protocol):
         """Make ``seq`` the current item (the next run, or the running one, continues from it)."""
         ...
 
-    def set_failsafe(self, flag: Failsafe, active: bool) -> None:
-        """Record a failsafe condition the bridge detected (GCS link, offboard loss) in the commander."""
-        ...

@@ -2,7 +2,10 @@
 
 ``Navigator`` answers the mode requests of the commander's clients (the MAVLink bridge, the
 stack's own automation): take off, land, return, hold, offboard, mission, and turns them into
-the pose setpoint of the moment (``setpoint(t)``). It holds the trajectory being flown and what
+the pose setpoint of the moment (``setpoint(t)``). The commander is above it: arming and every
+failsafe are the commander's (flightstack.commander); the navigator flies the mode a failsafe decided
+(``Commander.take_request``, at each ``update``) and reports a takeoff climb's end, whose failure the
+commander decides. It holds the trajectory being flown and what
 follows it, the offboard setpoint, and the mission run's progress (MISSION_CURRENT /
 MISSION_ITEM_REACHED). The vehicle's estimated pose comes in through ``observe``; everything runs
 on the stack's clock. Frames: ENU, body RFU.
@@ -24,14 +27,14 @@ import threading
 
 import numpy as np
 
-from flightstack.commander import ArmingDeniedError, Commander, LandState
+from flightstack.commander import Commander, LandState
 from flightstack.mission import MissionError, MissionProgress, MissionStore, StartPose
 from flightstack.mission.items import MavCmd
-from flightstack.msg.messages import ArmingState, Failsafe, NavState
+from flightstack.msg.messages import ArmingState, NavState
 from flightstack.navigator.modes import hold_setpoint, transition
 from flightstack.navigator.shaper import SetpointShaper, ShapeLimits, derived_limits, limits_from_params
-from flightstack.navigator.trajectory import PoseSetpoint, PoseTrajectory
 from flightstack.params import REAL32, ParamDef, ParamStore
+from flightstack.trajectory.pose import PoseSetpoint, PoseTrajectory
 
 __all__ = ["Navigator", "Result", "PARAMS"]
 
@@ -140,23 +143,10 @@ class Navigator:
         return float(self.mission_store.geo.home_enu[2]) + self.ground_z
 
     # --- requests ----------------------------------------------------------------------------------
-    def arm(self, force: bool, checks: dict[str, bool]) -> Result:
+    def disarmed(self) -> None:
+        """The commander disarmed: nothing is flown any more."""
         with self.lock:
-            try:
-                self.commander.arm(self.t, checks, force)
-            except ArmingDeniedError as exc:
-                return False, str(exc)
-            self.hold_here()
-            return True, ""
-
-    def disarm(self, force: bool) -> Result:
-        with self.lock:
-            try:
-                self.commander.disarm(self.t, force)
-            except ArmingDeniedError as exc:
-                return False, str(exc)
             self.traj = None
-            return True, ""
 
     @property
     def _shaping(self) -> bool:
@@ -423,12 +413,16 @@ class Navigator:
             self.commander.say(why)
             self.commander.set_mode(self.t, NavState.HOLD)
 
-    def set_failsafe(self, flag: Failsafe, active: bool) -> None:
-        with self.lock:
-            if active:
-                self.commander.failsafe |= flag
-            else:
-                self.commander.failsafe &= ~flag
+    def _follow(self) -> None:
+        """Fly the mode a failsafe of the commander decided (PX4's navigator on a new nav_state); a
+        landing already being flown goes on."""
+        req = self.commander.take_request()
+        if req == NavState.LAND and self.after != "landed":
+            self.land()
+        elif req == NavState.RTL:
+            self.rtl()
+        elif req == NavState.HOLD:
+            self.hold()
 
     # --- output ----------------------------------------------------------------------------------
     def setpoint(self, t: float) -> PoseSetpoint:
@@ -461,9 +455,11 @@ class Navigator:
             return out
 
     def update(self, t: float) -> None:
-        """Trajectory ends and mission progress (call at the commander rate, after commander.update)."""
+        """The commander's failsafe mode, trajectory ends and mission progress (call at the commander
+        rate, after commander.update)."""
         with self.lock:
             c = self.commander
+            self._follow()
             if self.progress is not None:
                 self.reached.extend(self.progress.update(t, self.x))
             if self.traj is not None and t >= self.traj.t_end:
@@ -475,14 +471,14 @@ class Navigator:
                     self.reached.extend(self.progress.update(t + 10.0, self.x))
                     self.mission_state = 5
                     self.progress = None
-                if after == "mission" and c.nav == NavState.MISSION and c.land == LandState.ON_GROUND:
-                    c.say("Takeoff failed: still on the ground, landing")
-                    self.land()
-                elif after == "mission" and c.nav == NavState.MISSION:
-                    ok, why = self.mission_start(self._mission_first)  # from the top of the climb
-                    if not ok:
-                        c.say(why)
-                        c.set_mode(t, NavState.HOLD)
+                if after == "mission" and c.nav == NavState.MISSION:
+                    if c.takeoff_ended(t, self.takeoff_climb):  # still on the ground: the commander lands
+                        self._follow()
+                    else:
+                        ok, why = self.mission_start(self._mission_first)  # from the top of the climb
+                        if not ok:
+                            c.say(why)
+                            c.set_mode(t, NavState.HOLD)
                 elif after == "land":
                     self.land()
                 elif after == "mission_rtl" and c.nav == NavState.MISSION:
@@ -491,12 +487,8 @@ class Navigator:
                     self._rtl_next(t)
                 elif after == "landed":
                     pass  # on the ground: the commander's auto-disarm follows
-                elif (c.nav == NavState.TAKEOFF and c.land == LandState.ON_GROUND
-                      and self.takeoff_climb > 2.0 * c.params.LNDMC_ALT_MAX):
-                    # the climb is over and the land detector never saw the vehicle leave the ground:
-                    # do not hold a setpoint in the air it cannot reach; land (then auto-disarm)
-                    c.say("Takeoff failed: still on the ground, landing")
-                    self.land()
+                elif c.nav == NavState.TAKEOFF and c.takeoff_ended(t, self.takeoff_climb):
+                    self._follow()  # the land detector never saw it leave the ground: the commander lands
                 elif c.nav in (NavState.TAKEOFF, NavState.MISSION, NavState.RTL):
                     c.set_mode(t, NavState.HOLD)
             if self._rtl_land_at is not None and (c.nav != NavState.RTL or t >= self._rtl_land_at):

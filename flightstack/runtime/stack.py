@@ -24,7 +24,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightstack.commander import Commander, CommanderParams, LandState
+from flightstack.commander import Commander, CommanderParams, LandState, params_from_store
 from flightstack.control.chain import ControlChain, Measurement
 from flightstack.control.gains import Gains, load_gains
 from flightstack.estimator import Estimator, fault_names
@@ -43,7 +43,6 @@ from flightstack.msg.topics import (
     SENSORS,
 )
 from flightstack.navigator.manager import Navigator
-from flightstack.params import commander_params_from_store
 from flightstack.paramtable import build_param_store, gains_from_store
 from flightstack.scheduler import LockstepClock, MonotonicClock, Scheduler, Task, freeze_gc, spread_phases
 
@@ -108,7 +107,7 @@ class FlightStack:
         self.estimator = Estimator(self.vehicle_params)
         # the parameters ground stations see and set (gains, rates, failsafe timeouts, mission limits)
         self.param_store = build_param_store(self.gains, CommanderParams())
-        self.commander = Commander(commander_params_from_store(self.param_store))
+        self.commander = Commander(params_from_store(self.param_store))
         self.mission_store = MissionStore(VehicleModel(params=self.vehicle_params), params=self.param_store)
         self.navigator = Navigator(self.commander, self.param_store, self.mission_store)
         self.param_store.on_change(self._on_param_change)
@@ -162,8 +161,6 @@ class FlightStack:
                                          bus=bus, hat=self.vehicle_params, now=self.clock.now)
         self._logged_text = 0
         self._bridge_text = 0
-        self._params_ok = True
-        self._hal_faults = msg.ActuatorFault(0)  # latched HAL faults the commander has acted on
         self.meas = Measurement(np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3),
                                 np.stack([np.eye(3)] * 3), np.zeros((3, 3)))
         self.u = np.zeros((3, 3))
@@ -267,11 +264,10 @@ class FlightStack:
             return
         nav.observe(t, est.x0, est.v0, est.R0)
         was_armed = c.armed
-        c.update(t, est.x0, est.v0, estimator_ok=self._estimator_ok(),
-                 saturated=self.chain.alloc_saturated, plant_ok=not self.plant_lost)
-        self._actuator_faults()
-        self._failsafe_actions(t)
-        nav.update(t)
+        c.update(t, est.x0, est.v0, estimator_ok=self._estimator_ok(), saturated=self.chain.alloc_saturated,
+                 plant_ok=not self.plant_lost, home=self.mission_store.geo.home_enu,
+                 actuator_faults=self._hal_faults())
+        nav.update(t)  # flies the mode a failsafe of the commander decided
         if self.bridge is not None:
             self.bridge.poll(t)  # MAVLink requests run here, on the stack's thread
         if c.armed and not self._chain_ready:
@@ -293,44 +289,11 @@ class FlightStack:
         if self._hold_from is None and c.armed and c.nav == msg.NavState.HOLD:
             self._hold_from = t
 
-    def _failsafe_actions(self, t: float) -> None:
-        """Geofence (GF_MAX_HOR_DIST, GF_MAX_VER_DIST about home: return to launch), and a landing the
-        commander decided itself (estimator fault, saturation held too long) flown by the navigator."""
-        c, nav, est = self.commander, self.navigator, self.est
-        if not c.armed:
-            return
-        d = est.x0 - self.mission_store.geo.home_enu
-        P = c.params
-        out = math.hypot(d[0], d[1]) > P.GF_MAX_HOR_DIST or d[2] > P.GF_MAX_VER_DIST
-        if out and c.land == LandState.IN_AIR and not c.failsafe & msg.Failsafe.GEOFENCE:
-            c.failsafe |= msg.Failsafe.GEOFENCE
-            c.say("Failsafe: geofence breached, returning")
-            nav.rtl()
-        if c.nav == msg.NavState.LAND and nav.after != "landed":
-            nav.land()
-
-    def _actuator_faults(self) -> None:
-        """The HAL's actuator faults (``hal.faults() -> (ActuatorFault, text)``, the hardware HAL's
-        servo and ESC drivers): any fault holds Failsafe.ACTUATOR; a new one lands the vehicle in
-        the air and disarms it on the ground. Polled at the commander rate (<= 20 ms)."""
+    def _hal_faults(self) -> tuple[msg.ActuatorFault, str]:
+        """The HAL's actuator faults now (``hal.faults() -> (ActuatorFault, text)``, the hardware HAL's
+        servo and ESC drivers), for the commander's actuator-fault failsafe."""
         poll = getattr(self.hal, "faults", None)
-        if poll is None:
-            return
-        bits, text = poll()
-        if not bits:
-            return
-        c = self.commander
-        c.failsafe |= msg.Failsafe.ACTUATOR
-        new = bits & ~self._hal_faults
-        self._hal_faults |= bits
-        if not new:
-            return
-        c.say(f"Failsafe: actuator fault ({text})")
-        if c.armed and c.land == LandState.IN_AIR:
-            if c.nav != msg.NavState.LAND:
-                self.navigator.land()
-        elif c.armed:
-            self.navigator.disarm(True)
+        return poll() if poll is not None else (msg.ActuatorFault(0), "")
 
     def _start_chain(self, t: float) -> None:
         """Arming: start the chain from the measured TA pointing, its tilt rate and spin (no rate
@@ -419,20 +382,26 @@ class FlightStack:
         """The stack's clock [s] (simulated time in lockstep)."""
         return self.clock.now()
 
-    def _arm_checks(self) -> dict[str, bool]:
-        return {"estimator healthy": self._estimator_ok(), "plant connected": not self.plant_lost,
-                "parameters valid": self._params_ok, "actuators healthy": not self._hal_faults}
-
     def arm(self, force: bool) -> Result:
-        was = self.commander.armed
-        ok, why = self.navigator.arm(force, self._arm_checks())
+        """The commander arms after its pre-arm checks on the health as of now."""
+        c, nav = self.commander, self.navigator
+        c.health.estimator_ok, c.health.plant_ok = self._estimator_ok(), not self.plant_lost
+        was = c.armed
+        with nav.lock:
+            ok, why = c.request_arm(nav.t, force)
+            if ok:
+                nav.hold_here()
         if ok and not was:
             # until the chain has aligned the gimbals (``_start_chain``), trajectories wait
-            self.navigator.set_actuators_ready(False)
+            nav.set_actuators_ready(False)
         return ok, why
 
     def disarm(self, force: bool) -> Result:
-        return self.navigator.disarm(force)
+        with self.navigator.lock:
+            ok, why = self.commander.request_disarm(self.navigator.t, force)
+            if ok:
+                self.navigator.disarmed()
+        return ok, why
 
     def takeoff(self, alt_m: float) -> Result:
         return self.navigator.takeoff(alt_m)
@@ -455,14 +424,17 @@ class FlightStack:
     def offboard_setpoint(self, sp: OffboardSetpoint) -> None:
         self.navigator.offboard_setpoint(sp)
 
+    def offboard_setpoint_arrived(self) -> None:
+        self.commander.offboard_setpoint_arrived(self.clock.now())
+
+    def gcs_heartbeat(self) -> None:
+        self.commander.gcs_heartbeat(self.clock.now())
+
     def mission_start(self, first_item: int = 0) -> Result:
         return self.navigator.mission_start(first_item)
 
     def set_mission_current(self, seq: int) -> Result:
         return self.mission_store.set_current(seq)
-
-    def set_failsafe(self, flag: msg.Failsafe, active: bool) -> None:
-        self.navigator.set_failsafe(flag, active)
 
     def telemetry(self) -> Telemetry:
         est, c, nav = self.est, self.commander, self.navigator
@@ -489,12 +461,12 @@ class FlightStack:
             g = gains_from_store(self.param_store)
         except ValueError as exc:  # the store's validator should have refused it already
             log.error("parameters: %s", exc)
-            self._params_ok = False
+            self.commander.health.params_ok = False
             return
-        self._params_ok = True
+        self.commander.health.params_ok = True
         self.chain.set_gains(g)
         self.gains = self.chain.gains
-        self.commander.params = commander_params_from_store(self.param_store, self.commander.params)
+        self.commander.params = params_from_store(self.param_store, self.commander.params)
 
     # --- process loop ---------------------------------------------------------------------------
     def run(self) -> dict:
@@ -538,7 +510,7 @@ class FlightStack:
             if silent > limit:
                 log.error("plant lost: no sensor bundle for %.1f s; failsafe (motors stopped)", limit)
                 self.plant_lost = True
-                self.commander.failsafe |= msg.Failsafe.PLANT_LOST
+                self.commander.report_plant_lost(self.clock.now())  # its failsafe disarms
                 self.u[:] = 0.0
                 done.set()
 
