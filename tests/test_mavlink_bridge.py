@@ -18,8 +18,8 @@ from pymavlink import mavutil
 
 import gcs.vehicle  # noqa: F401  (selects pymavlink's MAVLink 2 common dialect)
 from flightstack import frames
-from flightstack.mavlink.testing import StandInHarness
 from flightstack.msg.messages import NavState
+from sim.harness.mavlink_testing import StandInHarness
 
 pytestmark = pytest.mark.timeout(120)
 mavlink = mavutil.mavlink

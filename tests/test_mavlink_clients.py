@@ -24,8 +24,8 @@ from pathlib import Path
 
 import pytest
 
-from flightstack.mavlink.testing import StandInHarness
 from flightstack.msg.messages import NavState
+from sim.harness.mavlink_testing import StandInHarness
 
 pytestmark = pytest.mark.timeout(180)
 ROOT = Path(__file__).resolve().parent.parent

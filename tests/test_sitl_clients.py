@@ -35,8 +35,8 @@ from pathlib import Path
 import pytest
 
 import gcs
-from flightstack.mavlink.testing import LossyUdpProxy, free_udp_port
 from gcs.missionfile import load_mission
+from sim.harness.mavlink_testing import LossyUdpProxy, free_udp_port
 
 pytestmark = pytest.mark.slow
 ROOT = Path(__file__).resolve().parent.parent

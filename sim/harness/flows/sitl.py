@@ -9,7 +9,7 @@ import subprocess
 import sys
 from pathlib import Path
 
-from flightstack.mavlink.testing import free_udp_port
+from sim.harness.mavlink_testing import free_udp_port
 
 ROOT = Path(__file__).resolve().parents[3]
 

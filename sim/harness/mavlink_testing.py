@@ -1,7 +1,8 @@
 """Helpers for protocol tests: free UDP ports, a stand-in vehicle behind a bridge, a lossy UDP proxy.
 
-Test infrastructure (used by tests/test_mavlink_*.py and tests/test_gcs.py); the vehicle here is the
-KINEMATIC STAND-IN (flightstack.mavlink.standin), not the flight stack.
+Test infrastructure (used by tests/test_mavlink_*.py, tests/test_gcs.py, tests/test_sitl_clients.py and
+the SITL flows); the vehicle here is the KINEMATIC STAND-IN (flightstack.mavlink.standin), not the flight
+stack.
 """
 
 from __future__ import annotations
