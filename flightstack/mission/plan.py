@@ -48,8 +48,8 @@ from flightstack.mission.items import (
     MissionItem,
     MissionResult,
 )
-from flightstack.navigator.trajectory import PoseTrajectory, PoseWaypoint
 from flightstack.params import INT32, REAL32, ParamDef
+from flightstack.trajectory.pose import PoseTrajectory, PoseWaypoint
 
 __all__ = [
     "PARAMS",
