@@ -98,11 +98,13 @@ def test_estimator_fault_held_com_pos_fs_delay_lands_and_clears_when_healthy() -
     c.update(1.0, UP, STILL, estimator_ok=False)
     c.update(1.48, UP, STILL, estimator_ok=False)
     assert not c.failsafe and c.nav == NavState.HOLD
-    for k in range(30):
-        c.update(1.5 + 0.02 * k, UP, STILL, estimator_ok=False)
+    c.update(1.5, UP, STILL, estimator_ok=False)  # held exactly COM_POS_FS_DELAY
     assert c.failsafe & Failsafe.ESTIMATOR
-    assert failsafe_texts(c) == ["Failsafe: estimator fault, landing"]
     assert c.nav == NavState.LAND and c.take_request() == NavState.LAND
+    c.set_mode(1.6, NavState.HOLD)  # a ground station takes over: the same fault is not announced again
+    for k in range(30):
+        c.update(1.62 + 0.02 * k, UP, STILL, estimator_ok=False)
+    assert failsafe_texts(c) == ["Failsafe: estimator fault, landing"] and c.nav == NavState.HOLD
     c.update(2.5, UP, STILL)
     assert not c.failsafe
 
