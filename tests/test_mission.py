@@ -23,6 +23,7 @@ from flightstack.mission import (
     plan_mission,
     validate,
 )
+from flightstack.mission.plan import PEAK_SPEED
 from flightstack.navigator import PoseTrajectory, figure_r_waypoints
 from flightstack.paramtable import build_param_store
 
@@ -300,6 +301,32 @@ def test_a_nan_yaw_follows_mpc_yaw_mode_with_px4s_meanings() -> None:
     # a given yaw wins over the mode
     plan = plan_mission([_wp(0, 2.0, 0.0, 2.0, yaw=45.0)], geo, MissionLimits(yaw_mode=0), start)
     assert plan.waypoints[-1].h[0] == pytest.approx(45.0)
+
+
+def test_mpc_yaw_mode_0_turns_towards_the_waypoint_at_the_start_of_a_long_leg() -> None:
+    """PX4 turns to the waypoint's bearing at the start of the leg, at MPC_YAWRAUTO_MAX, and flies the
+    rest facing it: a 6 m leg east after one north turns 90 deg in PEAK_SPEED * 90 / 30 s (a knot where
+    the turn ends, on the leg, where its rest-to-rest profile is), not over the whole leg."""
+    geo = GeoFrame()
+    start = StartPose(np.array([0.0, 0.0, 2.0]), np.eye(3))
+    items = [_wp(0, 6.0, 0.0, 2.0), _wp(1, 6.0, 6.0, 2.0)]
+    lim = MissionLimits(yaw_mode=0)
+    plan = plan_mission(items, geo, lim, start)
+    assert plan.knot_seq == [-1, 0, -1, 1]
+    w0, wk, w1 = plan.waypoints[1], plan.waypoints[2], plan.waypoints[3]
+    t_turn = PEAK_SPEED * 90.0 / lim.ang_rate
+    assert wk.t - w0.t == pytest.approx(t_turn) and float(wk.h[0]) == pytest.approx(90.0)
+    # on the leg (ENU: x east, y north), part of the way along it
+    assert wk.x[1] == pytest.approx(6.0) and 0.0 < wk.x[0] < 6.0 and wk.x[2] == pytest.approx(2.0)
+
+    def yaw_at(t: float) -> float:
+        f = plan.trajectory.evaluate(t).R_d[:, 1]  # body 0's forward axis (RFU) in ENU
+        return math.degrees(math.atan2(f[0], f[1]))  # NED yaw
+
+    assert yaw_at(wk.t) == pytest.approx(90.0, abs=1.0)
+    assert 10.0 < yaw_at(w0.t + 0.5 * t_turn) < 80.0
+    for t in np.linspace(wk.t, w1.t, 7):
+        assert yaw_at(float(t)) == pytest.approx(90.0, abs=3.0)  # facing the waypoint after the turn
 
 
 def test_acceptance_radius_from_param2_else_nav_acc_rad_and_the_hold_time() -> None:

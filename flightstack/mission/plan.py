@@ -484,6 +484,17 @@ def plan_mission(
             T = _segment_time(x_cur, h_cur, x1, h1, limits, v_xy, v_up, v_down)
             if cmd == MavCmd.NAV_LOITER_TIME and float(np.linalg.norm(x1 - x_cur)) < 1e-6 and len(knots) > 1:
                 T = 0.0  # loiter here: only the wait
+            T_turn = PEAK_SPEED * abs(float(h1[0] - h_cur[0])) / limits.ang_rate
+            if (positional and not _finite(it.param4) and limits.yaw_mode in (0, 3) and T > 0.0
+                    and limits.min_segment <= T_turn <= T - limits.min_segment):
+                # MPC_YAW_MODE 0 / 3 as PX4 flies them: the heading turns towards the waypoint at the
+                # start of the leg (at MPC_YAWRAUTO_MAX), not over the whole leg (a turn shorter than a
+                # segment's minimum is spread over the leg); the knot where the turn
+                # ends lies where the leg's rest-to-rest profile is then (35 s^4 - 84 s^5 + 70 s^6 - 20 s^7)
+                f = T_turn / T
+                frac = f**4 * (35.0 - 84.0 * f + 70.0 * f * f - 20.0 * f**3)
+                add(T_turn, x_cur + frac * (x1 - x_cur), h1, False, -1, radius)
+                T -= T_turn
             if T > 0.0:
                 add(T, x1, h1, stop, s, radius)
             if hold > 0.0:
