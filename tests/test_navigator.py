@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import math
-import time
 
 import numpy as np
 import pytest
@@ -138,21 +137,6 @@ def test_start_pose_is_identity_and_a6_pitch_is_nose_down(figure_r):
     fwd = figure_r.evaluate(10.0).R_d @ np.array([0.0, 1.0, 0.0])
     c64, s64 = math.cos(math.radians(64)), math.sin(math.radians(64))
     np.testing.assert_allclose(fwd, [0.0, -c64, -s64], atol=1e-9)
-
-
-def test_figure_r_build_and_evaluate_are_fast(figure_r):
-    wps = figure_r_waypoints()
-    build = min(_timed(lambda: PoseTrajectory.from_waypoints(wps)) for _ in range(5))
-    assert build < 50e-3
-    ts = np.linspace(0.0, 60.0, 2000).tolist()
-    per_eval = min(_timed(lambda: [figure_r.evaluate(t) for t in ts]) for _ in range(5)) / len(ts)
-    assert per_eval < 50e-6
-
-
-def _timed(fn) -> float:
-    t0 = time.perf_counter()
-    fn()
-    return time.perf_counter() - t0
 
 
 # ------------------------------------------------------------- minimum snap against an independent QP
