@@ -215,7 +215,12 @@ def m_skew(a):
 
 @njit(cache=True, fastmath=True, error_model="numpy")
 def m_exp(phi):
-    """exp(S(phi)) (Rodrigues, Eq. (A19)) with a series near zero."""
+    """exp(S(phi)) (Rodrigues, Eq. (A19)) as a row-major 9-tuple, with a series near zero.
+
+    The plant integrator's exponential: its series reaches to |phi| = 0.1, so the integrator's small
+    steps call no sin or cos. The flight stack's is ``flightstack.geometry.exp_so3``, which agrees
+    to a few ulps (tests/test_tuple3.py) but not bit for bit, so the plant keeps its own.
+    """
     th2 = phi[0] * phi[0] + phi[1] * phi[1] + phi[2] * phi[2]
     if th2 < 1e-2:
         # Taylor series, truncation error < th^8 / 9! < 3e-14 for th < 0.1 (no sin/cos calls)
