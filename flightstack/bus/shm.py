@@ -576,6 +576,7 @@ class ExchangeBus:
         self._bus = bus
         self.shm: ShmMailbox | None = None
         self._reader_lock = threading.Lock()
+        self._reader_close: Callable[[], None] | None = None  # the delivery thread's stop, if one runs
 
     @property
     def exchange(self) -> str:
@@ -594,6 +595,9 @@ class ExchangeBus:
         self.close()
 
     def close(self) -> None:
+        stop = self._reader_close
+        if stop is not None:  # never close the semaphore under a thread blocked on it
+            stop()
         if self.shm is not None:
             self.shm.close()
         self._bus.close()
@@ -652,12 +656,16 @@ class ExchangeBus:
         th = threading.Thread(target=serve, name=f"shm-{topic}", daemon=True)
 
         def close() -> None:
+            if stop.is_set():
+                return
             stop.set()
             ring.waker.post()  # wakes the thread at once; a spurious wake-up for a later reader
             if th is not threading.current_thread():
-                th.join(2.0)
+                th.join(2.0 * _BLOCK_CHUNK_S + 1.0)
+            self._reader_close = None
             self._reader_lock.release()
 
+        self._reader_close = close
         th.start()
         return Subscription(topic, close)
 
