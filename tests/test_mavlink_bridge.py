@@ -1,6 +1,6 @@
 """The MAVLink bridge against real pymavlink clients over real UDP sockets (free ports).
 
-The vehicle is the KINEMATIC STAND-IN (flightstack.mavlink.standin) with the real Commander,
+The vehicle is the KINEMATIC STAND-IN (sim.harness.standin) with the real Commander,
 ParamStore and MissionStore; the SITL end-to-end tests live elsewhere.
 """
 
@@ -616,8 +616,8 @@ def test_px4_custom_mode_encoding_decodes_with_pymavlinks_px4_map() -> None:
 
 
 def test_the_stand_in_satisfies_the_vehicle_api_protocol() -> None:
-    from flightstack.mavlink.standin import KinematicStandIn
     from flightstack.mavlink.vehicle import VehicleApi
+    from sim.harness.standin import KinematicStandIn
 
     assert isinstance(KinematicStandIn(), VehicleApi)
 

@@ -1,6 +1,6 @@
 """Real ground-station clients against the bridge: MAVProxy (piped stdin) and MAVSDK 4.x (native binding).
 
-The vehicle is the KINEMATIC STAND-IN (flightstack.mavlink.standin); the SITL end-to-end versions come
+The vehicle is the KINEMATIC STAND-IN (sim.harness.standin); the SITL end-to-end versions come
 with the runtime. Each client runs in a subprocess (a crash of native code cannot take pytest down).
 
 Notes found here (MAVProxy 1.8.75, pymavlink 2.4.50, mavsdk 4.1.0):

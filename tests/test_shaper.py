@@ -161,8 +161,8 @@ def test_a_plain_waypoint_mission_started_on_the_ground_takes_off_in_place_first
     """PX4's mission start: first item not a takeoff, vehicle on the ground -> a vertical climb where it
     stands, heading held, to max(first item's altitude, current + MIS_TAKEOFF_ALT), announced, then the
     items (the kinematic stand-in flies the real navigator's shaped setpoints)."""
-    from flightstack.mavlink.standin import KinematicStandIn
     from flightstack.mission.items import MavFrame, MissionItem
+    from sim.harness.standin import KinematicStandIn
 
     clock = {"t": 0.0}
     V = KinematicStandIn(clock=lambda: clock["t"])
@@ -200,8 +200,8 @@ def test_rtl_follows_rtl_return_alt_rtl_descend_alt_and_rtl_land_delay(ret: floa
     """PX4's return: climb to RTL_RETURN_ALT above home when lower (else keep the altitude), fly to above
     home, descend to RTL_DESCEND_ALT (at most the return altitude), hover RTL_LAND_DELAY s (-1: until told
     otherwise), land (the kinematic stand-in flies the real navigator's shaped setpoints)."""
-    from flightstack.mavlink.standin import KinematicStandIn
     from flightstack.msg.messages import NavState
+    from sim.harness.standin import KinematicStandIn
 
     clock = {"t": 0.0}
     V = KinematicStandIn(clock=lambda: clock["t"])
@@ -254,9 +254,9 @@ def test_a_missions_return_item_flies_rtl_modes_return_with_its_parameters() -> 
     """MAV_CMD_NAV_RETURN_TO_LAUNCH in a mission: the items before it flown, then RTL mode's return
     (announced), climbing to RTL_RETURN_ALT first (it is above the last item), home, descend to
     RTL_DESCEND_ALT, land, disarm; no mission leg flies it at the item's altitude."""
-    from flightstack.mavlink.standin import KinematicStandIn
     from flightstack.mission.items import MavCmd, MavFrame, MissionItem
     from flightstack.msg.messages import NavState
+    from sim.harness.standin import KinematicStandIn
 
     clock = {"t": 0.0}
     V = KinematicStandIn(clock=lambda: clock["t"])

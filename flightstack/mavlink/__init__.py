@@ -1,5 +1,6 @@
-"""MAVLink edge of the stack (PX4-compatible dialect, docs/mavlink.md): the bridge, the VehicleApi contract
-it calls, PX4's mode encoding and a kinematic stand-in vehicle for protocol tests."""
+"""MAVLink edge of the stack (PX4-compatible dialect, docs/mavlink.md): the bridge, its protocols and streams,
+the VehicleApi contract it calls and PX4's mode encoding. (The kinematic stand-in vehicle for protocol tests
+is sim.harness.standin.)"""
 
 from flightstack.mavlink.bridge import Bridge, BridgeConfig
 from flightstack.mavlink.vehicle import OffboardSetpoint, Severity, Telemetry, VehicleApi

@@ -1,8 +1,7 @@
 """Helpers for protocol tests: free UDP ports, a stand-in vehicle behind a bridge, a lossy UDP proxy.
 
 Test infrastructure (used by tests/test_mavlink_*.py, tests/test_gcs.py, tests/test_sitl_clients.py and
-the SITL flows); the vehicle here is the KINEMATIC STAND-IN (flightstack.mavlink.standin), not the flight
-stack.
+the SITL flows); the vehicle here is the KINEMATIC STAND-IN (sim.harness.standin), not the flight stack.
 """
 
 from __future__ import annotations
@@ -14,7 +13,7 @@ import threading
 from collections.abc import Callable
 
 from flightstack.mavlink.bridge import Bridge, BridgeConfig
-from flightstack.mavlink.standin import KinematicStandIn, StandInRunner
+from sim.harness.standin import KinematicStandIn, StandInRunner
 
 __all__ = ["free_udp_port", "StandInHarness", "LossyUdpProxy"]
 

@@ -11,7 +11,7 @@ hold); tests pass a manual clock to show that timers run on the vehicle's clock.
 the kinematics to ``now()``; :class:`StandInRunner` calls ``step`` and ``Bridge.poll`` at a fixed rate on
 its own thread (the stand-in's "stack thread").
 
-``python -m flightstack.mavlink.standin [--gcs-port 14550 --api-port 14540 ...]`` runs one for a ground
+``python -m sim.harness.standin [--gcs-port 14550 --api-port 14540 ...]`` runs one for a ground
 station to connect to.
 """
 
@@ -250,7 +250,7 @@ def main(argv: list[str] | None = None) -> int:
     from flightstack.mavlink.bridge import Bridge, BridgeConfig
 
     ap = argparse.ArgumentParser(
-        prog="python -m flightstack.mavlink.standin",
+        prog="python -m sim.harness.standin",
         description="Kinematic stand-in vehicle (NOT the flight stack) behind the "
         "MAVLink bridge, for ground-station development.",
     )
