@@ -121,6 +121,12 @@ def test_the_bus_facade_carries_the_two_topics_and_delegates_the_rest() -> None:
         assert inner.stats[SENSORS].published == 70 and inner.stats[ACTUATOR_COMMAND].received == 70
         with pytest.raises(TypeError, match="carries SensorBundle"):
             bus.publish(SENSORS, ActuatorCommand())
+        # the incoming topic over the inner bus meanwhile: counted and dropped, never delivered
+        with bus.poller(ACTUATOR_COMMAND) as poller:
+            inner.publish(ACTUATOR_COMMAND, ActuatorCommand(step=7))
+            inner.publish_raw(ACTUATOR_COMMAND, b"garbage")
+            assert poller.poll() is None
+        assert bus.stray == 1 and inner.stats[ACTUATOR_COMMAND].decode_errors == 1
     finally:
         _stop(peer)
         bus.close()
@@ -133,8 +139,8 @@ def test_no_torn_record_under_a_hammering_writer() -> None:
         assert peer.stdout.readline().strip() == "ready"
         ring = mb.in_ring
         last, reads = -1, 0
-        end = time.monotonic() + 2.0
-        while time.monotonic() < end:
+        end = time.monotonic() + 30.0  # a loaded machine: until the writer has lapped us, at most 30 s
+        while time.monotonic() < end and (reads < 2000 or ring.overruns == 0):
             p = ring.pop()
             if p is None:
                 continue
@@ -146,7 +152,7 @@ def test_no_torn_record_under_a_hammering_writer() -> None:
     finally:
         _stop(peer)
         mb.close()
-    assert reads > 1000
+    assert reads >= 2000
     assert ring.overruns > 0  # the writer lapped the reader: overwritten slots were met and skipped
 
 

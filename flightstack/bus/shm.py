@@ -570,13 +570,19 @@ class ExchangeBus:
     """The bus a plant or a stack runs on: ``sensors`` and ``actuator_command`` over the mailbox once
     ``use(mailbox)`` was called (after the negotiation), everything else, and both before it, over
     ``bus``. Counters go to ``bus.stats``. Only one reader of the incoming topic at a time (a
-    subscription, a mailbox or a poller), as the plant and the stack use it."""
+    subscription, a mailbox or a poller), as the plant and the stack use it.
+
+    While a reader takes the incoming topic from the mailbox, the same topic on ``bus`` is still
+    listened to: what arrives there comes from another publisher (a second plant on the vehicle's
+    keys, a malformed message); it is counted (``bus.stats``: received or decode_errors, and
+    ``stray``) and dropped."""
 
     def __init__(self, bus) -> None:
         self._bus = bus
         self.shm: ShmMailbox | None = None
         self._reader_lock = threading.Lock()
         self._reader_close: Callable[[], None] | None = None  # the delivery thread's stop, if one runs
+        self.stray = 0  # messages of the mailbox's incoming topic that came over ``bus`` instead
 
     @property
     def exchange(self) -> str:
@@ -628,7 +634,22 @@ class ExchangeBus:
         if not self._is_in(topic):
             return self._bus.poller(topic, depth)
         self._take_reader()
-        return ShmPoller(self._bus, self.shm, self._reader_lock.release)
+        stray = self._listen_stray(topic)
+
+        def close() -> None:
+            stray.close()
+            self._reader_lock.release()
+
+        return ShmPoller(self._bus, self.shm, close)
+
+    def _listen_stray(self, topic: str) -> Subscription:
+        def on_stray(msg: Any) -> None:
+            self.stray += 1
+            if self.stray <= 3:
+                log.warning("a %s on %r came over the bus while the exchange runs over the mailbox: "
+                            "dropped (another publisher on this vehicle's keys?)", type(msg).__name__, topic)
+
+        return self._bus.subscribe(topic, on_stray)
 
     def subscribe(self, topic: str, callback: Callable[[Any], None]) -> Subscription:
         if not self._is_in(topic):
@@ -654,11 +675,13 @@ class ExchangeBus:
                 log.exception("mailbox delivery on %r failed", topic)
 
         th = threading.Thread(target=serve, name=f"shm-{topic}", daemon=True)
+        stray = self._listen_stray(topic)
 
         def close() -> None:
             if stop.is_set():
                 return
             stop.set()
+            stray.close()
             ring.waker.post()  # wakes the thread at once; a spurious wake-up for a later reader
             if th is not threading.current_thread():
                 th.join(2.0 * _BLOCK_CHUNK_S + 1.0)

@@ -215,7 +215,7 @@ def _exchange_report(bus, why: str | None) -> dict:
         return {"mode": "zenoh", "why": why}
     return {"mode": "shm", "segment": mb.name, "wake": mb.wake, "spin_s": mb.in_ring.spin_s,
             "read_overruns": mb.in_ring.overruns, "blocked_waits": mb.in_ring.wakeups,
-            "records_written": mb.out_ring.written}
+            "records_written": mb.out_ring.written, "stray_bus_messages": bus.stray}
 
 
 def cmd_sim(args) -> int:
