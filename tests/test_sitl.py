@@ -63,12 +63,20 @@ def _start(args: list[str], tmp_path, name: str) -> tuple[subprocess.Popen, str]
 def test_a_killed_peer_is_detected_and_the_survivor_fails_safe(tmp_path, victim, wait) -> None:
     """SIGKILL one side mid-flight: the stack reports the lost plant and stops its motors; the plant
     reports the lost stack; each within the stated 2 s timeout, blocking or busy-waiting."""
-    ep = free_endpoint()
+    from flightstack.bus import ZenohBus
+    from flightstack.msg.topics import COMMANDER_STATUS
+
+    ep, ep_stack = free_endpoint(), free_endpoint()
     procs = {"plant": _start(["sim", "--listen", ep, "--speed", "max", wait], tmp_path, "plant"),
-             "stack": _start(["stack", "--connect", ep, "--hover", "1.0", *QUIET, wait], tmp_path, "stack")}
+             "stack": _start(["stack", "--connect", ep, "--listen", ep_stack, "--hover", "1.0", *QUIET, wait],
+                             tmp_path, "stack")}
     survivor = "stack" if victim == "plant" else "plant"
     try:
-        time.sleep(15.0)  # started, exchanging (a loaded machine starts two numba processes slowly)
+        # exchanging: the stack's clock (its commander status) past 2 s of flight; a loaded machine
+        # starts two numba processes slowly, so this waits for the flight, not for a wall time
+        with ZenohBus(connect=[ep_stack]) as bus:
+            status = bus.mailbox(COMMANDER_STATUS).wait_for(lambda m: m.t > 2.0, timeout=240)
+        assert status is not None
         assert all(p.poll() is None for p, _ in procs.values())
         procs[victim][0].send_signal(signal.SIGKILL)
         t0 = time.monotonic()
@@ -90,9 +98,12 @@ def test_malformed_message_on_a_topic_is_counted_and_dropped(tmp_path) -> None:
     from flightstack.msg.topics import COMMANDER_STATUS
 
     ep, ep_stack = free_endpoint(), free_endpoint()
-    plant, _ = _start(["sim", "--listen", ep, "--speed", "1", "--duration", "6"], tmp_path, "plant")
+    # the per-sample exchange over zenoh (on one host it is shared memory by default): the path a
+    # malformed sample can come in by
+    plant, _ = _start(["sim", "--listen", ep, "--speed", "1", "--duration", "6", "--exchange", "zenoh"],
+                      tmp_path, "plant")
     stack, stack_rep = _start(["stack", "--connect", ep, "--listen", ep_stack, "--duration", "6",
-                               "--no-mavlink", "--log-dir", ""], tmp_path, "stack")
+                               "--no-mavlink", "--log-dir", "", "--exchange", "zenoh"], tmp_path, "stack")
     try:
         with ZenohBus(connect=[ep_stack]) as bus:  # a third peer, talking to the stack directly
             assert bus.wait_connected(1, timeout=20)
