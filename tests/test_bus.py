@@ -31,7 +31,7 @@ from flightstack.bus import (
     topic_key,
 )
 from flightstack.bus.bench import ping, sample_bundle
-from flightstack.msg.topics import ACTUATOR_COMMAND, SENSORS, TOPICS
+from flightstack.msg.topics import ACTUATOR_COMMAND, QUERIES, SENSORS, TOPICS
 
 pytestmark = pytest.mark.timeout(90)
 
@@ -77,7 +77,9 @@ def test_round_trip_of_every_message_type(pair):
     a, b = pair
     rng = np.random.default_rng(3)
     topics = {t.type: name for name, t in TOPICS.items()}
-    assert set(topics) == set(fm.message_types())
+    # every message travels on a topic or in a query (tests/test_bus_query.py round-trips those)
+    queried = {q.request for q in QUERIES.values()} | {q.reply for q in QUERIES.values()}
+    assert set(topics) | queried == set(fm.message_types())
     boxes = {name: b.mailbox(name) for name in topics.values()}
     for cls, name in topics.items():
         _ready(a, name)

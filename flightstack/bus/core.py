@@ -414,6 +414,27 @@ class Bus(ABC):
         """Block until some subscriber (anywhere on the bus) matches ``topic``; False on timeout."""
         return True
 
+    # --- queries (typed layer and errors: flightstack.bus.query) ---------------------------------
+    def declare_queryable(self, name: str, handler: Callable[[bytes, Callable[[bytes], None]], None]
+                          ) -> Subscription:
+        """Serve the query ``name``: ``handler(payload, reply)``, ``reply(bytes)`` once, from any thread."""
+        self._check_open()
+        check_name(name, "query")
+        return self._declare_queryable(name, handler)
+
+    def get(self, name: str, payload: bytes, timeout: float) -> bytes:
+        """The reply payload of the query ``name`` (flightstack.bus.query's QueryTimeout, NoResponder)."""
+        self._check_open()
+        check_name(name, "query")
+        return self._get(name, payload, timeout)
+
+    def _declare_queryable(self, name: str, handler: Callable[[bytes, Callable[[bytes], None]], None]
+                           ) -> Subscription:
+        raise NotImplementedError(f"{type(self).__name__} has no queries")
+
+    def _get(self, name: str, payload: bytes, timeout: float) -> bytes:
+        raise NotImplementedError(f"{type(self).__name__} has no queries")
+
     @property
     def closed(self) -> bool:
         return self._closed

@@ -13,6 +13,7 @@ from collections.abc import Callable
 from typing import Any
 
 from flightstack.bus.core import DEFAULT_VEHICLE, Bus, Subscription, match_topic
+from flightstack.bus.query import InProcessQueries
 from flightstack.msg import Message
 
 __all__ = ["InProcessBus"]
@@ -28,6 +29,7 @@ class InProcessBus(Bus):
         self._subs: dict[str, list[Callable[[Any], None]]] = {}  # topic -> callbacks (copy on write)
         self._raw: list[tuple[str, Callable[[str, bytes], None]]] = []
         self._slock = threading.Lock()
+        self._queries = InProcessQueries()
 
     def _publish_bytes(self, topic: str, payload: bytes, msg: Message | None) -> None:
         cbs = self._subs.get(topic)
@@ -72,10 +74,17 @@ class InProcessBus(Bus):
 
         return Subscription(pattern, close)
 
+    def _declare_queryable(self, name: str, handler) -> Subscription:
+        return Subscription(name, self._queries.declare(name, handler))
+
+    def _get(self, name: str, payload: bytes, timeout: float) -> bytes:
+        return self._queries.get(name, payload, timeout)
+
     def wait_subscribed(self, topic: str, timeout: float = 5.0) -> bool:
         return bool(self._subs.get(topic)) or any(match_topic(p, topic) for p, _ in self._raw)
 
     def _close_transport(self) -> None:
+        self._queries.clear()
         with self._slock:
             self._subs.clear()
             self._raw = []

@@ -22,6 +22,7 @@ from typing import Any
 import zenoh
 
 from flightstack.bus.core import DEFAULT_VEHICLE, KEY_PREFIX, Bus, Subscription, topic_key
+from flightstack.bus.query import NoResponderError, QueryError, QueryTimeoutError
 from flightstack.msg import Message
 from flightstack.msg.topics import TOPICS
 
@@ -246,6 +247,43 @@ class ZenohBus(Bus):
             self._undeclare_raw(zsub)
 
         return Subscription(pattern, close)
+
+    def _declare_queryable(self, name: str, handler: Callable[[bytes, Callable[[bytes], None]], None]
+                           ) -> Subscription:
+        key = topic_key(self.vehicle, name)
+
+        def on_query(query: Any) -> None:
+            try:
+                if self._closed:
+                    return
+                payload = query.payload.to_bytes() if query.payload is not None else b""
+                # the query object is kept until answered: zenoh sends the reply then (any thread)
+                def reply(data: bytes) -> None:
+                    query.reply(key, data)
+                    query.drop()  # the final answer: the client's get ends now, not at its timeout
+
+                handler(payload, reply)
+            except Exception:  # noqa: BLE001 - nothing may propagate into zenoh's thread
+                log.exception("zenoh query on %r failed", name)
+
+        with self._zlock:
+            self._check_open()
+            zq = self._session.declare_queryable(key, self._handler(on_query))
+            self._raw_subs.append(zq)
+        return Subscription(name, lambda: self._undeclare_raw(zq))
+
+    def _get(self, name: str, payload: bytes, timeout: float) -> bytes:
+        replies = self._session.get(topic_key(self.vehicle, name), payload=payload, timeout=timeout,
+                                    target=zenoh.QueryTarget.BEST_MATCHING,
+                                    consolidation=zenoh.ConsolidationMode.NONE)
+        for r in replies:
+            if r.ok is not None:
+                return r.ok.payload.to_bytes()
+            err = r.err.payload.to_bytes().decode(errors="replace") if r.err is not None else "?"
+            if err.lower().startswith("timeout"):
+                raise QueryTimeoutError(f"no reply to {name!r} within {timeout:g} s")
+            raise QueryError(f"query {name!r} failed: {err}")
+        raise NoResponderError(f"nobody serves {name!r}")
 
     def _undeclare_raw(self, zsub: Any) -> None:
         with self._zlock:

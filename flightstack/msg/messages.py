@@ -24,7 +24,10 @@ __all__ = [
     "Clock", "ImuSample", "EncoderSample", "PoseMeasurement", "TruthState", "SensorBundle",
     "VehicleStateEstimate", "PoseSetpoint", "WrenchSetpoint", "TaSetpoints", "ActuatorCommand",
     "ActuatorStatus", "TaskStatus", "SchedulerStatus", "CommanderStatus", "StartupState", "StartupStatus",
-    "SimInfo",
+    "SimInfo", "VehicleCommandOp", "MissionOp", "ParamOp",
+    "VehicleOdometry", "VehicleOutputs", "VehicleStatus", "StatusText", "MissionItemReached", "GcsHeartbeat",
+    "OffboardArrival", "OffboardTarget", "VehicleCommandRequest", "CommandReply", "ParamRequest",
+    "ParamValue", "ParamReply", "MissionItemRecord", "MissionRequest", "MissionReply",
 ]
 
 
@@ -346,7 +349,7 @@ class StartupStatus(Message):
     for 10 s during the start is reported as failed in the stage it last named."""
 
     t: float = scalar("f8", "s", "-", "wall seconds since the process started")
-    process: str = text_field("'plant' or 'stack'")
+    process: str = text_field("'plant', 'stack' or 'bridge'")
     state: StartupState = scalar("u1", "enum", "-", "start-up state", enum=StartupState)
     stage: str = text_field("the warm-up stage running (or why it failed)")
     k: int = scalar("u2", "count", "-", "warm-up stages begun")
@@ -365,3 +368,231 @@ class SimInfo(Message):
     truth: str = text_field("the true vehicle parameters (Table 1), JSON of VehicleParams.to_dict()")
     wind: str = text_field("the wind profile (its repr, e.g. DefaultGust(scale=1.0, ...)), 'none' for none")
     extra: str = text_field("JSON object of further conditions (actuators, ground, ...)")
+
+
+# --- the MAVLink bridge process <-> the stack (flightstack.mavlink.busvehicle, runtime.vehicle_service) ---
+class VehicleCommandOp(enum.IntEnum):
+    """What a VehicleCommandRequest asks of the stack (the VehicleApi's requests)."""
+
+    ARM = 0
+    DISARM = 1
+    TAKEOFF = 2
+    LAND = 3
+    RTL = 4
+    HOLD = 5
+    REPOSITION = 6
+    SET_OFFBOARD = 7
+    MISSION_START = 8
+    SET_MISSION_CURRENT = 9
+    SET_HOME = 10
+
+
+class MissionOp(enum.IntEnum):
+    """What a MissionRequest asks of the stack's mission store."""
+
+    UPLOAD = 0      # validate the items and store them only if accepted
+    DOWNLOAD = 1    # the stored items
+    CLEAR = 2
+
+
+class ParamOp(enum.IntEnum):
+    """What a ParamRequest asks of the stack's parameter store."""
+
+    LIST = 0
+    GET = 1
+    SET = 2
+
+
+@message(id=50, version=1)
+class VehicleOdometry(Message):
+    """The estimate the MAVLink streams show (published at the commander's rate, 50 Hz)."""
+
+    t: float = scalar("f8", "s", "-", "stack time")
+    x: np.ndarray = array("f8", (3,), "m", "ENU", "position of body 0's CM")
+    v: np.ndarray = array("f8", (3,), "m/s", "ENU", "velocity of body 0's CM")
+    R0: np.ndarray = array("f8", (3, 3), "1", "ENU<-body0", "^I R_0")
+    w0: np.ndarray = array("f8", (3,), "rad/s", "body0", "^0 omega_0")
+
+
+@message(id=51, version=1)
+class VehicleOutputs(Message):
+    """The setpoint being flown and the TA outputs, for the MAVLink streams (50 Hz)."""
+
+    t: float = scalar("f8", "s", "-", "stack time")
+    x_d: np.ndarray = array("f8", (3,), "m", "ENU", "desired position")
+    v_d: np.ndarray = array("f8", (3,), "m/s", "ENU", "desired velocity")
+    R0_d: np.ndarray = array("f8", (3, 3), "1", "ENU<-body0_d", "desired attitude ^I R_{0_d}")
+    w_d: np.ndarray = array("f8", (3,), "rad/s", "body0_d", "desired body rate")
+    ta_u: np.ndarray = array("f8", (3, 3), "N m", "TA_i", "^i u_i, the last command")
+    ta_spin: np.ndarray = array("f8", (3,), "rad/s", "TA_i", "absolute spin of each rotor")
+    ta_angles: np.ndarray = array("f8", (3, 2), "rad", "gimbal_i", "gimbal angles of each TA")
+
+
+@message(id=52, version=1)
+class VehicleStatus(Message):
+    """Arming, mode, mission progress and the geodetic frame, for the MAVLink streams (50 Hz)."""
+
+    t: float = scalar("f8", "s", "-", "stack time")
+    armed: bool = scalar("?", "bool", "-", "armed")
+    nav_state: NavState = scalar("u1", "enum", "-", "navigation state", enum=NavState)
+    landed: bool = scalar("?", "bool", "-", "the land detector says on the ground")
+    estimator_ok: bool = scalar("?", "bool", "-", "the estimator reports no fault")
+    failsafe: Failsafe = scalar("u4", "bitfield", "-", "failsafe conditions acted on", enum=Failsafe)
+    battery_v: float = scalar("f8", "1", "-", "battery voltage [V] (NaN: unknown)")
+    mission_current: int = scalar("u4", "count", "-", "seq of the item flown to (or next)")
+    mission_state: int = scalar("u1", "1", "-", "MAVLink MISSION_STATE")
+    mission_count: int = scalar("u4", "count", "-", "items stored")
+    mission_generation: int = scalar("u8", "count", "-", "missions stored so far (uploads and clears)")
+    mission_max_items: int = scalar("u4", "count", "-", "largest mission the store takes")
+    geo_origin: np.ndarray = array("f8", (3,), "1", "-", "global origin: lat [deg], lon [deg], alt AMSL [m]")
+    home_enu: np.ndarray = array("f8", (3,), "m", "ENU", "home, a ground point")
+    ground_z: float = scalar("f8", "m", "ENU", "CM height of the vehicle at rest on its gear")
+
+
+@message(id=53, version=1)
+class StatusText(Message):
+    """One announcement of the stack for the ground stations (MAVLink STATUSTEXT), as it is made."""
+
+    t: float = scalar("f8", "s", "-", "stack time")
+    severity: int = scalar("u1", "1", "-", "MAV_SEVERITY (0 emergency .. 7 debug)")
+    text: str = text_field("the announcement")
+
+
+@message(id=54, version=1)
+class MissionItemReached(Message):
+    """A mission item reached (MAVLink MISSION_ITEM_REACHED), as it happens."""
+
+    t: float = scalar("f8", "s", "-", "stack time")
+    seq: int = scalar("u4", "count", "-", "the item's seq")
+
+
+@message(id=55, version=1)
+class GcsHeartbeat(Message):
+    """A ground station's HEARTBEAT arrived at the bridge: the commander stamps it on its clock."""
+
+    t: float = scalar("f8", "s", "-", "the bridge's view of the stack time at the arrival")
+    system: int = scalar("u1", "count", "-", "the ground station's MAVLink system id")
+    component: int = scalar("u1", "count", "-", "its component id")
+
+
+@message(id=56, version=1)
+class OffboardArrival(Message):
+    """An offboard setpoint (either half) arrived at the bridge and was accepted (COM_OF_LOSS_T)."""
+
+    t: float = scalar("f8", "s", "-", "the bridge's view of the stack time at the arrival")
+
+
+@message(id=57, version=1)
+class OffboardTarget(Message):
+    """The latest paired full-pose offboard setpoint (NaN components: not commanded)."""
+
+    t: float = scalar("f8", "s", "-", "stack time it was formed")
+    x: np.ndarray = array("f8", (3,), "m", "ENU", "position (NaN: not commanded)")
+    v: np.ndarray = array("f8", (3,), "m/s", "ENU", "velocity (NaN: not commanded)")
+    a: np.ndarray = array("f8", (3,), "m/s^2", "ENU", "acceleration (NaN: not commanded)")
+    R_d: np.ndarray | None = array("f8", (3, 3), "1", "ENU<-body0_d", "attitude (absent: keep the one held)",
+                                   optional=True)
+    w_d: np.ndarray = array("f8", (3,), "rad/s", "body0_d", "body rate feed-forward (NaN: none)")
+    yaw_rate: float = scalar("f8", "rad/s", "ENU", "rate about E3 (NaN: none)")
+    source: str = text_field("'position', 'attitude' or 'both'")
+
+
+@message(id=60, version=1)
+class VehicleCommandRequest(Message):
+    """A request to the stack (query ``vehicle/command``); answered by a CommandReply."""
+
+    op: VehicleCommandOp = scalar("u1", "enum", "-", "the request", enum=VehicleCommandOp)
+    force: bool = scalar("?", "bool", "-", "arm / disarm: skip the checks")
+    value: float = scalar("f8", "m", "-", "take-off height above home [m]")
+    x: np.ndarray = array("f8", (3,), "m", "ENU", "reposition target / new home (NaN keeps a component)")
+    speed: float = scalar("f8", "m/s", "-", "reposition speed (-1: the default)")
+    yaw: float = scalar("f8", "rad", "-", "reposition heading, NED yaw (NaN keeps it)")
+    seq: int = scalar("i4", "count", "-", "mission item (start, set current)")
+    enabled: bool = scalar("?", "bool", "-", "offboard on or off")
+    timeout_s: float = scalar("f8", "s", "-", "served only within this many seconds of its arrival")
+
+
+@message(id=61, version=1)
+class CommandReply(Message):
+    """The stack's answer to a VehicleCommandRequest."""
+
+    t: float = scalar("f8", "s", "-", "stack time it was served")
+    ok: bool = scalar("?", "bool", "-", "done")
+    reason: str = text_field("why not (empty when ok)")
+
+
+@message(id=62, version=1)
+class ParamRequest(Message):
+    """A request to the stack's parameter store (queries ``param/list``, ``param/get``, ``param/set``)."""
+
+    op: ParamOp = scalar("u1", "enum", "-", "list, get or set", enum=ParamOp)
+    name: str = text_field("parameter id (get by name, set)")
+    index: int = scalar("i4", "count", "-", "get by index when >= 0")
+    value: float = scalar("f8", "1", "-", "the new value (set)")
+    timeout_s: float = scalar("f8", "s", "-", "served only within this many seconds of its arrival")
+
+
+@record(version=1)
+class ParamValue(Message):
+    """One parameter's value in force (a ParamReply list element)."""
+
+    name: str = text_field("parameter id")
+    value: float = scalar("f8", "1", "-", "value in force")
+    ptype: str = text_field("'REAL32' or 'INT32'")
+    index: int = scalar("u4", "count", "-", "index in the store")
+
+
+@message(id=63, version=1)
+class ParamReply(Message):
+    """The stack's answer to a ParamRequest: the values asked for (set: the one in force after it)."""
+
+    ok: bool = scalar("?", "bool", "-", "found (get), accepted (set)")
+    reason: str = text_field("why not")
+    count: int = scalar("u4", "count", "-", "parameters in the store")
+    params: list[ParamValue] = records(ParamValue, "the values")
+
+
+@record(version=1)
+class MissionItemRecord(Message):
+    """One mission item (flightstack.mission.items.MissionItem) in a MissionRequest or MissionReply."""
+
+    seq: int = scalar("u4", "count", "-", "index in the mission")
+    frame: int = scalar("u4", "1", "-", "MAV_FRAME")
+    command: int = scalar("u4", "1", "-", "MAV_CMD")
+    param1: float = scalar("f8", "1", "-", "command parameter 1")
+    param2: float = scalar("f8", "1", "-", "command parameter 2")
+    param3: float = scalar("f8", "1", "-", "command parameter 3")
+    param4: float = scalar("f8", "1", "-", "command parameter 4")
+    x: float = scalar("f8", "1", "-", "x in the item's frame (latitude [deg] or [m])")
+    y: float = scalar("f8", "1", "-", "y in the item's frame (longitude [deg] or [m])")
+    z: float = scalar("f8", "1", "-", "z in the item's frame [m]")
+    autocontinue: int = scalar("u1", "count", "-", "autocontinue")
+    current: int = scalar("u1", "count", "-", "current flag")
+    mission_type: int = scalar("u1", "1", "-", "MAV_MISSION_TYPE")
+
+
+@message(id=64, version=1)
+class MissionRequest(Message):
+    """A request to the stack's mission store (queries ``mission/upload``, ``mission/download``,
+    ``mission/clear``). An upload is served only within ``timeout_s`` of its arrival: one the bridge
+    stopped waiting for never replaces the stored mission."""
+
+    op: MissionOp = scalar("u1", "enum", "-", "upload, download or clear", enum=MissionOp)
+    items: list[MissionItemRecord] = records(MissionItemRecord, "the mission (upload)")
+    has_start: bool = scalar("?", "bool", "-", "start_x and start_R hold the fallback start pose")
+    start_x: np.ndarray = array("f8", (3,), "m", "ENU", "fallback start position")
+    start_R: np.ndarray = array("f8", (3, 3), "1", "ENU<-body0", "fallback start attitude")
+    landed: bool = scalar("?", "bool", "-", "the vehicle on the ground (MIS_TKO_LAND_REQ 5)")
+    timeout_s: float = scalar("f8", "s", "-", "served only within this many seconds of its arrival")
+
+
+@message(id=65, version=1)
+class MissionReply(Message):
+    """The stack's answer to a MissionRequest."""
+
+    ok: bool = scalar("?", "bool", "-", "accepted")
+    result: int = scalar("u1", "1", "-", "MAV_MISSION_RESULT")
+    text: str = text_field("why not")
+    generation: int = scalar("u8", "count", "-", "missions stored so far")
+    current: int = scalar("u4", "count", "-", "the current item")
+    items: list[MissionItemRecord] = records(MissionItemRecord, "the stored mission (download)")

@@ -15,7 +15,11 @@ from flightstack.msg.schema import Message
 
 __all__ = ["Topic", "TOPICS", "topic_type", "SENSORS", "ACTUATOR_COMMAND", "CLOCK", "TRUTH", "IMU",
            "ENCODERS", "MOCAP", "ESTIMATE", "POSE_SETPOINT", "WRENCH_SETPOINT", "TA_SETPOINTS",
-           "ACTUATOR_STATUS", "SCHEDULER_STATUS", "COMMANDER_STATUS", "STARTUP", "SIM_INFO"]
+           "ACTUATOR_STATUS", "SCHEDULER_STATUS", "COMMANDER_STATUS", "STARTUP", "SIM_INFO",
+           "VEHICLE_ODOMETRY", "VEHICLE_OUTPUTS", "VEHICLE_STATUS", "STATUSTEXT", "MISSION_ITEM_REACHED",
+           "GCS_HEARTBEAT", "OFFBOARD_ARRIVAL", "OFFBOARD_TARGET", "Query", "QUERIES", "VEHICLE_COMMAND",
+           "PARAM_LIST", "PARAM_GET", "PARAM_SET", "MISSION_UPLOAD", "MISSION_DOWNLOAD", "MISSION_CLEAR",
+           "BRIDGE_RATE_HZ"]
 
 
 @dataclass(frozen=True)
@@ -46,6 +50,18 @@ SCHEDULER_STATUS = "scheduler_status"
 COMMANDER_STATUS = "commander_status"
 STARTUP = "startup"
 SIM_INFO = "sim_info"
+VEHICLE_ODOMETRY = "vehicle_odometry"
+VEHICLE_OUTPUTS = "vehicle_outputs"
+VEHICLE_STATUS = "vehicle_status"
+STATUSTEXT = "statustext"
+MISSION_ITEM_REACHED = "mission_item_reached"
+GCS_HEARTBEAT = "mavlink/gcs_heartbeat"
+OFFBOARD_ARRIVAL = "mavlink/offboard_arrival"
+OFFBOARD_TARGET = "mavlink/offboard_target"
+
+#: [Hz] the stack publishes the bridge's state topics at its commander's rate: at least the fastest
+#: stream built from them (ATTITUDE on the offboard-API link, 50 Hz)
+BRIDGE_RATE_HZ = 50.0
 
 TOPICS: dict[str, Topic] = {t.name: t for t in (
     Topic(SENSORS, m.SensorBundle, "plant", True, "one lockstep sensor exchange per vectoring period"),
@@ -64,7 +80,58 @@ TOPICS: dict[str, Topic] = {t.name: t for t in (
     Topic(COMMANDER_STATUS, m.CommanderStatus, "commander", False, "arming, modes, failsafes, faults"),
     Topic(STARTUP, m.StartupStatus, "plant and stack", False, "starting heartbeat: warm-up progress, ready"),
     Topic(SIM_INFO, m.SimInfo, "plant", False, "seed, true parameters, wind: for the flight log only"),
+    # the MAVLink bridge process' view of the stack (flightstack.runtime.vehicle_service publishes them
+    # when a bridge is configured; BRIDGE_RATE_HZ for the three periodic ones)
+    Topic(VEHICLE_ODOMETRY, m.VehicleOdometry, "stack (vehicle service)", False,
+          "50 Hz: the estimate for ATTITUDE, LOCAL_POSITION_NED, ODOMETRY ..."),
+    Topic(VEHICLE_OUTPUTS, m.VehicleOutputs, "stack (vehicle service)", False,
+          "50 Hz: the setpoint flown and the TA outputs (ATTITUDE_TARGET, ACTUATOR_OUTPUT_STATUS ...)"),
+    Topic(VEHICLE_STATUS, m.VehicleStatus, "stack (vehicle service)", False,
+          "50 Hz: arming, mode, mission progress, home (HEARTBEAT, SYS_STATUS, MISSION_CURRENT ...)"),
+    Topic(STATUSTEXT, m.StatusText, "stack (vehicle service)", False, "each announcement, as made"),
+    Topic(MISSION_ITEM_REACHED, m.MissionItemReached, "stack (vehicle service)", False,
+          "each mission item reached"),
+    Topic(GCS_HEARTBEAT, m.GcsHeartbeat, "MAVLink bridge", False, "each ground-station HEARTBEAT"),
+    Topic(OFFBOARD_ARRIVAL, m.OffboardArrival, "MAVLink bridge", False,
+          "each accepted offboard setpoint half"),
+    Topic(OFFBOARD_TARGET, m.OffboardTarget, "MAVLink bridge", False,
+          "the paired offboard setpoint, at the bridge's poll (50 Hz) while one streams"),
 )}
+
+
+@dataclass(frozen=True)
+class Query:
+    """A query (zenoh queryable at ``tricopter/<vehicle>/<name>``): name, request and reply message
+    types, who serves it, meaning."""
+
+    name: str
+    request: type[Message]
+    reply: type[Message]
+    server: str
+    doc: str
+
+
+VEHICLE_COMMAND = "vehicle/command"
+PARAM_LIST = "param/list"
+PARAM_GET = "param/get"
+PARAM_SET = "param/set"
+MISSION_UPLOAD = "mission/upload"
+MISSION_DOWNLOAD = "mission/download"
+MISSION_CLEAR = "mission/clear"
+
+QUERIES: dict[str, Query] = {q.name: q for q in (
+    Query(VEHICLE_COMMAND, m.VehicleCommandRequest, m.CommandReply, "stack (vehicle service)",
+          "arm, disarm, take off, land, return, hold, reposition, offboard, mission start and current, home"),
+    Query(PARAM_LIST, m.ParamRequest, m.ParamReply, "stack (vehicle service)", "every parameter"),
+    Query(PARAM_GET, m.ParamRequest, m.ParamReply, "stack (vehicle service)", "one parameter"),
+    Query(PARAM_SET, m.ParamRequest, m.ParamReply, "stack (vehicle service)", "set one parameter"),
+    Query(MISSION_UPLOAD, m.MissionRequest, m.MissionReply, "stack (vehicle service)",
+          "validate a mission and store it only if accepted"),
+    Query(MISSION_DOWNLOAD, m.MissionRequest, m.MissionReply, "stack (vehicle service)",
+          "the stored mission"),
+    Query(MISSION_CLEAR, m.MissionRequest, m.MissionReply, "stack (vehicle service)", "clear the mission"),
+)}
+
 
 
 def topic_type(name: str) -> type[Message] | None:
