@@ -161,10 +161,12 @@ def link_loss(folder: Path, seed: int) -> Flight:
     msgs = fl.messages
     fl.need(res["progress"], "mission progress before the loss", res, msgs)
     fl.need(seen, "link loss announced and 6 s flown after it", texts, msgs)
-    fs = [m for m in texts + msgs if "Failsafe" in m]
-    if fl.need(len(fs) == 1 and "GCS link lost" in fs[0] and "holding position" in fs[0],
+    # the commander announces each failsafe once (its messages); the listener sees the same STATUSTEXT
+    fs = [m for m in msgs if "Failsafe" in m]
+    if fl.need(len(fs) == 1 and "GCS link lost" in fs[0] and "holding position" in fs[0]
+               and [m for m in texts if "Failsafe" in m] == fs,
                "exactly one failsafe, the link loss, holding", texts, msgs):
-        k = texts.index(fs[0]) if fs[0] in texts else len(texts)
+        k = texts.index(fs[0])
         fl.need("Mode HOLD" not in texts[:k] and texts[k + 1:] == ["Mode HOLD"],
                 "the failsafe's HOLD mid-mission and nothing after it", texts)
     stack = fl.report.get("stack") or {}
@@ -242,8 +244,8 @@ def pymavlink_flight(folder: Path, seed: int) -> Flight:
     # and the next commander cycle)
     fl.need(res["loss_after_s"] is not None and 0.9 <= res["loss_after_s"] <= 1.3, "COM_OF_LOSS_T", res)
     fl.need(res["mode_end"] == "LOITER" and res["hold_drift_m"] < 0.25, "held after the loss", res)
-    fl.need(not [m for m in fl.messages if "Failsafe" in m and "offboard" not in m],
-            "no other failsafe", fl.messages)
+    fl.need([m for m in fl.messages if "Failsafe" in m] == fs, "no other failsafe (the commander's)",
+            fl.messages)
     t_of = log.after("Mode OFFBOARD")
     t_rp = log.after("Mode HOLD", t_of)
     t_of2 = log.after("Mode OFFBOARD", t_rp)
