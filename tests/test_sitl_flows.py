@@ -13,6 +13,7 @@ and 2 deg held 1 s, on the vehicle's clock). The flights share one xdist group: 
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -33,6 +34,7 @@ def _has_mavsdk() -> bool:
 
 def _fly(name: str, tmp_path: Path, seed: int) -> None:
     fl = FLIGHTS[name](tmp_path, seed)
+    (tmp_path / "flight.json").write_text(json.dumps(fl.summary(), indent=1) + "\n")  # for a later table
     print(f"\n[{fl.name}, seed {seed}; real-time factor {fl.report.get('real_time_factor')}]\n" + table([fl]))
     assert fl.flows, fl.failures
     assert not fl.failures, "\n".join(fl.failures)
