@@ -10,12 +10,13 @@ use; then every missed target. The JSON of every run goes to ``--out``.
 from __future__ import annotations
 
 import json
+import math
 import statistics
 import tempfile
 import time
 from pathlib import Path
 
-from sim.harness.flows.flights import FLIGHTS, Flight, fmt
+from sim.harness.flows.flights import FLIGHTS, Flight, Flow, fmt
 
 
 def add_parser(sub) -> None:
@@ -25,6 +26,9 @@ def add_parser(sub) -> None:
     p.add_argument("--flight", choices=sorted(FLIGHTS), action="append", default=None,
                    help="only this flight (repeatable; default all)")
     p.add_argument("--out", default=None, help="folder for the runs' SITL logs and results.json")
+    p.add_argument("--table", metavar="DIR", default=None,
+                   help="fly nothing: the table of the flights recorded under DIR (results.json of this "
+                        "command, flight.json of the tests)")
 
 
 def table(flights: list[Flight]) -> str:
@@ -45,7 +49,34 @@ def table(flights: list[Flight]) -> str:
     return "\n".join(lines)
 
 
+def recorded(folder: Path) -> list[Flight]:
+    """The flights recorded under ``folder``: this command's results.json, the tests' flight.json."""
+    summaries: list[dict] = []
+    for f in sorted(folder.rglob("results.json")):
+        summaries += json.loads(f.read_text())
+    for f in sorted(folder.rglob("flight.json")):
+        summaries.append(json.loads(f.read_text()))
+    flights = []
+    for s in summaries:
+        fl = Flight(s["flight"], s["seed"], failures=list(s["failures"]),
+                    report={"real_time_factor": s.get("real_time_factor")})
+        for x in s["flows"]:
+            metrics = {k: x[k] for k in ("att_err_max_deg", "att_err_est_max_deg", "saturated_fraction",
+                                         "envelope_use_max")}
+            fl.flows.append(Flow(x["flow"], math.nan, math.nan, x["reached_s"], metrics,
+                                 x.get("has_target", True)))
+        flights.append(fl)
+    return flights
+
+
 def main(args) -> int:
+    if args.table:
+        flights = recorded(Path(args.table))
+        print(table(flights))
+        failed = [fl for fl in flights if fl.failures]
+        print(f"\n{len(flights) - len(failed)} of {len(flights)} flights passed "
+              f"(seeds {sorted({fl.seed for fl in flights})})")
+        return 1 if failed else 0
     out = Path(args.out) if args.out else Path(tempfile.mkdtemp(prefix="flows-"))
     names = args.flight or list(FLIGHTS)
     flights: list[Flight] = []

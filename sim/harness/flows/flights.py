@@ -87,7 +87,8 @@ class Flight:
                 "failures": self.failures,
                 "real_time_factor": self.report.get("real_time_factor"),
                 "envelope_exceeded": (self.report.get("plant") or {}).get("envelope_exceeded"),
-                "flows": [{"flow": f.name, "reached_s": f.reached_s, **f.metrics} for f in self.flows]}
+                "flows": [{"flow": f.name, "reached_s": f.reached_s, "has_target": f.has_target, **f.metrics}
+                          for f in self.flows]}
 
 
 def _start(name: str, folder: Path, seed: int, params: dict | None = None) -> tuple[Flight, FlowSitl]:
