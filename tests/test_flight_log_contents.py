@@ -1,4 +1,4 @@
-"""What every flight log carries besides the topics (issue 15, section 2): every parameter of the
+"""What every flight log carries besides the topics: every parameter of the
 stack's store with its default (changes in flight as PX4 logs them), the mission flown, and the
 simulation's seed, true parameters and wind as ``sim_*`` info messages; for a scenario log, an
 in-process stack + plant log and a two-process SITL log, read with pyulog and its CLI tools."""

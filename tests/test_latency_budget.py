@@ -1,4 +1,4 @@
-"""What command latency is enough (issue 14, section 0): the in-process stack hovers against the real-time
+"""What command latency is enough: the in-process stack hovers against the real-time
 design's latency distribution (sample-to-applied p50 0.15 ms, p99 0.3 ms, 0.1 % of commands never applied)
 on every seed, with and without the vectoring loop's delay compensation (TRI_VEC_DLY), and a delay beyond
 the measured limit does not fly. Figures and the sweep: ``python -m sim.harness.latency_budget --sweep``

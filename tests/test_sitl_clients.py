@@ -1,7 +1,7 @@
 """Real ground-station clients against the REAL SITL: ``tricopter sitl`` (the plant and the flight-stack
 processes over zenoh, the stack's MAVLink bridge on free UDP ports picked here) driven by MAVProxy
 (piped stdin), MAVSDK 4.x (native binding, in a subprocess), pymavlink / the gcs library (bad input
-while flying, a 20-item upload over a lossy link) and the speed numbers of issue 5 (printed, not
+while flying, a 20-item upload over a lossy link) and the speed numbers (printed, not
 asserted; run with ``-s`` to see them).
 
 Notes (see also tests/test_mavlink_clients.py for the client quirks):

@@ -1,5 +1,5 @@
 """Missions: the item model, geodetic conversion, planning into minimum-snap pose trajectories, the
-feasibility check and the store the MAVLink mission protocol fills (issue 5, section 2)."""
+feasibility check and the store the MAVLink mission protocol fills."""
 
 from flightstack.mission.feasibility import FeasibilityReport, VehicleModel, check_plan
 from flightstack.mission.geo import PX4_SITL_ORIGIN, GeoFrame

@@ -1,4 +1,4 @@
-"""Mission feasibility: does the vehicle's model say it can fly this pose trajectory? (issue 5, Section 4.4)
+"""Mission feasibility: does the vehicle's model say it can fly this pose trajectory? (Section 4.4)
 
 The trajectory is sampled densely (every ``dt`` s, default 0.02 s, and at every knot). At each sample
 the feed-forward wrench body 0 needs is

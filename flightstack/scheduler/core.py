@@ -1,4 +1,4 @@
-"""Rate groups on the stack's clock, like PX4's work queues (issue 4, section 2).
+"""Rate groups on the stack's clock, like PX4's work queues.
 
 A ``Task`` is one rate group: a callable ``fn(t)`` (``t`` = its release time) with a rate, released either
 

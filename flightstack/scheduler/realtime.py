@@ -1,5 +1,5 @@
-"""Real-time configuration of the thread that runs the rate groups (issue 4: "use SCHED_FIFO and CPU
-affinity where the system permits (and say what they changed); fall back quietly where it does not").
+"""Real-time configuration of the thread that runs the rate groups SCHED_FIFO and CPU
+affinity where the system permits (saying what they changed), a quiet fallback where it does not.
 
 ``configure_realtime`` never raises: every step that the system refuses is skipped and explained in the
 returned dict. Linux applies the scheduling policy, the affinity and the timer slack to the *calling

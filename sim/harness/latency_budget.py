@@ -56,7 +56,7 @@ from sim.node import PlantNode, PlantNodeConfig
 
 __all__ = ["TARGET", "Criteria", "fly_hover", "main"]
 
-# the real-time design's aim (issue 14): sample-to-applied p50 0.15 ms, p99 0.3 ms, 0.1 % never applied
+# the real-time design's aim: sample-to-applied p50 0.15 ms, p99 0.3 ms, 0.1 % never applied
 TARGET = "lognormal:p50=0.15ms,p99=0.3ms,skip=0.001"
 SWEEP_CONSTANT = ("0ms", "0.2ms", "0.3ms", "0.4ms", "0.5ms", "0.6ms", "0.7ms", "0.8ms", "1ms", "1.5ms", "2ms")
 SWEEP_LOGNORMAL = ("lognormal:p50=0.15ms,p99=0.3ms,skip=0.01", "lognormal:p50=0.15ms,p99=0.3ms,skip=0.05",
