@@ -6,8 +6,9 @@ ground from sim.ground (``ground=False``: free space, as the paper's scenarios f
 given, are sampled at their own instants and the last sample is kept in ``plant.sample``.
 
 Cost: one compiled call (``_advance``) per stretch between sensor instants holds the command,
-integrates and samples a SensorSuite, on arguments bound once (the workspace below), so the
-2 kHz lockstep pays the interpreter once per period; other sensor objects are sampled after it.
+evaluates a DefaultGust, integrates and samples a SensorSuite, on arguments bound once (the
+workspace below), so the 2 kHz lockstep pays the interpreter once per period; other winds are
+evaluated before it and other sensor objects sampled after it.
 """
 
 from __future__ import annotations
@@ -23,6 +24,7 @@ from sim.dynamics import N_PARAMS, PlantState, pack_params
 from sim.ground import GroundParams
 from sim.integrator import N_STATS, ST_ENVELOPE, ST_SATURATED, command_hold, rkmk4_steps
 from sim.sensors import SensorSuite, sample_into
+from sim.wind import GUST_LEN, GUST_MAX_FREQUENCIES, AeroParams, DefaultGust, gust_into
 
 # Eq. (48): initial spin of every TA
 INITIAL_SPIN = 744.6001
@@ -34,13 +36,15 @@ _F64 = np.dtype(np.float64)
 # part as a view without a reshape. The arrays the plant and its actuators expose
 # (plant._mp, plant.acc, plant.u_applied, actuators.hold, ...) are views of them.
 # ws (flat): the parameters mp, the actuator limits lim and act, drag (arm, rho), the ground's gp,
-#     dt, the flags mode, air, ground, then the state the kernels update: acc (15,), stats, wind now
+#     dt, the flags mode, air, ground, then the state the kernels update: acc (15,), stats, wind now,
+#     then the DefaultGust the kernel evaluates (gust: DefaultGust.as_array(), gust_on: 1 when it does)
 # m33 (4, 3, 3): the held command hold, the ground anchors, u_applied, the feet
 # m43 (3, 4, 3): drag's cda, the extra forces and moments of ``step`` (f_wind, n_wind)
 # (numba caches the offsets as constants: clear sim/__pycache__'s *.nbi/*.nbc if N_PARAMS or
 # N_STATS change.)
 _WS_PARTS = (("mp", N_PARAMS), ("lim", 3), ("act", 4), ("arm", 4), ("rho", 1), ("gp", 5), ("dt", 1),
-             ("mode", 1), ("air", 1), ("ground", 1), ("acc", 15), ("stats", N_STATS), ("wind", 3))
+             ("mode", 1), ("air", 1), ("ground", 1), ("acc", 15), ("stats", N_STATS), ("wind", 3),
+             ("gust", GUST_LEN), ("gust_on", 1))
 _M33_HOLD, _M33_ANCHORS, _M33_UAPP, _M33_FEET = range(4)
 _M43_CDA, _M43_F, _M43_N = range(3)
 
@@ -56,14 +60,15 @@ def _layout(parts: tuple[tuple[str, int], ...]) -> tuple[dict[str, tuple[int, in
 
 _WS, _WS_LEN = _layout(_WS_PARTS)
 (_W_MP, _W_LIM, _W_ACT, _W_ARM, _W_RHO, _W_GP, _W_DT, _W_MODE, _W_AIR, _W_GROUND, _W_ACC, _W_STATS,
- _W_WIND) = (_WS[name][0] for name, _ in _WS_PARTS)
+ _W_WIND, _W_GUST, _W_GUST_ON) = (_WS[name][0] for name, _ in _WS_PARTS)
 
 
 @njit(cache=True)
-def _advance(ws, m33, m43, y, u, nsteps, hold_u, sample, t, s_state, s_geom, cursor, block):
-    """One chunk of ``Plant.step`` in one compiled call: the actuators' hold of command u (when
-    hold_u), ``nsteps`` RKMK4 steps, and, when ``sample``, the SensorSuite sample of the final
-    state at its instant t [s] (``sim.sensors.sample_into`` with the suite's ``sampler_args``).
+def _advance(ws, m33, m43, y, u, n, nsteps, hold_u, sample, s_state, s_geom, cursor, block):
+    """One chunk of ``Plant.step`` in one compiled call from step n: the actuators' hold of command
+    u (when hold_u), the DefaultGust at n dt (when the workspace holds one), ``nsteps`` RKMK4
+    steps, and, when ``sample``, the SensorSuite sample of the final state at its instant
+    (n + nsteps) dt (``sim.sensors.sample_into`` with the suite's ``sampler_args``).
 
     Returns (-1, -1) if u is not finite (nothing stepped), else the sample's (flags, row)
     ((0, -1) without one).
@@ -77,13 +82,17 @@ def _advance(ws, m33, m43, y, u, nsteps, hold_u, sample, t, s_state, s_geom, cur
     if hold_u and not command_hold(mp, y, u, mode, lim, act, hold, stats):
         return -1, -1
     acc = ws[_W_ACC:_W_STATS]
-    rkmk4_steps(mp, y, hold, mode, act, nsteps, ws[_W_DT], m43[_M43_F], m43[_M43_N], ws[_W_WIND:_WS_LEN],
+    dt = ws[_W_DT]
+    wind = ws[_W_WIND:_W_GUST]
+    if ws[_W_GUST_ON] != 0.0:
+        gust_into(ws[_W_GUST:_W_GUST_ON], n * dt, wind)
+    rkmk4_steps(mp, y, hold, mode, act, nsteps, dt, m43[_M43_F], m43[_M43_N], wind,
                 m43[_M43_CDA], ws[_W_ARM:_W_RHO], ws[_W_RHO], ws[_W_AIR] != 0.0, m33[_M33_FEET],
                 ws[_W_GP:_W_DT], m33[_M33_ANCHORS], ws[_W_GROUND] != 0.0, acc, m33[_M33_UAPP], stats)
     if not sample:
         return 0, -1
-    return sample_into(y[6:15].reshape((3, 3)), y[15:18], acc[0:3], y[18:45].reshape((3, 3, 3)), y[0:3], t,
-                       s_state, s_geom, cursor, block)
+    return sample_into(y[6:15].reshape((3, 3)), y[15:18], acc[0:3], y[18:45].reshape((3, 3, 3)), y[0:3],
+                       (n + nsteps) * dt, s_state, s_geom, cursor, block)
 
 
 class WindModel(Protocol):
@@ -147,8 +156,6 @@ class Plant:
         self._anchors = m33[_M33_ANCHORS]
         self.wind = wind
         if aero is None:
-            from sim.wind import AeroParams
-
             aero = AeroParams()
         self.aero = aero
         m43[_M43_CDA], arm, self._rho = aero.as_arrays()
@@ -174,6 +181,8 @@ class Plant:
         self.u_applied = m33[_M33_UAPP]  # torque acting on each TA now, frame i
         self.stats = self._ws_part("stats", 0.0)  # event counters, see sim.integrator ST_*
         self._wind_now = self._ws_part("wind", 0.0)
+        self._wind_bound: Any = self  # the wind the workspace is set up for (none yet)
+        self._wind_py = False  # the wind is evaluated in Python (not a DefaultGust)
         self._zero43 = np.zeros((4, 3))
         self._view_of: np.ndarray | None = None
         self._view_cache: tuple[np.ndarray, ...] = ()
@@ -239,21 +248,36 @@ class Plant:
             u = np.ascontiguousarray(u, dtype=float).reshape(3, 3)
         if f_wind is not None or n_wind is not None or self._wrench_set:
             self._set_wrench(f_wind, n_wind)
-        wind, every, dt = self.wind, self._sample_every, self.dt
-        suite = self._suite if self.sensors is self._suite else None  # (sensors replaced: by sample)
+        if self.wind is not self._wind_bound:
+            self._bind_wind(self.wind)
+        suite = self._suite
+        n = self.n
+        if self._next_sample_n - n == steps and suite is not None and self.sensors is suite:
+            # the lockstep call: one chunk ending at a sensor instant
+            if self._wind_py:
+                self._wind_now[:] = self.wind.velocity(n * self.dt)
+            flags, row = _advance(self._ws, self._m33, self._m43, self.y, u, n, steps, True, True,
+                                  *suite.sampler_args)
+            if flags < 0:
+                raise ValueError(f"actuator command is not finite: {u.tolist()}")
+            self.n = n = n + steps
+            self._next_sample_n = n + self._sample_every
+            self.sample = suite.finish(n * self.dt, flags, row)
+            return
+        every, dt = self._sample_every, self.dt
+        if self.sensors is not suite:
+            suite = None  # sensors replaced: sampled by their ``sample``
         hold = True  # the command is held once, before the first chunk
         while True:
             # chunks end at the sensor instants
-            n = self.n
             chunk = steps
             if every and self._next_sample_n - n < steps:
                 chunk = self._next_sample_n - n
-            if wind is not None:
-                self._wind_now[:] = wind.velocity(n * dt)
+            if self._wind_py:
+                self._wind_now[:] = self.wind.velocity(n * dt)
             due = every > 0 and n + chunk >= self._next_sample_n
             fused = due and suite is not None
-            t = (n + chunk) * dt
-            flags, row = _advance(self._ws, self._m33, self._m43, self.y, u, chunk, hold, fused, t,
+            flags, row = _advance(self._ws, self._m33, self._m43, self.y, u, n, chunk, hold, fused,
                                   *(suite.sampler_args if fused else self._no_sampler))
             if flags < 0:
                 raise ValueError(f"actuator command is not finite: {u.tolist()}")
@@ -261,12 +285,22 @@ class Plant:
             self.n = n = n + chunk
             steps -= chunk
             if fused:
-                self.sample = suite.finish(t, flags, row)
+                self.sample = suite.finish(n * dt, flags, row)
                 self._next_sample_n = n + every
             elif due:
                 self._take_sample()
             if steps <= 0:
                 break
+
+    def _bind_wind(self, wind: WindModel | None) -> None:
+        """Set the workspace up for ``wind``: a DefaultGust is evaluated inside the kernel (the same
+        bits as its ``velocity``), any other wind by its ``velocity`` before each chunk."""
+        gust = type(wind) is DefaultGust and len(wind.gust_frequencies) <= GUST_MAX_FREQUENCIES
+        if gust:
+            self._ws_part("gust", wind.as_array())
+        self._ws[_W_GUST_ON] = gust
+        self._wind_py = wind is not None and not gust
+        self._wind_bound = wind
 
     def _set_wrench(self, f_wind: np.ndarray | None, n_wind: np.ndarray | None) -> None:
         """The extra wrenches of this step (zero where None) into the workspace."""

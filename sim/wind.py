@@ -34,6 +34,7 @@ from pathlib import Path
 from typing import NamedTuple
 
 import numpy as np
+from numba import njit
 
 __all__ = [
     "AeroParams",
@@ -43,6 +44,7 @@ __all__ = [
     "ConstantWind",
     "ZeroWind",
     "DefaultGust",
+    "gust_into",
     "CsvWind",
     "wind_from_spec",
 ]
@@ -256,6 +258,19 @@ class DefaultGust(WindProfile):
         k = self.scale * (self.max_speed / norm if norm > self.max_speed else 1.0)
         return np.array([k * x, k * y, k * z])
 
+    def as_array(self) -> np.ndarray:
+        """(GUST_LEN,) [scale, mean, ramp_start, ramp_duration, gust_amplitude, vertical_amplitude,
+        vertical_frequency, max_speed, number of gust frequencies, the frequencies (zero-padded)],
+        the form ``gust_into`` takes; ValueError beyond GUST_MAX_FREQUENCIES frequencies."""
+        nf = len(self.gust_frequencies)
+        if nf > GUST_MAX_FREQUENCIES:
+            raise ValueError(f"gust_frequencies: at most {GUST_MAX_FREQUENCIES} when compiled, got {nf}")
+        gp = np.zeros(GUST_LEN)
+        gp[:9] = (self.scale, self.mean, self.ramp_start, self.ramp_duration, self.gust_amplitude,
+                  self.vertical_amplitude, self.vertical_frequency, self.max_speed, nf)
+        gp[9 : 9 + nf] = self.gust_frequencies
+        return gp
+
     def velocity_array(self, t: np.ndarray) -> np.ndarray:
         """Wind (n, 3) [m/s] at the times ``t`` (n,) [s], vectorised."""
         t = np.atleast_1d(np.asarray(t, dtype=float))
@@ -269,6 +284,37 @@ class DefaultGust(WindProfile):
         norm = np.linalg.norm(v, axis=1)
         k = np.where(norm > self.max_speed, self.max_speed / np.maximum(norm, 1e-300), 1.0)
         return v * (self.scale * k)[:, None]
+
+
+GUST_MAX_FREQUENCIES = 8
+GUST_LEN = 9 + GUST_MAX_FREQUENCIES
+
+
+@njit(cache=True)
+def gust_into(gp, t, out):
+    """``DefaultGust.velocity(t)`` into out (3,) from gp = ``DefaultGust.as_array()``, for the plant's
+    kernel: the same operations in the same order (IEEE, no fastmath), so the same bits."""
+    v = (t - gp[2]) / gp[3]
+    s = v if v > 0.0 else 0.0  # min(1.0, max(0.0, v)) as Python evaluates it
+    s = s if s < 1.0 else 1.0
+    if s == 0.0 or gp[0] == 0.0:
+        out[0] = 0.0
+        out[1] = 0.0
+        out[2] = 0.0
+        return
+    two_pi_t = 2.0 * math.pi * t
+    acc = 0.0
+    for k in range(int(gp[8])):
+        acc = acc + math.sin(two_pi_t * gp[9 + k])
+    g = gp[4] * acc
+    x = s * (gp[1] + g)
+    y = s * g
+    z = s * gp[5] * math.sin(two_pi_t * gp[6])
+    norm = math.sqrt(x * x + y * y + z * z)
+    k = gp[0] * (gp[7] / norm if norm > gp[7] else 1.0)
+    out[0] = k * x
+    out[1] = k * y
+    out[2] = k * z
 
 
 class CsvWind(WindProfile):

@@ -10,7 +10,7 @@ from flightstack.model import XL430, VehicleParams
 from sim.aero import drag_kernel
 from sim.dynamics import pack_params
 from sim.plant import Plant, initial_state
-from sim.wind import AeroParams, ConstantWind, drag_wrench
+from sim.wind import AeroParams, ConstantWind, DefaultGust, drag_wrench
 
 
 def test_default_initial_condition_is_eq_48() -> None:
@@ -237,3 +237,32 @@ def test_replaced_sensors_are_sampled() -> None:
     assert plant.sample is not None and plant.sample.t == pytest.approx(5e-4)
     # the new suite took the sample: one row of its IMU stream is used
     np.testing.assert_array_equal(other.draw(1)[0], SensorSuite(seed=1).draw(2)[0][1:])
+
+
+class _PythonGust(DefaultGust):
+    """A DefaultGust the plant evaluates in Python (a subclass may override ``velocity``)."""
+
+
+def test_default_gust_inside_the_kernel_equals_its_velocity() -> None:
+    """The plant evaluates a DefaultGust inside its kernel; the flight is the one ``velocity`` gives,
+    bit for bit, over the ramp and with steps that do not line up with the sensor instants; a wind
+    replaced in flight is used from the next call."""
+    from sim.sensors import SensorSuite
+
+    params = VehicleParams()
+    hover = np.zeros((3, 3))
+    hover[:, 2] = params.b_m * params.b_T * params.hover_spin() ** 2
+    plants = [Plant(params, initial_state(params.hover_spin(), z0=1.0), ground=False, wind=w,
+                    sensors=SensorSuite(seed=2)) for w in (DefaultGust(scale=3.0), _PythonGust(scale=3.0))]
+    assert plants[0]._ws[-1] == 1.0 and plants[1]._ws[-1] == 0.0
+    for k in range(9000):
+        for p in plants:
+            p.step(hover, steps=(5, 3, 7)[k % 3] if k < 30 else 5)
+    np.testing.assert_array_equal(plants[0].y, plants[1].y)
+    assert plants[0].y[0] > 0.05  # the gust pushed it downwind
+    plants[0].wind, plants[1].wind = _PythonGust(), DefaultGust()
+    for _ in range(20):
+        for p in plants:
+            p.step(hover, steps=5)
+    assert plants[0]._ws[-1] == 0.0 and plants[1]._ws[-1] == 1.0
+    np.testing.assert_array_equal(plants[0].y, plants[1].y)

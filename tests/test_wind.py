@@ -16,6 +16,7 @@ from sim.wind import (
     DefaultGust,
     ZeroWind,
     drag_wrench,
+    gust_into,
     wind_from_spec,
 )
 
@@ -74,6 +75,24 @@ def test_default_profile_clip_holds_over_60_s_and_is_active() -> None:
     late = v[t >= 3.0]
     assert late[:, 0].mean() == pytest.approx(1.5, abs=0.15)
     assert abs(late[:, 1].mean()) < 0.15
+
+
+@pytest.mark.parametrize("gust", [DefaultGust(), DefaultGust(scale=2.0), DefaultGust(scale=0.0),
+                                  DefaultGust(gust_frequencies=(0.3,), max_speed=1.0),
+                                  DefaultGust(gust_frequencies=())])
+def test_compiled_gust_is_velocity_bit_for_bit(gust: DefaultGust) -> None:
+    """The plant's kernel form gives the same bits as ``velocity`` (before, on and after the ramp,
+    clipped or not)."""
+    gp, out = gust.as_array(), np.empty(3)
+    for n in range(0, 200_000, 13):
+        t = n * 5e-4
+        gust_into(gp, t, out)
+        assert out.tobytes() == gust.velocity(t).tobytes(), t
+
+
+def test_compiled_gust_refuses_too_many_frequencies() -> None:
+    with pytest.raises(ValueError, match="at most 8"):
+        DefaultGust(gust_frequencies=tuple(0.1 * k for k in range(1, 10))).as_array()
 
 
 def test_constant_and_zero_wind() -> None:
