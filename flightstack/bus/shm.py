@@ -326,6 +326,9 @@ class Ring:
         while time.perf_counter() < spin_end:
             if ctl[0] > nxt:
                 return True
+            # gives the CPU to the peer when both share one (a loaded machine): without it a spinner
+            # burns its whole time slice, milliseconds, before the peer it waits for runs
+            _yield()
         waker = self.waker
         self.wakeups += 1
         while True:
@@ -346,6 +349,7 @@ class Ring:
                 return False
 
 
+_yield = os.sched_yield
 _FENCE = threading.Lock()
 
 
