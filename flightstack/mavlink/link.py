@@ -16,7 +16,7 @@ from collections.abc import Callable
 from pymavlink.dialects.v20 import common as mavlink2
 
 from flightstack.mavlink import streams
-from flightstack.mavlink.vehicle import Severity
+from flightstack.mavlink.vehicle import text_severity
 
 MAV = mavlink2
 
@@ -69,15 +69,6 @@ class Link:
         if self.default is not None and self.default not in out:
             out.append(self.default)
         return out
-
-
-def text_severity(text: str) -> int:
-    low = text.lower()
-    if low.startswith("failsafe") or "emergency" in low:
-        return Severity.CRITICAL
-    if any(w in low for w in ("denied", "refused", "rejected", "infeasible", "lost", "error", "timed out")):
-        return Severity.WARNING
-    return Severity.INFO
 
 
 class Links:

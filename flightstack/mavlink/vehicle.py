@@ -28,9 +28,11 @@ from typing import Protocol, runtime_checkable
 
 import numpy as np
 
-from flightstack.msg.messages import Failsafe, NavState
+from flightstack.mission.items import MissionItem
+from flightstack.msg.messages import Failsafe, MissionItemRecord, NavState
 
-__all__ = ["Telemetry", "OffboardSetpoint", "VehicleApi", "Result", "Severity"]
+__all__ = ["Telemetry", "OffboardSetpoint", "VehicleApi", "Result", "Severity", "text_severity",
+           "VehicleUnavailableError", "item_record", "record_item"]
 
 #: (ok, reason)
 Result = tuple[bool, str]
@@ -47,6 +49,37 @@ class Severity:
     NOTICE = 5
     INFO = 6
     DEBUG = 7
+
+
+def text_severity(text: str) -> int:
+    """The MAV_SEVERITY of a bare announcement: CRITICAL for a failsafe, WARNING for a denial or a loss,
+    else INFO."""
+    low = text.lower()
+    if low.startswith("failsafe") or "emergency" in low:
+        return Severity.CRITICAL
+    if any(w in low for w in ("denied", "refused", "rejected", "infeasible", "lost", "error", "timed out")):
+        return Severity.WARNING
+    return Severity.INFO
+
+
+class VehicleUnavailableError(RuntimeError):
+    """The vehicle cannot be reached (a VehicleApi over the bus whose stack does not answer): any
+    request may raise it; the bridge answers the ground station with a failure naming it."""
+
+
+def item_record(it: MissionItem) -> MissionItemRecord:
+    """A mission item as it travels between the bridge process and the stack."""
+    return MissionItemRecord(seq=it.seq, frame=it.frame, command=it.command, param1=it.param1,
+                             param2=it.param2, param3=it.param3, param4=it.param4, x=it.x, y=it.y, z=it.z,
+                             autocontinue=it.autocontinue, current=it.current, mission_type=it.mission_type)
+
+
+def record_item(r: MissionItemRecord) -> MissionItem:
+    """The inverse of :func:`item_record`."""
+    return MissionItem(seq=int(r.seq), frame=int(r.frame), command=int(r.command), param1=float(r.param1),
+                       param2=float(r.param2), param3=float(r.param3), param4=float(r.param4), x=float(r.x),
+                       y=float(r.y), z=float(r.z), autocontinue=int(r.autocontinue), current=int(r.current),
+                       mission_type=int(r.mission_type))
 
 
 def _z3() -> np.ndarray:
