@@ -70,7 +70,7 @@ from flightstack.mavlink.missions import Missions
 from flightstack.mavlink.offboard import Offboard
 from flightstack.mavlink.parameters import Parameters
 from flightstack.mavlink.streams import DEFAULT_RATES_API, DEFAULT_RATES_GCS, heartbeat
-from flightstack.mavlink.vehicle import Telemetry, VehicleApi
+from flightstack.mavlink.vehicle import Severity, Telemetry, VehicleApi, VehicleUnavailableError
 from flightstack.msg.messages import NavState
 
 __all__ = ["Bridge", "BridgeConfig", "DEFAULT_RATES_GCS", "DEFAULT_RATES_API", "MAV"]
@@ -281,6 +281,9 @@ class Bridge:
             link.rx += 1
             try:
                 self._handle(link, addr, m)
+            except VehicleUnavailableError as exc:  # a vehicle over the bus that does not answer
+                self._log_exc("vehicle_unavailable", exc)
+                self.statustext(f"{m.get_type()} failed: {exc}", Severity.ERROR, link, addr)
             except Exception as exc:
                 self._log_exc(m.get_type(), exc)
             if self.on_message is not None:
@@ -337,15 +340,7 @@ class Bridge:
             else:
                 self.statustext(str(entry))
         self.missions.reached(tel)
-        while True:
-            try:
-                act = self._actions.get_nowait()
-            except queue.Empty:
-                break
-            try:
-                self._executors[act.kind](act.link, act.addr, act.msg)
-            except Exception as exc:
-                self._log_exc(f"action_{act.kind}", exc)
+        self.serve_actions()
         sp, _ = self.offboard.take(now)
         if sp is not None:
             V.offboard_setpoint(sp)  # an arrival: the commander stamps it and runs the offboard-loss timer
@@ -354,6 +349,26 @@ class Bridge:
             self.io.send_all(lambda lk: heartbeat.build(self.stream_context, lk.mav, tel, now))
         self._prev_nav = tel.nav_state
         self._streams(now, tel)
+
+    def serve_actions(self) -> None:
+        """Execute the queued vehicle actions (part of :meth:`poll`; a bridge whose vehicle sends no
+        telemetry calls it alone, so each request still gets its answer: a failure when the vehicle
+        cannot be asked)."""
+        while True:
+            try:
+                act = self._actions.get_nowait()
+            except queue.Empty:
+                break
+            try:
+                self._executors[act.kind](act.link, act.addr, act.msg)
+            except VehicleUnavailableError as exc:
+                self._log_exc("vehicle_unavailable", exc)
+                if act.kind in ("command", "set_mode"):
+                    self.commands.failed(act.link, act.addr, act.msg, str(exc))
+                else:
+                    self.statustext(f"{act.msg.get_type()} failed: {exc}", Severity.ERROR, act.link, act.addr)
+            except Exception as exc:
+                self._log_exc(f"action_{act.kind}", exc)
 
     # ------------------------------------------------------------------------------------ streams
     def _streams(self, now: float, tel: Telemetry) -> None:

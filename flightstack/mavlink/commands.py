@@ -21,7 +21,7 @@ from flightstack.mavlink import px4, streams
 from flightstack.mavlink.link import Link, Links
 from flightstack.mavlink.offboard import Offboard
 from flightstack.mavlink.streams import autopilot_version
-from flightstack.mavlink.vehicle import Telemetry, VehicleApi
+from flightstack.mavlink.vehicle import Severity, Telemetry, VehicleApi
 from flightstack.mission.items import GLOBAL_FRAMES
 
 MAV = mavlink2
@@ -99,6 +99,15 @@ class Commands:
         )
         if text:
             self.links.statustext(text, None, link, addr)
+
+    def failed(self, link: Link, addr: tuple[str, int], m: object, why: str) -> None:
+        """A queued COMMAND_LONG / COMMAND_INT or SET_MODE the vehicle could not be asked (it does not
+        answer): MAV_RESULT_FAILED and a STATUSTEXT naming why."""
+        command = MAV.MAV_CMD_DO_SET_MODE if m.get_type() == "SET_MODE" else m.command
+        ack = link.mav.command_ack_encode(command, MAV.MAV_RESULT_FAILED, 0, 0, m.get_srcSystem(),
+                                          m.get_srcComponent())
+        self.links.send(link, ack, addr)
+        self.links.statustext(f"Command failed: {why}", Severity.ERROR, link, addr)
 
     # ------------------------------------------------------------------------------ receive thread
     def now(self, link: Link, addr: tuple[str, int], m: object) -> bool:

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightstack.mavlink.link import REACHED_REPEATS, Link, Links
-from flightstack.mavlink.vehicle import Severity, Telemetry, VehicleApi
+from flightstack.mavlink.vehicle import Severity, Telemetry, VehicleApi, VehicleUnavailableError
 from flightstack.mission.items import MissionItem, MissionResult, MissionType, xy_from_int, xy_to_int
 from flightstack.mission.plan import MissionError, StartPose, check_item
 
@@ -222,7 +222,12 @@ class Missions:
         fallback = StartPose(np.array(tel.x), np.array(tel.R0)) if tel is not None else None
         # MIS_TKO_LAND_REQ 5 asks a landing item of a mission uploaded in the air
         landed = tel is None or tel.landed is not False
-        chk = store.replace(up.items, fallback_start=fallback, landed=landed)
+        try:
+            chk = store.replace(up.items, fallback_start=fallback, landed=landed)
+        except VehicleUnavailableError as exc:  # no answer within the reply deadline: nothing stored
+            self._finish_upload(up, MissionResult.ERROR,
+                                f"Mission upload failed: {exc}; kept the old mission")
+            return
         if chk.ok:
             self._finish_upload(up, MissionResult.ACCEPTED, "")
         else:
