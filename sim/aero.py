@@ -15,7 +15,9 @@ from flightstack.tuple3 import m_vec, mt_vec, v_add, v_cross, v_sub
 from sim.dynamics import I_R, I_R0, I_V0, I_W, I_W0, P_P, P_R, _mat3, _vec3
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+# _nrt=False on the kernels of the step that allocate nothing: numba then keeps no reference counts
+# of their array arguments, which cost a third of the step (docs/measured.md, the plant's speed).
+@njit(cache=True, _nrt=False, fastmath=True, error_model="numpy")
 def drag_kernel(mp, y, wind, cda, arm, rho, f_out, n_out):
     """Add the drag wrench of state y (54,) in wind (3,) [m/s, inertial] to f_out, n_out (4,3).
 

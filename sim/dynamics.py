@@ -134,17 +134,19 @@ class PlantState:
         return self.w - np.einsum("nji,j->ni", self.R0i, self.w0)
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+# _nrt=False on the kernels of the step that allocate nothing: numba then keeps no reference counts
+# of their array arguments, which cost a third of the step (docs/measured.md, the plant's speed).
+@njit(cache=True, _nrt=False, fastmath=True, error_model="numpy")
 def _vec3(a, k):
     return (a[k], a[k + 1], a[k + 2])
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, _nrt=False, fastmath=True, error_model="numpy")
 def _mat3(a, k):
     return (a[k], a[k + 1], a[k + 2], a[k + 3], a[k + 4], a[k + 5], a[k + 6], a[k + 7], a[k + 8])
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, _nrt=False, fastmath=True, error_model="numpy")
 def accel_kernel(mp, y, u, f_ext, n_ext, out, M6, b6, tw):
     """Accelerations of the four bodies, Eqs. (1), (3), (5), (6) solved for the unknowns.
 
@@ -236,12 +238,12 @@ def accel_kernel(mp, y, u, f_ext, n_ext, out, M6, b6, tw):
         out[8 + 3 * i] = dwi[2]
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, _nrt=False, fastmath=True, error_model="numpy")
 def _skew_p(p):
     return m_skew(p)
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, _nrt=False, fastmath=True, error_model="numpy")
 def mt_mul_left(A, B):
     """A @ B^T."""
     return (

@@ -54,7 +54,9 @@ class GroundParams:
         return np.array([self.k, self.c, self.k_t, self.c_t, self.mu])
 
 
-@njit(cache=True)
+# _nrt=False on the kernels of the step that allocate nothing: numba then keeps no reference counts
+# of their array arguments, which cost a third of the step (docs/measured.md, the plant's speed).
+@njit(cache=True, _nrt=False)
 def ground_kernel(y, feet, gp, anchors, f_out, n_out):
     """Add the ground wrench on body 0 for state y to f_out[0] (inertial), n_out[0] (body 0).
 
@@ -94,7 +96,7 @@ def ground_kernel(y, feet, gp, anchors, f_out, n_out):
             n_out[0, a] += nb[a]
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def update_anchors(y, feet, gp, anchors):
     """After a step: feet out of contact forget their anchor; slipping feet drag it along."""
     x0 = _vec3(y, I_X0)

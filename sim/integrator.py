@@ -31,7 +31,9 @@ ST_SATURATED = 3  # paper mode: command components clipped to Eq. (46)
 N_STATS = 4
 
 
-@njit(cache=True)
+# _nrt=False on the kernels of the step that allocate nothing: numba then keeps no reference counts
+# of their array arguments, which cost a third of the step (docs/measured.md, the plant's speed).
+@njit(cache=True, _nrt=False)
 def gimbal_torque(mp, ys, tau, act, u_out, stats, pwm=False):
     """Torque on each TA (frame i) produced by gimbal-axis torques tau (3,3), XL430-limited.
 
@@ -91,7 +93,7 @@ def gimbal_torque(mp, ys, tau, act, u_out, stats, pwm=False):
         u_out[i, 0], u_out[i, 1], u_out[i, 2] = ui[0], ui[1], ui[2]
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, _nrt=False, fastmath=True, error_model="numpy")
 def _derivative(mp, ys, hold, mode, act, f_user, n_user, wind, cda, arm, rho, air, feet, gp, anchors,
                 ground, f_buf, n_buf, u_buf, acc, M6, b6, tw, stats):
     """Accelerations at stage state ys into acc (15,)."""
@@ -112,12 +114,12 @@ def _derivative(mp, ys, hold, mode, act, f_user, n_user, wind, cda, arm, rho, ai
     accel_kernel(mp, ys, u_buf, f_buf, n_buf, acc, M6, b6, tw)
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, _nrt=False, fastmath=True, error_model="numpy")
 def _rot_index(j):
     return I_R0 if j == 0 else I_R + 9 * (j - 1)
 
 
-@njit(cache=True, fastmath=True, error_model="numpy")
+@njit(cache=True, _nrt=False, fastmath=True, error_model="numpy")
 def _rate_index(j):
     return I_W0 if j == 0 else I_W + 3 * (j - 1)
 
@@ -203,7 +205,7 @@ def rkmk4_steps(mp, y, hold, mode, act, nsteps, dt, f_user, n_user, wind, cda, a
                 ground, f_buf, n_buf, u_out, acc_out, M6, b6, tw, stats)
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def command_hold(mp, y, u, mode, lim, act, hold, stats) -> bool:
     """What the actuators hold for command u (3,3) (row i = ^i u_i [N m]); False if u is not finite.
 
@@ -244,7 +246,7 @@ def command_hold(mp, y, u, mode, lim, act, hold, stats) -> bool:
     return True
 
 
-@njit(cache=True)
+@njit(cache=True, _nrt=False)
 def envelope_violations(mp, y, u, act) -> int:
     """Paper mode: count (i, j<2) with |u_ij| above the XL430 torque at |^i omega_{i/0, j}|."""
     R0 = _mat3(y, I_R0)
