@@ -314,15 +314,18 @@ class Ring:
         self.next = i
         return None
 
-    def wait(self, timeout: float | None, closed: Callable[[], bool] = lambda: False) -> bool:
-        """True once a record is readable; False after ``timeout`` s (None: until ``closed()``)."""
+    def wait(self, timeout: float | None, closed: Callable[[], bool] = lambda: False,
+             spin_s: float | None = None) -> bool:
+        """True once a record is readable; False after ``timeout`` s (None: until ``closed()``).
+        ``spin_s``: this wait's busy-wait (None: the ring's)."""
         ctl = self._ctl
         nxt = self.next
         if ctl[0] > nxt:
             return True
         now = time.perf_counter()
         deadline = None if timeout is None else now + timeout
-        spin_end = now + (self.spin_s if timeout is None else min(self.spin_s, timeout))
+        spin = self.spin_s if spin_s is None else spin_s
+        spin_end = now + (spin if timeout is None else min(spin, timeout))
         while time.perf_counter() < spin_end:
             if ctl[0] > nxt:
                 return True
@@ -350,6 +353,14 @@ class Ring:
 
 
 _yield = os.sched_yield
+
+
+def _fifo() -> bool:
+    try:
+        return os.sched_getscheduler(0) in (os.SCHED_FIFO, os.SCHED_RR)
+    except (AttributeError, OSError):
+        return False
+
 _FENCE = threading.Lock()
 
 
@@ -665,10 +676,18 @@ class ExchangeBus:
 
         def serve() -> None:  # the mailbox's delivery thread, as zenoh's receive thread on its path
             closed = stop.is_set
+            spin = None
+            n = 0
             try:
                 while not closed() and not bus.closed:
-                    if not ring.wait(None, lambda: closed() or bus.closed) or closed():
+                    if not ring.wait(None, lambda: closed() or bus.closed, spin) or closed():
                         continue
+                    n += 1
+                    if n in (1, 2, 100) or n % 10000 == 0:
+                        # a callback may make this thread SCHED_FIFO (the stack in real time): then it
+                        # blocks at once, as sched_yield would give its CPU only to threads of its own
+                        # priority and its spin would starve the process' other threads and the peer
+                        spin = 0.0 if _fifo() else None
                     while (payload := ring.pop()) is not None:
                         msg = bus._decode_for(topic, payload)  # noqa: SLF001 - the bus' shared delivery
                         if msg is not None:
