@@ -22,7 +22,7 @@ from flightstack.model import XL430, ActuatorLimits, VehicleParams
 from sim.actuators import PhysicalActuators
 from sim.dynamics import N_PARAMS, PlantState, pack_params
 from sim.ground import GroundParams
-from sim.integrator import N_STATS, ST_ENVELOPE, ST_SATURATED, command_hold, rkmk4_steps
+from sim.integrator import MODE_PAPER, N_STATS, ST_ENVELOPE, ST_SATURATED, command_hold, rkmk4_steps
 from sim.sensors import SensorSuite, sample_into
 from sim.wind import GUST_LEN, GUST_MAX_FREQUENCIES, AeroParams, DefaultGust, gust_into
 
@@ -86,9 +86,22 @@ def _advance(ws, m33, m43, y, u, n, nsteps, hold_u, sample, s_state, s_geom, cur
     wind = ws[_W_WIND:_W_GUST]
     if ws[_W_GUST_ON] != 0.0:
         gust_into(ws[_W_GUST:_W_GUST_ON], n * dt, wind)
-    rkmk4_steps(mp, y, hold, mode, act, nsteps, dt, m43[_M43_F], m43[_M43_N], wind,
-                m43[_M43_CDA], ws[_W_ARM:_W_RHO], ws[_W_RHO], ws[_W_AIR] != 0.0, m33[_M33_FEET],
-                ws[_W_GP:_W_DT], m33[_M33_ANCHORS], ws[_W_GROUND] != 0.0, acc, m33[_M33_UAPP], stats)
+    f_user, n_user, cda = m43[_M43_F], m43[_M43_N], m43[_M43_CDA]
+    arm, rho, air = ws[_W_ARM:_W_RHO], ws[_W_RHO], ws[_W_AIR] != 0.0
+    feet, gp, anchors, u_applied = m33[_M33_FEET], ws[_W_GP:_W_DT], m33[_M33_ANCHORS], m33[_M33_UAPP]
+    ground = ws[_W_GROUND] != 0.0
+    # the paper's actuators with and without the ground get the mode and the ground flag as constants,
+    # so that numba compiles a step for each without the branches it does not take (the same
+    # arithmetic, a third faster: docs/measured.md)
+    if mode == MODE_PAPER and ground:
+        rkmk4_steps(mp, y, hold, MODE_PAPER, act, nsteps, dt, f_user, n_user, wind, cda, arm, rho, air, feet,
+                    gp, anchors, True, acc, u_applied, stats)
+    elif mode == MODE_PAPER:
+        rkmk4_steps(mp, y, hold, MODE_PAPER, act, nsteps, dt, f_user, n_user, wind, cda, arm, rho, air, feet,
+                    gp, anchors, False, acc, u_applied, stats)
+    else:
+        rkmk4_steps(mp, y, hold, mode, act, nsteps, dt, f_user, n_user, wind, cda, arm, rho, air, feet, gp,
+                    anchors, ground, acc, u_applied, stats)
     if not sample:
         return 0, -1
     return sample_into(y[6:15].reshape((3, 3)), y[15:18], acc[0:3], y[18:45].reshape((3, 3, 3)), y[0:3],
