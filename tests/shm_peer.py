@@ -1,6 +1,6 @@
 """A second process for tests/test_shm.py: the far side of a shared-memory mailbox.
 
-    python tests/shm_peer.py echo NAME NONCE      # the stack's side: answers each bundle, u = 2 w_rel
+    python tests/shm_peer.py echo NAME NONCE [SPIN_US]  # the stack's side: answers each bundle, u = 2 w_rel
     python tests/shm_peer.py hammer NAME NONCE    # writes commands as fast as it can, each self-consistent
     python tests/shm_peer.py create [FP_SENSORS FP_COMMAND]  # creates a mailbox, prints NAME NONCE, waits
 
@@ -18,8 +18,8 @@ from flightstack.bus.shm import ShmMailbox, schema_fingerprints
 from flightstack.msg import ActuatorCommand, decode, encode
 
 
-def echo(name: str, nonce: str) -> None:
-    mb = ShmMailbox.attach(name, nonce)
+def echo(name: str, nonce: str, spin_us: str | None = None) -> None:
+    mb = ShmMailbox.attach(name, nonce, **({} if spin_us is None else {"spin_s": float(spin_us) * 1e-6}))
     print("ready", flush=True)
     ring_in, ring_out = mb.in_ring, mb.out_ring
     while True:

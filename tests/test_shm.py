@@ -66,9 +66,12 @@ def _stop(p: subprocess.Popen, sig: int = signal.SIGTERM) -> None:
             p.wait(5)
 
 
-def test_a_round_trip_between_two_processes() -> None:
-    mb = ShmMailbox.create()
-    peer = _peer("echo", mb.name, mb.nonce)
+@pytest.mark.parametrize("spin_us", [None, 0.0])
+def test_a_round_trip_between_two_processes(spin_us) -> None:
+    """Spinning first (the default), and blocking at once on the semaphore every time (spin 0)."""
+    kw = {} if spin_us is None else {"spin_s": spin_us * 1e-6}
+    mb = ShmMailbox.create(**kw)
+    peer = _peer("echo", mb.name, mb.nonce, *([] if spin_us is None else [str(spin_us)]))
     try:
         assert peer.stdout.readline().strip() == "ready"
         rng = np.random.default_rng(3)
@@ -80,10 +83,34 @@ def test_a_round_trip_between_two_processes() -> None:
             assert isinstance(cmd, ActuatorCommand) and cmd.step == k and cmd.armed
             np.testing.assert_array_equal(cmd.u, 2.0 * b.w_rel)
         assert mb.in_ring.overruns == 0 and mb.in_ring.pop() is None
+        if spin_us == 0.0:
+            # answers that were not there at once woke this process from the semaphore (the others
+            # came while the wake-up of the peer had pre-empted it)
+            assert mb.in_ring.wakeups > 0
     finally:
         _stop(peer)
         mb.close()
     assert _files(mb.name) == []  # the creator removes its segment and semaphores
+
+
+def test_an_idle_reader_costs_no_cpu() -> None:
+    import psutil
+
+    mb = ShmMailbox.create()
+    peer = _peer("echo", mb.name, mb.nonce)
+    try:
+        assert peer.stdout.readline().strip() == "ready"
+        proc = psutil.Process(peer.pid)
+        time.sleep(0.5)
+        c0 = sum(proc.cpu_times()[:2])
+        time.sleep(3.0)  # nothing written: the peer spins 0.5 ms, then sleeps on the semaphore
+        used = sum(proc.cpu_times()[:2]) - c0
+        assert used < 0.03, f"an idle reader used {used:.3f} s of CPU in 3 s"
+        mb.out_ring.write(encode(sample_bundle(1)))  # and it still wakes
+        assert mb.in_ring.wait(5.0) and decode(mb.in_ring.pop()).step == 1
+    finally:
+        _stop(peer)
+        mb.close()
 
 
 def test_the_bus_facade_carries_the_two_topics_and_delegates_the_rest() -> None:
