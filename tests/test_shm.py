@@ -167,7 +167,7 @@ def test_no_torn_record_under_a_hammering_writer() -> None:
         ring = mb.in_ring
         last, reads = -1, 0
         end = time.monotonic() + 30.0  # a loaded machine: until the writer has lapped us, at most 30 s
-        while time.monotonic() < end and (reads < 2000 or ring.overruns == 0):
+        while time.monotonic() < end and (reads < 5000 or ring.overruns == 0):
             p = ring.pop()
             if p is None:
                 continue
@@ -179,7 +179,7 @@ def test_no_torn_record_under_a_hammering_writer() -> None:
     finally:
         _stop(peer)
         mb.close()
-    assert reads >= 2000
+    assert reads >= 5000  # a reader without the seqlock met torn records at about 2 per 1000 here
     assert ring.overruns > 0  # the writer lapped the reader: overwritten slots were met and skipped
 
 
