@@ -141,3 +141,81 @@ def test_parameters_set_at_start_up(tmp_path) -> None:
         r = subprocess.run([*CLI, "stack", *QUIET, "--param", bad, "--connect", free_endpoint()],
                            capture_output=True, text=True, timeout=60)
         assert r.returncode == 2 and why in r.stderr, (bad, r.returncode, r.stderr)
+
+
+def _mavlink_ports() -> tuple[list[str], int]:
+    from sim.harness.mavlink_testing import free_udp_port
+
+    gcs_port = free_udp_port()
+    return ["--gcs-port", str(gcs_port), "--api-port", str(free_udp_port()), "--gcs-listen", "0",
+            "--api-listen", "0"], gcs_port
+
+
+def test_three_processes_plant_stack_and_bridge_start_serve_and_stop(tmp_path) -> None:
+    """``tricopter sitl`` runs the bridge as a third process: a ground station hears it once the
+    flight runs, reads a parameter through it (a query across the processes), and the launcher
+    stops all three, each by its own pid, with its report."""
+    import threading
+
+    import gcs
+
+    ports, gcs_port = _mavlink_ports()
+    seen: dict = {}
+
+    def client() -> None:
+        v = gcs.Vehicle(f"udpin:127.0.0.1:{gcs_port}")
+        try:
+            v.wait_heartbeat(200.0)
+            seen["heartbeat"] = True
+            seen["MIS_TAKEOFF_ALT"] = v.param_get("MIS_TAKEOFF_ALT", timeout=3.0)
+        except gcs.GcsError as exc:
+            seen["error"] = str(exc)
+        finally:
+            v.close()
+
+    th = threading.Thread(target=client, daemon=True)
+    th.start()
+    rep = run_sitl(SitlConfig(speed=1.0, hover=1.0, duration=8.0, seed=2, extra_stack_args=["--log-dir", ""],
+                              mavlink=ports, report=str(tmp_path / "r.json")))
+    th.join(10.0)
+    assert rep["exit_codes"] == {"plant": 0, "stack": 0, "bridge": 0}, rep["errors"]
+    assert len(set(rep["pids"].values())) == 3
+    assert seen.get("heartbeat") and seen.get("MIS_TAKEOFF_ALT") == pytest.approx(1.0), seen
+    b = rep["bridge"]
+    assert b["process"] == "bridge" and b["polls"] > 100 and b["vehicle"]["requests"] >= 1
+    assert rep["stack"]["bus"]["vehicle_status"]["published"] >= 0.9 * 50 * 8.0  # 50 Hz for the streams
+
+
+def test_the_bridge_alone_answers_a_command_with_a_failure_when_no_stack_serves(tmp_path) -> None:
+    """``tricopter mavlink --connect EP`` with no stack: it starts, and a command gets
+    MAV_RESULT_FAILED with the reason at once (no hang); SIGTERM ends it cleanly."""
+    from pymavlink import mavutil
+
+    from sim.harness.mavlink_testing import free_udp_port
+
+    listen = free_udp_port()
+    ports = ["--gcs-port", str(free_udp_port()), "--api-port", "0", "--gcs-listen", str(listen)]
+    proc = subprocess.Popen([*CLI, "mavlink", "--connect", free_endpoint(), *ports, "--report",
+                             str(tmp_path / "b.json")])
+    try:
+        m = mavutil.mavlink_connection(f"udpout:127.0.0.1:{listen}", source_system=255, dialect="common")
+        ack, text, t0 = None, [], time.monotonic()
+        while ack is None and time.monotonic() - t0 < 60.0:
+            m.mav.command_long_send(1, 1, 400, 0, 1, 0, 0, 0, 0, 0, 0)  # arm
+            sent = time.monotonic()
+            while time.monotonic() - sent < 1.0:
+                r = m.recv_match(type=["COMMAND_ACK", "STATUSTEXT"], blocking=True, timeout=0.2)
+                if r is not None and r.get_type() == "STATUSTEXT":
+                    text.append(r.text)
+                elif r is not None:
+                    ack, latency = r, time.monotonic() - sent
+                    break
+        assert ack is not None and ack.command == 400 and ack.result == 4 and latency < 0.5  # FAILED, at once
+        time.sleep(0.3)
+        while (r := m.recv_match(type="STATUSTEXT", blocking=False)) is not None:
+            text.append(r.text)
+        assert any("flight stack" in t for t in text), text
+    finally:
+        proc.send_signal(signal.SIGTERM)
+        rc = proc.wait(20)
+    assert rc == 0 and json.loads((tmp_path / "b.json").read_text())["counters"]["commands"] >= 1

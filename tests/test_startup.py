@@ -83,8 +83,9 @@ waypoints:
 @pytest.mark.timeout(900)
 def test_cold_cache_sitl_waits_for_the_stack_and_compiles_nothing_after_ready(tmp_path) -> None:
     """The real cold start: an empty numba cache. Both processes compile before they say ready (the
-    second waits for the first's lock), the plant's first exchange comes after the stack's READY, and
-    a flight with arming, a mission upload and a landing over MAVLink compiles nothing afterwards."""
+    second waits for the first's lock), the plant's first exchange comes after the stack's READY (itself
+    after its MAVLink bridge's), and a flight with arming, a mission upload and a landing over MAVLink
+    (through the bridge process) compiles nothing afterwards."""
     from gcs.missionfile import load_mission
     from gcs.vehicle import GcsTimeoutError, Vehicle
 
@@ -121,8 +122,10 @@ def test_cold_cache_sitl_waits_for_the_stack_and_compiles_nothing_after_ready(tm
     text = err.text()
     assert "compiling flight kernels (first run only) 1/" in text
     rep = json.loads(report.read_text())
-    assert rep["exit_codes"] == {"plant": 0, "stack": 0}, rep["errors"]
+    assert rep["exit_codes"] == {"plant": 0, "stack": 0, "bridge": 0}, rep["errors"]
     st, pl = rep["startup"]["stack"], rep["startup"]["plant"]
+    # the third process, the MAVLink bridge: the stack waited for its READY before its own
+    assert st["bridge"]["failed"] is None and rep["bridge"]["vehicle"]["requests"] > 0
     assert st["warm_up"]["compiled"] + pl["warm_up"]["compiled"] > 100  # the cache really was cold
     # one compiled while the other waited for the cache's lock: never both at once
     waits = sorted((st["warm_up"]["waited_for_lock_s"], pl["warm_up"]["waited_for_lock_s"]))

@@ -69,7 +69,7 @@ class StackConfig:
     arm_delay: float = 1.0
     duration: float | None = None
     log_dir: str | None = "logs"
-    mavlink: dict | None = None  # BridgeConfig fields; None: no MAVLink bridge
+    bridge: bool = False  # serve a MAVLink bridge process on the bus (flightstack.runtime.vehicle_service)
     w_rel_source: str = "estimator"  # or "bundle": the ESC/servo velocity feedback
     spin: bool = False  # busy-wait for each sensor bundle (keeps the CPU out of idle)
     params: tuple[tuple[str, float], ...] = ()  # start-up parameter values (name, value), in order
@@ -183,11 +183,11 @@ class FlightStack:
         self._psi0: list[float] = []
         self._hold_from: float | None = None
         self._auto_done = False
-        self.bridge = None
-        if cfg.mavlink is not None:
-            from flightstack.mavlink.bridge import Bridge, BridgeConfig
+        self.vehicle_service = None
+        if cfg.bridge:
+            from flightstack.runtime.vehicle_service import VehicleService
 
-            self.bridge = Bridge(self, BridgeConfig(**cfg.mavlink)).start()
+            self.vehicle_service = VehicleService(bus, self)
 
     # --- one exchange ---------------------------------------------------------------------------
     def on_bundle(self, b: msg.SensorBundle) -> msg.ActuatorCommand:
@@ -268,8 +268,8 @@ class FlightStack:
                  plant_ok=not self.plant_lost, home=self.mission_store.geo.home_enu,
                  actuator_faults=self._hal_faults())
         nav.update(t)  # flies the mode a failsafe of the commander decided
-        if self.bridge is not None:
-            self.bridge.poll(t)  # MAVLink requests run here, on the stack's thread
+        if self.vehicle_service is not None:
+            self.vehicle_service.serve(t)  # the bridge process' requests run here, on the stack's thread
         if c.armed and not self._chain_ready:
             self._start_chain(t)
         elif c.armed and not nav.actuators_ready and not self.chain.aligning:
@@ -545,10 +545,10 @@ class FlightStack:
             return self.close(time.perf_counter() - wall0)
 
     def close(self, wall: float = 0.0) -> dict:
-        """Stop the bridge, the HAL and the logger; the report (``run`` ends with it, and a process
+        """Stop the bridge's service, the HAL and the logger; the report (``run`` ends with it, and a process
         whose plant never became ready calls it instead of ``run``)."""
-        if self.bridge is not None:
-            self.bridge.stop()
+        if self.vehicle_service is not None:
+            self.vehicle_service.close()
         self.hal.close()
         rep = self.report(wall)
         if self.log_feed is not None:

@@ -1,6 +1,8 @@
 """The process commands of ``tricopter``: ``sim`` (the plant alone), ``stack`` (the flight stack
-alone: the two can run on two machines), ``sitl`` (both, over zenoh, the per-sample exchange over a
-shared-memory mailbox on one host) and ``status``."""
+alone, which starts its MAVLink bridge as a child process unless told one runs elsewhere: the plant
+and the stack can run on two machines), ``mavlink`` (the MAVLink bridge alone, a zenoh node),
+``sitl`` (plant, stack and bridge, over zenoh, the per-sample exchange over a shared-memory mailbox on
+one host) and ``status``."""
 
 from __future__ import annotations
 
@@ -41,7 +43,7 @@ def _common(p: argparse.ArgumentParser) -> None:
                         "when plant and stack share a host (auto), shm (or fail) or zenoh (default auto)")
     p.add_argument("--spin", action=argparse.BooleanOptionalAction, default=False,
                    help="busy-wait for each exchange instead of blocking: a CPU at 100 %%, no idle wake-ups; "
-                        "the process' other threads (the MAVLink bridge) then wait for the GIL (default off)")
+                        "the process' other threads then wait for the GIL (default off)")
 
 
 def add_parsers(sub) -> None:
@@ -66,11 +68,22 @@ def add_parsers(sub) -> None:
     p.add_argument("--log-dir", default="logs", help="ULog folder, one file per flight ('' to disable)")
     _param_args(p)
     _mavlink_args(p)
+    p.add_argument("--bridge-endpoint", default=None, metavar="EP",
+                   help="a MAVLink bridge process started elsewhere (tricopter mavlink --connect EP) "
+                        "serves this stack: listen for it on this zenoh endpoint and start none (default: "
+                        "the stack starts its bridge as a child process on a free loopback endpoint)")
     from sim.harness.hil import add_hal_args
 
     add_hal_args(p)
 
-    p = sub.add_parser("sitl", help="plant and flight stack in two processes over zenoh (lockstep)")
+    p = sub.add_parser("mavlink", help="the MAVLink bridge alone: a zenoh node serving ground stations for a "
+                                       "stack (tricopter mavlink --connect EP)")
+    _zenoh_args(p)
+    p.add_argument("--report", default=None, help="write a JSON report here")
+    _mavlink_args(p, bridge=True)
+
+    p = sub.add_parser("sitl", help="plant, flight stack and MAVLink bridge in three processes over zenoh "
+                                    "(lockstep)")
     _common(p)
     p.add_argument("--speed", type=_speed, default=1.0, help="lockstep pacing, sim s per wall s, or max")
     p.add_argument("--hover", type=float, default=None, help="take off to this height [m] and hold")
@@ -100,9 +113,10 @@ def _param_args(p: argparse.ArgumentParser) -> None:
                         "TRI_VEC_DLY=6e-4); an unknown name or a value out of range is refused")
 
 
-def _mavlink_args(p: argparse.ArgumentParser) -> None:
+def _mavlink_args(p: argparse.ArgumentParser, bridge: bool = False) -> None:
     g = p.add_argument_group("MAVLink (PX4 SITL's ports by default)")
-    g.add_argument("--no-mavlink", action="store_true", help="no MAVLink bridge")
+    if not bridge:
+        g.add_argument("--no-mavlink", action="store_true", help="no MAVLink bridge")
     g.add_argument("--gcs-port", type=int, default=14550, help="UDP port ground stations listen on")
     g.add_argument("--api-port", type=int, default=14540, help="UDP port of the offboard API (MAVSDK)")
     g.add_argument("--gcs-listen", type=int, default=18570, help="local UDP port of the GCS link (0: free)")
@@ -111,15 +125,14 @@ def _mavlink_args(p: argparse.ArgumentParser) -> None:
 
 
 def _mavlink_cfg(args) -> dict | None:
-    if args.no_mavlink:
+    if getattr(args, "no_mavlink", False):
         return None
     return {"gcs_port": args.gcs_port or None, "api_port": args.api_port or None,
             "gcs_listen": args.gcs_listen, "api_listen": args.api_listen, "system_id": args.system_id}
 
 
 def _mavlink_argv(args) -> list[str]:
-    if args.no_mavlink:
-        return ["--no-mavlink"]
+    """The bridge process' MAVLink options."""
     return ["--gcs-port", str(args.gcs_port), "--api-port", str(args.api_port), "--gcs-listen",
             str(args.gcs_listen), "--api-listen", str(args.api_listen), "--system-id", str(args.system_id)]
 
@@ -265,64 +278,187 @@ def cmd_sim(args) -> int:
     return 1 if report["stack_lost"] else 0
 
 
+#: wall seconds the stack waits for its MAVLink bridge's READY
+BRIDGE_START_S = 60.0
+
+
+def _bridge_command(args, endpoint: str, report: str | None) -> list[str]:
+    """``tricopter mavlink`` for the stack's own bridge process, connecting to ``endpoint``."""
+    cmd = [sys.executable, "-m", "sim.harness.cli", "mavlink", "--vehicle", args.vehicle, "--connect",
+           endpoint, *_mavlink_argv(args)]
+    if report:
+        cmd += ["--report", report]
+    if getattr(args, "low_latency", False):
+        cmd.append("--low-latency")
+    return cmd
+
+
+def stop_child(proc, grace_s: float = 5.0) -> int | None:
+    """SIGTERM to one child (by its pid), then SIGKILL after ``grace_s``; its exit code."""
+    import signal
+    import subprocess
+
+    if proc.poll() is None:
+        proc.send_signal(signal.SIGTERM)
+        try:
+            proc.wait(grace_s)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(5.0)
+    return proc.returncode
+
+
+def _wait_for_bridge(zbus, watch, stop) -> str | None:
+    """The bridge's READY and its telemetry subscription seen here; None, or why not."""
+    from flightstack.bus.startup import PeerStartupError
+    from flightstack.msg.topics import VEHICLE_STATUS
+
+    try:
+        watch.wait_ready(BRIDGE_START_S, stop=stop)
+    except PeerStartupError as exc:
+        return f"MAVLink bridge: {exc}"
+    if not zbus.wait_subscribed(VEHICLE_STATUS, 5.0):
+        return "MAVLink bridge: ready, but its telemetry subscription never reached the stack"
+    return None
+
+
 def cmd_stack(args) -> int:
+    import subprocess
+    import tempfile
+
+    from flightstack.bus import free_endpoint
     from flightstack.jit import compile_counter
-    from flightstack.runtime import FlightStack, StackConfig
+    from flightstack.runtime import StackConfig
+
+    _log_setup("stack")
+    counter = compile_counter()
+    bridge = not args.no_mavlink
+    cfg = StackConfig(vehicle=args.vehicle, hover=args.hover, ideal=args.ideal, paper_laws=args.paper_laws,
+                      realtime=args.realtime, duration=args.duration, log_dir=args.log_dir or None,
+                      bridge=bridge, spin=bool(args.spin), params=tuple(args.param))
+    from flightstack.bus.shm import ExchangeBus
+    from flightstack.bus.startup import PeerStartup
+
+    child = None
+    bridge_report = None
+    if bridge:  # the bridge process reaches the stack at an endpoint of its own
+        endpoint = args.bridge_endpoint or free_endpoint()
+        args.listen = [*args.listen, endpoint]
+    with _bus(args) as zbus, ExchangeBus(zbus) as bus:
+        bridge_watch = PeerStartup(zbus, "bridge") if bridge else None
+        if bridge and not args.bridge_endpoint:
+            bridge_report = str(Path(tempfile.mkdtemp(prefix="tricopter-bridge-")) / "bridge.json")
+            child = subprocess.Popen(_bridge_command(args, endpoint, bridge_report))
+            logging.getLogger("stack").info("MAVLink bridge: process %d on %s", child.pid, endpoint)
+        try:
+            rc, report = _run_stack(args, cfg, counter, zbus, bus, bridge_watch)
+        finally:
+            if child is not None:
+                stop_child(child)
+            if bridge_watch is not None:
+                bridge_watch.close()
+    if report is None:
+        return rc
+    if child is not None:
+        report["bridge"] = {"pid": child.pid, "exit_code": child.returncode}
+        try:
+            report["bridge"].update(json.loads(Path(bridge_report).read_text()))
+        except (OSError, ValueError):
+            pass
+    _write(report, args.report)
+    return rc
+
+
+def _run_stack(args, cfg, counter, zbus, bus, bridge_watch) -> tuple[int, dict | None]:
+    """The stack's start-up (its warm-up, its bridge, the plant, the exchange) and its run; (exit code,
+    report), the report None when it could not start."""
+    from flightstack.bus.startup import ExchangeAnswer, ExchangeError
+    from flightstack.runtime import FlightStack
     from flightstack.runtime.warmup import stack_stages
     from sim.harness.hil import make_hal
     from sim.node import install_signal_handlers
 
-    _log_setup("stack")
-    counter = compile_counter()
-    cfg = StackConfig(vehicle=args.vehicle, hover=args.hover, ideal=args.ideal, paper_laws=args.paper_laws,
-                      realtime=args.realtime, duration=args.duration, log_dir=args.log_dir or None,
-                      mavlink=_mavlink_cfg(args), spin=bool(args.spin), params=tuple(args.param))
-    from flightstack.bus.shm import ExchangeBus
-    from flightstack.bus.startup import ExchangeAnswer, ExchangeError
-
-    with _bus(args) as zbus, ExchangeBus(zbus) as bus:
-        beacon, watch, warm = _start_up(zbus, "stack", "plant", stack_stages())
-        answer = ExchangeAnswer(zbus, args.exchange, zenoh_only="the actuator commands go to the hardware "
-                                "HAL" if getattr(args, "hal", "sim") == "hardware" else None)
-        hal = make_hal(args)  # None: the "sim" HAL (commands on the bus); after the warm-up (its I/O runs)
-        try:
-            stack = FlightStack(bus, cfg, hal=hal)
-        except ValueError as exc:  # a start-up parameter refused (unknown name, out of range)
-            logging.getLogger("stack").error("%s", exc)
-            beacon.failed(str(exc))
-            time.sleep(0.6)  # one more heartbeat carries it to the plant
-            if hal is not None:
-                hal.close()
-            return 2
+    beacon, watch, warm = _start_up(zbus, "stack", "plant", stack_stages())
+    answer = ExchangeAnswer(zbus, args.exchange, zenoh_only="the actuator commands go to the hardware "
+                            "HAL" if getattr(args, "hal", "sim") == "hardware" else None)
+    hal = make_hal(args)  # None: the "sim" HAL (commands on the bus); after the warm-up (its I/O runs)
+    try:
+        stack = FlightStack(bus, cfg, hal=hal)
+    except ValueError as exc:  # a start-up parameter refused (unknown name, out of range)
+        logging.getLogger("stack").error("%s", exc)
+        beacon.failed(str(exc))
+        time.sleep(0.6)  # one more heartbeat carries it to the plant
         if hal is not None:
-            hal.attach(stack)
-        counter.mark_ready()
-        install_signal_handlers(stack.stop_event)
+            hal.close()
+        return 2, None
+    if hal is not None:
+        hal.attach(stack)
+    counter.mark_ready()
+    install_signal_handlers(stack.stop_event)
+    # "ready" means ready: the stack says READY only once its MAVLink bridge does
+    t_bridge = time.monotonic()
+    why = _wait_for_bridge(zbus, bridge_watch, stack.stop_event) if bridge_watch is not None else None
+    bridge_startup = None if bridge_watch is None else {"wait_s": time.monotonic() - t_bridge, "failed": why}
+    if why is not None:
+        logging.getLogger("stack").error("%s", why)
+        beacon.failed(why[:200])
+        time.sleep(0.6)
+        waited = 0.0
+    else:
         waited, why = _wait_for_peer(watch, beacon, cfg.startup_timeout, stack.stop_event, "stack")
-        if why is None:
-            try:
-                mb = answer.negotiate(stop=stack.stop_event)
-            except ExchangeError as exc:
-                why = str(exc)
-            else:
-                if mb is not None:
-                    bus.use(mb)
-        if why is None:
-            report = stack.run()
+    if why is None:
+        try:
+            mb = answer.negotiate(stop=stack.stop_event)
+        except ExchangeError as exc:
+            why = str(exc)
         else:
-            if not stack.stop_event.is_set():
-                logging.getLogger("stack").error("%s", why)
-                stack.plant_lost = True
-            report = stack.close()
-        if hal is not None:
-            report["hal"] = hal.report()
-        report["startup"] = _startup_report(warm, counter, waited, why)
-        report["exchange"] = _exchange_report(bus, answer.why)
-        answer.close()
+            if mb is not None:
+                bus.use(mb)
+    if why is None:
+        report = stack.run()
+    else:
+        if not stack.stop_event.is_set():
+            logging.getLogger("stack").error("%s", why)
+            stack.plant_lost = True
+        report = stack.close()
+    if hal is not None:
+        report["hal"] = hal.report()
+    report["startup"] = _startup_report(warm, counter, waited, why)
+    report["startup"]["bridge"] = bridge_startup  # the stack said READY only after this wait
+    report["exchange"] = _exchange_report(bus, answer.why)
+    answer.close()
+    beacon.close()
+    watch.close()
+    return (1 if report["plant_lost"] else 0), report
+
+
+def cmd_mavlink(args) -> int:
+    """The MAVLink bridge process: its links on UDP, the stack on the bus (flightstack.mavlink.node)."""
+    from flightstack.bus.startup import StartupBeacon
+    from flightstack.mavlink.bridge import BridgeConfig
+    from flightstack.mavlink.node import BridgeNode
+    from sim.node import install_signal_handlers
+
+    _log_setup("mavlink")
+    log = logging.getLogger("mavlink")
+    with _bus(args) as bus:
+        beacon = StartupBeacon(bus, "bridge")
+        try:
+            node = BridgeNode(bus, BridgeConfig(**_mavlink_cfg(args)))
+        except OSError as exc:  # a port taken
+            log.error("cannot open the MAVLink links: %s", exc)
+            beacon.failed(f"cannot open the MAVLink links: {exc}"[:200])
+            time.sleep(0.6)  # one more heartbeat carries it to the stack
+            beacon.close()
+            return 2
+        install_signal_handlers(node.stop_event)
+        beacon.ready()
+        log.info("links %s (listening), ground stations at udp %s, vehicle %r", node.ports,
+                 {k: v for k, v in (("gcs", args.gcs_port), ("api", args.api_port)) if v}, args.vehicle)
+        report = node.run()
         beacon.close()
-        watch.close()
     _write(report, args.report)
-    return 1 if report["plant_lost"] else 0
+    return 0
 
 
 def cmd_sitl(args) -> int:
@@ -332,11 +468,14 @@ def cmd_sitl(args) -> int:
                      hover=args.hover, duration=args.duration, endpoint=args.endpoint, vehicle=args.vehicle,
                      report=args.report, paper_laws=args.paper_laws, low_latency=args.low_latency,
                      spin=bool(args.spin), exchange=args.exchange,
-                     extra_stack_args=["--log-dir", args.log_dir, *_mavlink_argv(args),
+                     mavlink=None if args.no_mavlink else _mavlink_argv(args),
+                     extra_stack_args=["--log-dir", args.log_dir,
+                                       *(["--no-mavlink"] if args.no_mavlink else []),
                                        *(f"--param={n}={v!r}" for n, v in args.param)])
     report = run_sitl(cfg)
     if not args.report:
-        print(json.dumps({k: v for k, v in report.items() if k not in ("plant", "stack")}, indent=2))
+        summary = {k: v for k, v in report.items() if k not in ("plant", "stack", "bridge")}
+        print(json.dumps(summary, indent=2))
     ok = all(rc == 0 for rc in report["exit_codes"].values())
     return 0 if ok else 1
 
@@ -385,8 +524,8 @@ def cmd_demo(args) -> int:
     return main(args)
 
 
-COMMANDS = {"demo": cmd_demo, "sim": cmd_sim, "stack": cmd_stack, "sitl": cmd_sitl, "log": cmd_log,
-            "devices": cmd_devices, "status": cmd_status}
+COMMANDS = {"demo": cmd_demo, "sim": cmd_sim, "stack": cmd_stack, "mavlink": cmd_mavlink, "sitl": cmd_sitl,
+            "log": cmd_log, "devices": cmd_devices, "status": cmd_status}
 
 
 if __name__ == "__main__":  # pragma: no cover

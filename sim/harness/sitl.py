@@ -1,10 +1,14 @@
-"""``tricopter sitl``: the plant process and the flight-stack process, connected by zenoh.
+"""``tricopter sitl``: the plant process, the flight-stack process and the MAVLink bridge process,
+connected by zenoh.
 
 The launcher picks a free loopback port (unless endpoints are given), starts ``tricopter sim``
-listening on it and ``tricopter stack`` connecting to it, waits for both, and merges their reports
-into one JSON summary. Ctrl-C or SIGTERM stops both cleanly (SIGTERM to the children, then kill
+listening on it and ``tricopter stack`` connecting to it; unless ``--no-mavlink``, the stack also
+listens on a second free port, where ``tricopter mavlink`` (the bridge, its UDP links to the ground
+stations) connects. It waits for plant and stack, stops the bridge, and merges the three reports into
+one JSON summary. Ctrl-C or SIGTERM stops them cleanly (SIGTERM to each child by its pid, then kill
 after a grace period). A child that dies is reported with its last error (its traceback or the
-last error it logged), here and in the report; its peer detects the loss by its timeout.
+last error it logged), here and in the report; its peer detects the loss by its timeout (the stack
+says READY only once its bridge has: a bridge that cannot start fails the start).
 
 Each child compiles what it needs of numba's kernels before it says it is ready (``flightstack.jit``,
 under one lock per cache: the first compiles, the other waits and loads); the plant begins the
@@ -90,11 +94,21 @@ class SitlConfig:
     low_latency: bool = True
     extra_stack_args: list[str] = field(default_factory=list)
     extra_sim_args: list[str] = field(default_factory=list)
+    #: the MAVLink bridge process' options (its ports: ``tricopter mavlink --help``); None, or
+    #: ``--no-mavlink`` among ``extra_stack_args``: no bridge
+    mavlink: list[str] | None = field(default_factory=list)
     grace_s: float = 5.0
 
 
-def process_args(cfg: SitlConfig, endpoint: str, sim_report: str, stack_report: str) -> tuple[list, list]:
-    """The two command lines (plant first)."""
+def bridged(cfg: SitlConfig) -> bool:
+    """Whether the SITL runs a MAVLink bridge process."""
+    return cfg.mavlink is not None and "--no-mavlink" not in cfg.extra_stack_args
+
+
+def process_args(cfg: SitlConfig, endpoint: str, sim_report: str, stack_report: str,
+                 bridge_endpoint: str | None = None, bridge_report: str | None = None
+                 ) -> tuple[list, list, list | None]:
+    """The three command lines (plant, stack, and the bridge or None)."""
     exe = [sys.executable, "-m", "sim.harness.cli"]
     common = ["--vehicle", cfg.vehicle, "--seed", str(cfg.seed)]
     if cfg.ideal:
@@ -114,15 +128,25 @@ def process_args(cfg: SitlConfig, endpoint: str, sim_report: str, stack_report: 
         stack += ["--hover", str(cfg.hover)]
     if cfg.paper_laws:
         stack.append("--paper-laws")
-    return sim, stack
+    bridge = None
+    if bridged(cfg):
+        if bridge_endpoint is None:
+            raise ValueError("a SITL with a MAVLink bridge needs the bridge's endpoint")
+        stack += ["--bridge-endpoint", bridge_endpoint]
+        bridge = [*exe, "mavlink", "--vehicle", cfg.vehicle, "--connect", bridge_endpoint, *cfg.mavlink,
+                  *(["--report", bridge_report] if bridge_report else []),
+                  *(["--low-latency"] if cfg.low_latency else [])]
+    return sim, stack, bridge
 
 
 def run_sitl(cfg: SitlConfig) -> dict:
     """Run the SITL to completion (duration, Ctrl-C, SIGTERM or a dead process); the merged report."""
     endpoint = cfg.endpoint or free_endpoint()
     tmp = Path(tempfile.mkdtemp(prefix="tricopter-sitl-"))
-    sim_rep, stack_rep = str(tmp / "sim.json"), str(tmp / "stack.json")
-    sim_cmd, stack_cmd = process_args(cfg, endpoint, sim_rep, stack_rep)
+    sim_rep, stack_rep, bridge_rep = str(tmp / "sim.json"), str(tmp / "stack.json"), str(tmp / "bridge.json")
+    bridge_ep = free_endpoint() if bridged(cfg) else None
+    sim_cmd, stack_cmd, bridge_cmd = process_args(cfg, endpoint, sim_rep, stack_rep, bridge_ep, bridge_rep)
+    children = [("plant", sim_cmd), ("stack", stack_cmd)] + ([("bridge", bridge_cmd)] if bridge_cmd else [])
     env = dict(os.environ)
     procs: dict[str, subprocess.Popen] = {}
     tails: dict[str, ErrorTail] = {}
@@ -138,11 +162,11 @@ def run_sitl(cfg: SitlConfig) -> dict:
     old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
     wall0 = time.perf_counter()
     try:
-        for name, cmd in (("plant", sim_cmd), ("stack", stack_cmd)):
+        for name, cmd in children:
             procs[name] = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE)
             tails[name] = ErrorTail(procs[name].stderr)
         exited: dict[str, int] = {}
-        while len(exited) < 2:
+        while "plant" not in exited or "stack" not in exited:  # the bridge serves until stopped
             for name, p in procs.items():
                 if name not in exited and (rc := p.poll()) is not None:
                     exited[name] = rc
@@ -152,6 +176,8 @@ def run_sitl(cfg: SitlConfig) -> dict:
                         print(f"tricopter sitl: the {name} process exited with code {rc}: {errors[name]}",
                               file=sys.stderr)
             time.sleep(0.05)
+        if "bridge" in procs and procs["bridge"].poll() is None:
+            procs["bridge"].send_signal(signal.SIGTERM)  # its stack is done
     finally:
         deadline = time.perf_counter() + cfg.grace_s
         for p in procs.values():
@@ -164,9 +190,10 @@ def run_sitl(cfg: SitlConfig) -> dict:
         for s, h in old.items():
             signal.signal(s, h)
     wall = time.perf_counter() - wall0
-    report: dict = {"endpoint": endpoint, "wall_seconds": wall,
+    report: dict = {"endpoint": endpoint, "bridge_endpoint": bridge_ep, "wall_seconds": wall,
                     "exit_codes": {k: p.returncode for k, p in procs.items()}, "errors": errors}
-    for name, path in (("plant", sim_rep), ("stack", stack_rep)):
+    reports = [("plant", sim_rep), ("stack", stack_rep)] + ([("bridge", bridge_rep)] if bridge_cmd else [])
+    for name, path in reports:
         try:
             report[name] = json.loads(Path(path).read_text())
         except (OSError, ValueError):
@@ -185,6 +212,7 @@ def run_sitl(cfg: SitlConfig) -> dict:
         "stack_lost": plant.get("stack_lost"),
         "plant_lost": stack.get("plant_lost"),
         "startup": {"plant": plant.get("startup"), "stack": stack.get("startup")},
+        "pids": {k: p.pid for k, p in procs.items()},
         "exchange": plant.get("exchange"),
     })
     if cfg.report:
