@@ -36,7 +36,6 @@ __all__ = [
     "ParamDef",
     "ParamStore",
     "params_dataclass",
-    "commander_params_from_store",
     "NAME_MAX",
 ]
 
@@ -230,11 +229,3 @@ def params_dataclass(name: str, defs: list[ParamDef], doc: str, module: str) -> 
     cls.__doc__ = doc
     cls.__module__ = module
     return cls
-
-
-def commander_params_from_store(store: ParamStore, base: Any = None) -> Any:
-    """flightstack.commander.params_from_store, for the callers that still import it from here (the
-    commander declares its parameters beside it, flightstack.commander.PARAMS)."""
-    from flightstack.commander import params_from_store
-
-    return params_from_store(store, base)

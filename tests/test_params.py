@@ -9,14 +9,13 @@ import math
 import pytest
 
 from flightstack import paramtable
-from flightstack.commander import CommanderParams
+from flightstack.commander import CommanderParams, params_from_store
 from flightstack.control.gains import GAIN_PARAMS, Gains, GainsError, gains_from_dict, load_gains
 from flightstack.params import (
     INT32,
     REAL32,
     ParamDef,
     ParamStore,
-    commander_params_from_store,
     params_dataclass,
 )
 from flightstack.paramtable import build_param_store, gains_from_store
@@ -56,7 +55,7 @@ def test_seeded_with_the_stacks_gains_and_commander_params(store: ParamStore) ->
     assert store.definition("TRI_INT_EN").ptype == INT32 and store.definition("TRI_KX").ptype == REAL32
     # the store round-trips into the stack's dataclasses
     assert gains_from_store(store) == G
-    assert commander_params_from_store(store) == C
+    assert params_from_store(store) == C
 
 
 def test_out_of_range_nan_and_non_integer_are_refused_keeping_the_old_value(store: ParamStore) -> None:

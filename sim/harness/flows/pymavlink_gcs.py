@@ -143,7 +143,7 @@ def fly(g: PymavlinkGcs) -> dict:
     out["reposition_s"] = g.reach(target, stream=False)
     out["reposition_mode"] = g.mode
     # offboard again, then the stream stops while the heartbeat goes on: COM_OF_LOSS_T later the
-    # offboard-loss failsafe (COM_OBL_ACT 0: hold), and nothing after it
+    # offboard-loss failsafe (COM_OBL_ACT 1: hold, its PX4 code), and nothing after it
     here = (g.pos.x, g.pos.y, g.pos.z, math.degrees(g.att.yaw))
     g.until(lambda: False, 0.5, here)
     assert g.command(M.MAV_CMD_DO_SET_MODE, 1, 6, 0) == M.MAV_RESULT_ACCEPTED
