@@ -132,21 +132,21 @@ def rkmk4_steps(mp, y, hold, mode, act, nsteps, dt, f_user, n_user, wind, cda, a
     Writes the accelerations at the final state to acc_out (15,) and the torque applied at the
     final state to u_out (3,3).
     """
-    ys = np.empty(N_STATE)
-    kv = np.zeros((4, N_STATE))
-    kth = np.zeros((4, 4, 3))
-    th = np.zeros((4, 3))
-    acc = np.empty(15)
-    f_buf = np.empty((4, 3))
-    n_buf = np.empty((4, 3))
-    M6 = np.empty((6, 6))
-    b6 = np.empty(6)
-    tw = np.empty((3, 12))
+    # kv is zero in the rotation slots, which no stage writes
+    _rkmk4_core(mp, y, hold, mode, act, nsteps, dt, f_user, n_user, wind, cda, arm, rho, air, feet, gp,
+                anchors, ground, acc_out, u_out, stats, np.empty(N_STATE), np.zeros((4, N_STATE)),
+                np.zeros((4, 4, 3)), np.zeros((4, 3)), np.empty(15), np.empty((4, 3)), np.empty((4, 3)),
+                np.empty((6, 6)), np.empty(6), np.empty((3, 12)), np.empty((4, 3)), np.empty((4, 3)))
+
+
+@njit(cache=True, _nrt=False, fastmath=True, error_model="numpy")
+def _rkmk4_core(mp, y, hold, mode, act, nsteps, dt, f_user, n_user, wind, cda, arm, rho, air, feet, gp,
+                anchors, ground, acc_out, u_out, stats, ys, kv, kth, th, acc, f_buf, n_buf, M6, b6, tw,
+                f_step, n_step):
+    """``rkmk4_steps`` on the scratch arrays it allocates."""
     cs = (0.0, 0.5, 0.5, 1.0)
     # drag is evaluated once per step at its start and held over the step (its time scale is
     # seconds, the step 1e-4 s); the ground, stiff, is re-evaluated at every stage
-    f_step = np.empty((4, 3))
-    n_step = np.empty((4, 3))
     for _ in range(nsteps):
         for j in range(4):
             for a in range(3):
