@@ -61,9 +61,10 @@ def sitl(duration: float, exchange: str) -> dict:
     from sim.harness.sitl import SitlConfig, run_sitl
 
     with tempfile.TemporaryDirectory(prefix="exchange-bench-") as tmp:
+        # the bridge process on free local ports (another SITL on this machine may hold PX4's)
         mav = ["--gcs-listen", str(free_port()), "--api-listen", str(free_port())]
         rep = run_sitl(SitlConfig(speed=None, seed=1, hover=1.0, duration=duration, exchange=exchange,
-                                  extra_stack_args=["--log-dir", tmp, *mav]))
+                                  extra_stack_args=["--log-dir", tmp], mavlink=mav))
     plant = rep.get("plant") or {}
     return {"case": f"sitl --exchange {exchange}", "exchange": (rep.get("exchange") or {}).get("mode"),
             "exit_codes": rep["exit_codes"], "real_time_factor": rep.get("real_time_factor"),
