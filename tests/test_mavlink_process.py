@@ -15,8 +15,11 @@ import pytest
 import gcs
 from flightstack.bus import InProcessBus
 from flightstack.mavlink.bridge import BridgeConfig
-from flightstack.mavlink.busvehicle import COMMAND_TIMEOUT_S, MISSION_UPLOAD_TIMEOUT_S
-from flightstack.mavlink.missions import MIS_TIMEOUT
+from flightstack.mavlink.busvehicle import (
+    COMMAND_TIMEOUT_S,
+    GCS_MISSION_ACK_TIMEOUT_S,
+    MISSION_UPLOAD_TIMEOUT_S,
+)
 from flightstack.mavlink.node import BridgeNode
 from flightstack.runtime.vehicle_service import VehicleService
 from sim.harness.mavlink_testing import free_udp_port
@@ -122,14 +125,39 @@ def test_a_gone_stack_answers_failed_at_once_with_a_reason(served) -> None:
 
 def test_a_mission_upload_that_times_out_leaves_the_stored_mission_intact(served) -> None:
     s, v = served
-    assert MISSION_UPLOAD_TIMEOUT_S < MIS_TIMEOUT  # the bridge answers inside the transfer's timeout
+    assert MISSION_UPLOAD_TIMEOUT_S < GCS_MISSION_ACK_TIMEOUT_S  # answered inside the ground station's wait
     v.upload_mission(_items(2))
     before = s.vehicle.mission_store.items
     s.serving = False
+    t0 = time.monotonic()
     with pytest.raises(gcs.MissionRejectedError) as e:
         v.upload_mission(_items(4))
     assert "kept the old mission" in str(e.value)
+    assert time.monotonic() - t0 < GCS_MISSION_ACK_TIMEOUT_S + 1.0
     s.serving = True
     time.sleep(0.3)  # the stack now takes the expired upload from its queue: dropped, not stored
     assert s.service.counters["expired"] >= 1
     assert s.vehicle.mission_store.items == before and len(v.download_mission()) == 2
+
+
+def test_a_check_that_outlasts_its_deadline_stores_nothing(served) -> None:
+    """The stack takes the upload in time, but its feasibility check ends after the deadline: the
+    checked mission is not stored."""
+    s, v = served
+    v.upload_mission(_items(2))
+    before = s.vehicle.mission_store.items
+    store = s.vehicle.mission_store
+    slow = store.validate
+
+    def validate(*a, **kw):
+        time.sleep(MISSION_UPLOAD_TIMEOUT_S + 0.3)
+        return slow(*a, **kw)
+
+    store.validate = validate
+    with pytest.raises(gcs.MissionRejectedError):
+        v.upload_mission(_items(4))
+    time.sleep(0.6)
+    assert s.service.counters["expired"] >= 1 and store.items == before
+    store.validate = slow
+    v.upload_mission(_items(3))  # and the next one is stored
+    assert store.count == 3

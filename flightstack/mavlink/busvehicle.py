@@ -10,7 +10,7 @@ topic or a query of flightstack.msg.topics, served by the stack's vehicle servic
 - requests (arm ... set_mission_current, and DO_SET_HOME through ``mission_store.geo``): the
   ``vehicle/command`` query; parameters: ``param/list``, ``param/get``, ``param/set``; missions:
   ``mission/upload`` (reply deadline :data:`MISSION_UPLOAD_TIMEOUT_S`, shorter than the ground
-  station's MISSION_ACK timeout), ``mission/download``, ``mission/clear``;
+  station's MISSION_ACK timeout :data:`GCS_MISSION_ACK_TIMEOUT_S`), ``mission/download``, ``mission/clear``;
 - arrivals (``gcs_heartbeat``, ``offboard_setpoint_arrived``) and the paired offboard setpoint: topics.
 
 A stack that is silent (no telemetry for :data:`STALE_S`) or does not answer in time raises
@@ -29,7 +29,6 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightstack.bus.query import NoResponderError, QueryError, QueryTimeoutError, ask
-from flightstack.mavlink.missions import MIS_TIMEOUT
 from flightstack.mavlink.vehicle import (
     OffboardSetpoint,
     Result,
@@ -59,20 +58,24 @@ from flightstack.msg.topics import (
     VEHICLE_STATUS,
 )
 
-__all__ = ["BusVehicle", "COMMAND_TIMEOUT_S", "MISSION_UPLOAD_TIMEOUT_S", "STALE_S"]
+__all__ = ["BusVehicle", "COMMAND_TIMEOUT_S", "MISSION_UPLOAD_TIMEOUT_S", "GCS_MISSION_ACK_TIMEOUT_S",
+           "STALE_S"]
 
 #: [s] wall seconds a request waits for the stack's reply (and the stack serves it only that long)
 COMMAND_TIMEOUT_S = 1.0
-#: [s] a mission upload's reply deadline: shorter than the ground station's MISSION_ACK timeout
-#: (MIS_TIMEOUT), so the bridge always answers the transfer it is in; an upload the stack serves later
-#: is dropped unserved, the stored mission intact
-MISSION_UPLOAD_TIMEOUT_S = 1.0
-assert MISSION_UPLOAD_TIMEOUT_S < MIS_TIMEOUT
+#: [s] how long a ground station waits for the MISSION_ACK after its last item: it repeats the item
+#: on its item timeout (0.5 s for tricopter-gcs and MAVSDK) up to 5 times
+GCS_MISSION_ACK_TIMEOUT_S = 3.0
+#: [s] a mission upload's reply deadline (the stack's feasibility check of every item included),
+#: shorter than the ground station's MISSION_ACK timeout, so the bridge always answers the transfer it
+#: is in; an upload the stack has not stored by then is dropped, the stored mission intact
+MISSION_UPLOAD_TIMEOUT_S = 2.5
 #: [s] wall seconds without telemetry before the stack counts as gone (requests fail at once)
 STALE_S = 1.0
 _Req, _Op = m.VehicleCommandRequest, m.VehicleCommandOp
 #: [s] the wait for a reply beyond a request's own deadline (the way back)
 _MARGIN_S = 0.25
+assert MISSION_UPLOAD_TIMEOUT_S + _MARGIN_S < GCS_MISSION_ACK_TIMEOUT_S
 
 
 @dataclass(frozen=True)

@@ -9,7 +9,10 @@ the FlightStack's own methods) as the bridge did when it ran inside the stack.
 
 A request is served only within its ``timeout_s`` of its arrival: one the bridge has stopped waiting
 for (it told the ground station it failed) is dropped unserved, so a mission upload that timed out
-never replaces the stored mission.
+never replaces the stored mission. A mission's validation (the feasibility check of every item, up
+to seconds for a long mission on a loaded machine) runs on a worker thread, so the lockstep exchange
+goes on meanwhile; the commander's rate then stores the checked mission, if its request is still
+within its deadline, and replies.
 
 Each serve then publishes the bridge's state topics (vehicle_odometry, vehicle_outputs,
 vehicle_status at the commander's rate, flightstack.msg.topics.BRIDGE_RATE_HZ), each new announcement
@@ -21,12 +24,15 @@ from __future__ import annotations
 import logging
 import math
 import queue
+import threading
 
 import numpy as np
 
 from flightstack.bus.query import Query, serve
 from flightstack.mavlink.vehicle import OffboardSetpoint, VehicleApi, item_record, record_item, text_severity
+from flightstack.mission.items import MissionResult
 from flightstack.mission.plan import StartPose
+from flightstack.mission.store import plan_id
 from flightstack.msg import messages as m
 from flightstack.msg.topics import (
     GCS_HEARTBEAT,
@@ -96,6 +102,7 @@ class VehicleService:
         self.bus = bus
         self.vehicle = vehicle
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
+        self._checked: queue.SimpleQueue = queue.SimpleQueue()  # (query, items, check) from the worker
         self.counters = {"served": 0, "expired": 0, "heartbeats": 0, "offboard": 0}
         self._subs = [serve(bus, name, self._inbox.put) for name in _QUERIES]
         self._subs += [bus.subscribe(name, lambda msg, n=name: self._inbox.put((n, msg))) for name in _TOPICS]
@@ -108,6 +115,12 @@ class VehicleService:
     # ------------------------------------------------------------------------- the commander's rate
     def serve(self, t: float) -> None:
         """Serve what arrived (on the stack's thread), then publish the bridge's topics."""
+        while True:
+            try:
+                q, items, chk = self._checked.get_nowait()
+            except queue.Empty:
+                break
+            self._store_checked(q, items, chk)
         while True:
             try:
                 item = self._inbox.get_nowait()
@@ -147,6 +160,8 @@ class VehicleService:
             q.reply(m.CommandReply(t=self.vehicle.now(), ok=ok, reason=why))
         elif q.name in (PARAM_LIST, PARAM_GET, PARAM_SET):
             q.reply(self._param(q.name, req))
+        elif q.name == MISSION_UPLOAD:
+            threading.Thread(target=self._check, args=(q,), name="mission-check", daemon=True).start()
         else:
             q.reply(self._mission(q.name, req))
 
@@ -176,16 +191,46 @@ class VehicleService:
 
     def _mission(self, name: str, r: m.MissionRequest) -> m.MissionReply:
         store = self.vehicle.mission_store
-        if name == MISSION_UPLOAD:
-            fallback = StartPose(np.array(r.start_x), np.array(r.start_R)) if r.has_start else None
-            items = [record_item(x) for x in r.items]
-            chk = store.replace(items, fallback_start=fallback, landed=bool(r.landed))
-            return m.MissionReply(ok=bool(chk.ok), result=int(chk.result), text=chk.text or "",
-                                  generation=store.generation, current=store.current)
         if name == MISSION_CLEAR:
             store.clear()
         items = [item_record(it) for it in store.items] if name == MISSION_DOWNLOAD else []
         return m.MissionReply(ok=True, generation=store.generation, current=store.current, items=items)
+
+    def _check(self, q: Query) -> None:
+        """The worker: validate an uploaded mission (MissionStore.validate, which stores nothing)."""
+        r = q.request
+        store = self.vehicle.mission_store
+        fallback = StartPose(np.array(r.start_x), np.array(r.start_R)) if r.has_start else None
+        items = [record_item(x) for x in r.items]
+        try:
+            chk = store.validate(items, fallback_start=fallback, landed=bool(r.landed))
+        except Exception:  # noqa: BLE001 - answered as a failed check, never a dead worker
+            log.exception("vehicle service: checking an uploaded mission failed")
+            chk = None
+        self._checked.put((q, items, chk))
+
+    def _store_checked(self, q: Query, items: list, chk) -> None:
+        """On the stack's thread: store a checked mission (as MissionStore.replace does after its own
+        check) only while its request is within its deadline, and reply."""
+        store = self.vehicle.mission_store
+        if q.expired(q.request.timeout_s):
+            self.counters["expired"] += 1
+            log.warning("vehicle service: a mission check outlasted its %.2f s: not stored (the bridge "
+                        "kept the old mission)", q.request.timeout_s)
+            return
+        if chk is None:
+            q.reply(m.MissionReply(ok=False, result=int(MissionResult.ERROR), text="the mission check failed",
+                                   generation=store.generation, current=store.current))
+            return
+        if chk.ok:
+            with store._lock:  # MissionStore.replace's swap, its check made off this thread
+                store._items = tuple(items)
+                store._id = plan_id(items)
+                store._current = 0
+                store._report = chk.report
+                store._generation += 1
+        q.reply(m.MissionReply(ok=bool(chk.ok), result=int(chk.result), text=chk.text or "",
+                               generation=store.generation, current=store.current))
 
     # ------------------------------------------------------------------------------- telemetry
     def _publish(self, t: float) -> None:
