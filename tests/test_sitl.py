@@ -219,3 +219,36 @@ def test_the_bridge_alone_answers_a_command_with_a_failure_when_no_stack_serves(
         proc.send_signal(signal.SIGTERM)
         rc = proc.wait(20)
     assert rc == 0 and json.loads((tmp_path / "b.json").read_text())["counters"]["commands"] >= 1
+
+
+def test_the_stack_alone_starts_its_bridge_as_a_child_and_stops_it(tmp_path) -> None:
+    """``tricopter stack`` (plant apart, as on two machines) starts its MAVLink bridge as a child
+    process: a ground station hears the vehicle; SIGTERM to the stack stops its bridge too (by pid)."""
+    import os
+
+    import gcs
+
+    ports, gcs_port = _mavlink_ports()
+    ep = free_endpoint()
+    plant, _ = _start(["sim", "--listen", ep, "--speed", "1", "--duration", "600"], tmp_path, "plant")
+    stack, stack_rep = _start(["stack", "--connect", ep, "--hover", "1.0", "--log-dir", "", *ports], tmp_path,
+                              "stack")
+    try:
+        v = gcs.Vehicle(f"udpin:127.0.0.1:{gcs_port}")
+        try:
+            v.wait_heartbeat(240.0)
+        finally:
+            v.close()
+        stack.send_signal(signal.SIGTERM)
+        stack.wait(60)
+    finally:
+        for p in (stack, plant):
+            if p.poll() is None:
+                p.kill()
+                p.wait(10)
+    rep = json.loads(open(stack_rep).read())
+    b = rep["bridge"]
+    assert b["exit_code"] == 0 and b["process"] == "bridge" and b["polls"] > 0
+    with pytest.raises(ProcessLookupError):
+        os.kill(b["pid"], 0)  # gone, not orphaned
+    assert rep["startup"]["bridge"]["failed"] is None

@@ -737,4 +737,4 @@ def test_speed_numbers_against_the_sitl(start_sitl) -> None:
         f"p99 {rep.get('exchange_latency_p99_s')} s)"
     )
     print("\n".join(lines))
-    assert rep.get("exit_codes") == {"plant": 0, "stack": 0}, sitl.log_tail()
+    assert rep.get("exit_codes") == {"plant": 0, "stack": 0, "bridge": 0}, sitl.log_tail()

@@ -176,8 +176,9 @@ def run_sitl(cfg: SitlConfig) -> dict:
                         print(f"tricopter sitl: the {name} process exited with code {rc}: {errors[name]}",
                               file=sys.stderr)
             time.sleep(0.05)
-        if "bridge" in procs and procs["bridge"].poll() is None:
-            procs["bridge"].send_signal(signal.SIGTERM)  # its stack is done
+        if "bridge" in procs and procs["bridge"].poll() is None and not stopping["flag"]:
+            # its stack is done (once only: a second SIGTERM during its exit would kill it)
+            procs["bridge"].send_signal(signal.SIGTERM)
     finally:
         deadline = time.perf_counter() + cfg.grace_s
         for p in procs.values():
