@@ -245,14 +245,21 @@ class MissionStore:
         """Validate ``items`` and, only if accepted, make them the stored mission (current = 0)."""
         items = [it for it in items]
         chk = self.validate(items, start, fallback_start, landed)
-        if chk.ok:
-            with self._lock:
-                self._items = tuple(items)
-                self._id = plan_id(items)
-                self._current = 0
-                self._report = chk.report
-                self._generation += 1
+        self.commit(items, chk)
         return chk
+
+    def commit(self, items: list[MissionItem], chk: MissionCheck) -> bool:
+        """Make ``items`` the stored mission (current = 0) if ``chk``, their check (:meth:`validate`,
+        possibly made on another thread), accepted them; else keep the stored one. True if stored."""
+        if not chk.ok:
+            return False
+        with self._lock:
+            self._items = tuple(items)
+            self._id = plan_id(items)
+            self._current = 0
+            self._report = chk.report
+            self._generation += 1
+        return True
 
     def clear(self) -> None:
         with self._lock:

@@ -32,7 +32,6 @@ from flightstack.bus.query import Query, serve
 from flightstack.mavlink.vehicle import OffboardSetpoint, VehicleApi, item_record, record_item, text_severity
 from flightstack.mission.items import MissionResult
 from flightstack.mission.plan import StartPose
-from flightstack.mission.store import plan_id
 from flightstack.msg import messages as m
 from flightstack.msg.topics import (
     GCS_HEARTBEAT,
@@ -222,13 +221,7 @@ class VehicleService:
             q.reply(m.MissionReply(ok=False, result=int(MissionResult.ERROR), text="the mission check failed",
                                    generation=store.generation, current=store.current))
             return
-        if chk.ok:
-            with store._lock:  # MissionStore.replace's swap, its check made off this thread
-                store._items = tuple(items)
-                store._id = plan_id(items)
-                store._current = 0
-                store._report = chk.report
-                store._generation += 1
+        store.commit(items, chk)  # the check was made off this thread
         q.reply(m.MissionReply(ok=bool(chk.ok), result=int(chk.result), text=chk.text or "",
                                generation=store.generation, current=store.current))
 
