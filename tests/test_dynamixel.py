@@ -213,9 +213,9 @@ def test_sync_read_reports_every_field(devices, read_mode: str) -> None:
 
 
 @pytest.mark.timeout(60)
-@pytest.mark.parametrize("read_mode", ["fast", "sync"])
-def test_byte_stuffing_in_status_packets(devices, read_mode: str) -> None:
-    d = _driver(devices, read_mode=read_mode)
+@pytest.mark.parametrize("read_mode,codec", [("fast", "compiled"), ("fast", "sdk"), ("sync", "compiled")])
+def test_byte_stuffing_in_status_packets(devices, read_mode: str, codec: str) -> None:
+    d = _driver(devices, read_mode=read_mode, codec=codec)
     try:
         d.identify()
         d.configure()
@@ -230,8 +230,9 @@ def test_byte_stuffing_in_status_packets(devices, read_mode: str) -> None:
 
 # --- faults -------------------------------------------------------------------------------------------------
 @pytest.mark.timeout(90)
-def test_servo_that_stops_answering_is_faulted_within_two_reads(devices) -> None:
-    d = _ready(devices)
+@pytest.mark.parametrize("codec", ["compiled", "sdk"])
+def test_servo_that_stops_answering_is_faulted_within_two_reads(devices, codec: str) -> None:
+    d = _ready(devices, codec=codec)
     try:
         for _ in range(20):
             d.cycle(np.full(6, 0.05))
@@ -244,7 +245,10 @@ def test_servo_that_stops_answering_is_faulted_within_two_reads(devices) -> None
         print(f"servo loss detected after {dt * 1e3:.1f} ms ({n} reads)")  # the read count is the contract
         assert d.readings.fresh.sum() == 5 and not d.readings.fresh[3]  # the others keep reporting
         assert {f.servo_id for f in d.faults()} == {22}
-        assert d.stats["fast_failures"] >= 1  # the fast read failed; a plain sync read found who
+        if codec == "sdk":
+            assert d.stats["fast_failures"] >= 1  # the fast read failed; a plain sync read found who
+        else:  # the slots that came, each with its CRC, named who is missing: no fallback needed
+            assert d.stats["fast_short"] >= 2 and d.stats["fast_failures"] == 0
         # the servo that hears nothing stops itself after its Bus Watchdog
         time.sleep(WATCHDOG_MS * 1e-3 + 0.2)
         s22 = devices.bus.servo(22)
@@ -390,3 +394,49 @@ def test_measured_cycle_time_against_a_separate_process() -> None:
     finally:
         p.terminate()
         p.wait(10)
+
+
+# --- the compiled loop without the GIL -------------------------------------------------------------
+@pytest.mark.timeout(60)
+def test_nogil_loop_writes_reads_and_latches_a_silent_servo_within_two_reads(devices) -> None:
+    from flightstack.hal.xl430_loop import READS, XL430Loop
+
+    d = _ready(devices, signs=[1, -1, 1, 1, 1, 1], read_every=2)
+    d.port.latency_ms = 20.0
+    loop = XL430Loop(d, rate_hz=1000.0).start()
+    try:
+        loop.command(np.array([0.3, 0.3, 0.0, 0.0, -0.3, 0.0]))
+        time.sleep(0.4)
+        assert loop.poll()
+        bus = devices.bus
+        s11, s12, s31 = (bus.servo(i) for i in (11, 12, 31))
+        assert s11.omega > 1.0 and s12.omega < -1.0 and s31.omega < -1.0  # as the driver's cycle
+        r = d.readings
+        assert r.fresh.all() and r.angle[0] > 0.05 and r.angle[1] > 0.05 and r.angle[4] < -0.05
+        assert r.pwm_command[0] > 0 and r.pwm_command[4] < 0
+        st = d.stats
+        assert st["loop_writes"] > 100 and st["loop_reads"] >= st["loop_writes"] // 2 - 1
+        assert not d.faults()
+        # a servo goes silent between two reads: latched at the 2nd read after, the others fresh
+        with loop.paused():
+            bus.servo(22).silent = True
+            r0 = int(loop.counters[READS])
+        t0 = time.monotonic()
+        while not any(f.servo_id == 22 for f in d.faults()) and time.monotonic() - t0 < 5.0:
+            time.sleep(0.005)
+            loop.poll()
+        f = next(f for f in d.faults() if f.servo_id == 22)
+        assert f.kind == "no_response" and f.cycle - r0 == d.miss_limit == 2
+        assert {x.servo_id for x in d.faults()} == {22} and r.fresh.sum() == 5 and not r.fresh[3]
+        # set-up calls run with the loop paused; its latches clear with the driver's
+        bus.servo(22).silent = False
+        loop.clear_faults()
+        with loop.paused():
+            d.disable()
+        time.sleep(0.1)
+        loop.poll()
+        assert not d.faults() and not any(s.get("torque_enable") for s in bus.servos)
+        assert (r.pwm_command == 0).all()  # torque off: the loop writes 0
+    finally:
+        loop.stop()
+        d.close()

@@ -36,11 +36,13 @@ def _wait(cond, timeout: float = 10.0, step=None) -> bool:
 
 
 @pytest.mark.timeout(120)
-def test_hal_arms_commands_faults_and_stops_the_motors() -> None:
+@pytest.mark.parametrize("mode", ["command", "periodic"])
+def test_hal_arms_commands_faults_and_stops_the_motors(mode: str) -> None:
     """In one process (the devices share the GIL with the HAL: generous timeouts), devices with
     their own physics: the command's torques reach the servos with the gimbal geometry, spin
     torque spins the motors, disarming brakes them and takes the servo torque off, an overheating
-    servo and an ESC fault code are reported, and close() leaves every motor released."""
+    servo and an ESC fault code are reported, and close() leaves every motor released. In
+    "periodic" mode (real time) the servos are cycled by the compiled loop without the GIL."""
     h = serve_devices(6, 3)
     bus = InProcessBus()
     statuses: list[msg.ActuatorStatus] = []
@@ -56,7 +58,7 @@ def test_hal_arms_commands_faults_and_stops_the_motors() -> None:
                             vehicle_params=VehicleParams(), bus=bus)
     hal = HardwareActuators(h.servo_port, h.esc_ports, latency_ms=100.0, servo_kw={"watchdog_ms": 1000.0},
                             esc_kw={"link_timeout_s": 1.0, "command_timeout_s": 0.5},
-                            switch_interval_s=None, stack=stack).start()
+                            switch_interval_s=None, stack=stack, mode=mode, rt_priority=None).start()
     try:
         assert {v["model"] for v in hal.info["servos"].values()} == {1060} and len(hal.info["escs"]) == 3
         u = np.array([[0.0, 0.06, 0.02], [0.06, 0.0, 0.02], [0.0, -0.06, 0.02]])  # ^i u_i [N m]
@@ -97,7 +99,11 @@ def test_hal_arms_commands_faults_and_stops_the_motors() -> None:
         assert "servo 21 overheat" in text and "ESC 2 esc_fault" in text
         assert _wait(lambda: any(st.faults & F.SERVO_OVERHEAT for st in statuses))  # on actuator_status
         rep = hal.report()
-        assert rep["counts"]["servo_cycles"] == rep["counts"]["cycles"] > 0
+        if mode == "command":  # one servo cycle per command
+            assert rep["counts"]["servo_cycles"] == rep["counts"]["cycles"] > 0
+        else:  # the loop's own grid (as fast as in-process devices answer), a read every 2nd write
+            c = rep["counts"]
+            assert c["servo_cycles"] > 20 and c["servo_reads"] >= c["servo_cycles"] // 2 - 2
         assert {f["kind"] for f in rep["faults"]} >= {"overheat", "esc_fault"}
         # armed once more, then closed while commanding: close() stops everything
         h.escs[1].clear_fault()

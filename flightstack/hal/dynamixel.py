@@ -1,8 +1,12 @@
 """Driver for the six Dynamixel XL430-W250-T gimbal servos (Protocol 2.0, one half-duplex bus).
 
-The port, the instruction/status packets, their CRC and byte stuffing are the official
-``dynamixel_sdk``'s (PortHandler, Protocol2PacketHandler, GroupSyncWrite, GroupSyncRead); this
-module adds what the vehicle needs on top:
+The port, set-up's instruction/status packets, their CRC and byte stuffing are the official
+``dynamixel_sdk``'s (PortHandler, Protocol2PacketHandler, GroupSyncWrite, GroupSyncRead). The
+cycle's own packets (the SYNC WRITE of Goal PWM, the FAST SYNC READ and its status) are built and
+parsed by ``flightstack.hal.protocol2``'s compiled kernels in buffers allocated once, and written
+and read on the port's file descriptor (``codec="compiled"``, the default; the SDK's are the
+oracle, and ``codec="sdk"`` keeps them in the cycle too); the plain SYNC READ fallback is the SDK's.
+This module adds what the vehicle needs on top:
 
 * ``identify``: PING every servo, refuse anything whose Model Number(0) is not 1060 (XL430-W250).
 * ``configure``: with torque off: Return Delay Time(9) 0, Operating Mode(11) 16 (PWM), PWM
@@ -63,12 +67,15 @@ PWM, so the sign is applied here); ``zero_counts[k]`` is the servo position at g
 from __future__ import annotations
 
 import math
+import os
 import select
 import struct
+import termios
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
 
+import numba as nb
 import numpy as np
 from dynamixel_sdk import (
     BROADCAST_ID,
@@ -84,9 +91,11 @@ from dynamixel_sdk import (
 )
 
 from flightstack import xl430_table as xt
+from flightstack.hal import protocol2 as p2
 from flightstack.model import XL430
 
 __all__ = [
+    "warm_kernels",
     "DEFAULT_IDS",
     "READ_FIELDS",
     "READ_LEN",
@@ -359,6 +368,73 @@ def bus_budget(baudrate: int = 4_500_000, n_servos: int = 6, *, write_len: int =
 
 
 # ------------------------------------------------------------------------------------------------
+# The compiled cycle: Goal PWM -> SYNC WRITE, FAST SYNC READ slots -> readings
+# ------------------------------------------------------------------------------------------------
+@nb.njit(cache=True, nogil=True)
+def _write_kernel(tau: np.ndarray, omega: np.ndarray, voltage: np.ndarray, enabled: bool,
+                  stall: float, w0: float, v_nom: float, v_floor: float, full: float, limit: int,
+                  signs: np.ndarray, ids: np.ndarray, pwm_out: np.ndarray, data: np.ndarray,
+                  tx: np.ndarray, tmp: np.ndarray) -> int:
+    """``TorqueMap.pwm`` (same operations, so the same integers) into ``pwm_out``, then the SYNC
+    WRITE of Goal PWM(100) with the servo signs into ``tx``; returns its length [bytes]."""
+    for k in range(tau.shape[0]):
+        if enabled:
+            v = voltage[k]
+            v = max(v, v_floor) if np.isfinite(v) else v_nom
+            duty = tau[k] / stall + omega[k] / w0
+            duty = duty * (v_nom / v)
+            out = np.rint(duty * full)
+            out = min(max(out, -limit), limit)
+            pwm_out[k] = np.int64(out)
+        else:
+            pwm_out[k] = 0
+    p2.pack_goal_pwm(pwm_out, signs, data)
+    return p2.build_sync_write(tx, tmp, 100, ids, data)
+
+
+@nb.njit(cache=True, nogil=True)
+def _decode_kernel(rdata: np.ndarray, got: np.ndarray, err: np.ndarray, signs: np.ndarray,
+                   zero: np.ndarray, angle: np.ndarray, rate: np.ndarray, pwm: np.ndarray,
+                   load: np.ndarray, voltage: np.ndarray, temperature: np.ndarray,
+                   hw_error: np.ndarray, torque_on: np.ndarray, watchdog: np.ndarray,
+                   fresh: np.ndarray, status_err: np.ndarray, rad_per_count: float,
+                   rads_per_vel: float, load_unit: float, volt_unit: float) -> int:
+    """``XL430Driver._store`` of every servo with ``got[k]`` (the '<iihhHBBBb' fields of
+    READ_FIELDS, gimbal-axis sign applied); returns how many carried a status error."""
+    n_err = 0
+    for k in range(rdata.shape[0]):
+        if not got[k]:
+            continue
+        d = rdata[k]
+        pos = np.int64(d[0]) | (np.int64(d[1]) << 8) | (np.int64(d[2]) << 16) | (np.int64(d[3]) << 24)
+        vel = np.int64(d[4]) | (np.int64(d[5]) << 8) | (np.int64(d[6]) << 16) | (np.int64(d[7]) << 24)
+        pw = np.int64(d[8]) | (np.int64(d[9]) << 8)
+        ld = np.int64(d[10]) | (np.int64(d[11]) << 8)
+        pos = pos - (1 << 32) if pos >= (1 << 31) else pos
+        vel = vel - (1 << 32) if vel >= (1 << 31) else vel
+        pw = pw - (1 << 16) if pw >= (1 << 15) else pw
+        ld = ld - (1 << 16) if ld >= (1 << 15) else ld
+        volt = np.int64(d[12]) | (np.int64(d[13]) << 8)
+        wd = np.int64(d[17])
+        wd = wd - 256 if wd >= 128 else wd
+        s = signs[k]
+        angle[k] = s * (pos - zero[k]) * rad_per_count
+        rate[k] = s * vel * rads_per_vel
+        pwm[k] = s * pw
+        load[k] = s * ld * load_unit
+        voltage[k] = volt * volt_unit
+        temperature[k] = d[14]
+        hw_error[k] = d[15]
+        torque_on[k] = d[16] != 0
+        watchdog[k] = wd
+        fresh[k] = True
+        if err[k] & 0x7F:
+            n_err += 1
+        status_err[k] = err[k]
+    return n_err
+
+
+# ------------------------------------------------------------------------------------------------
 # Port
 # ------------------------------------------------------------------------------------------------
 class _Port(PortHandler):
@@ -417,6 +493,10 @@ class XL430Driver:
     temperature_limit_c  Temperature Limit(31) written to the servos [degC]
     pwm_limit     PWM Limit(36) written to the servos [counts]
     torque_map    torque <-> PWM model (``TorqueMap``)
+    codec         "compiled" (the cycle's SYNC WRITE and FAST SYNC READ built and parsed by
+                  ``flightstack.hal.protocol2`` in preallocated buffers, written and read on the
+                  port's file descriptor) or "sdk" (dynamixel_sdk's GroupSyncWrite/GroupSyncRead
+                  for those too); set-up and the plain SYNC READ fallback use the SDK either way
     """
 
     def __init__(self, port: str, ids: Sequence[int] = DEFAULT_IDS, *, baudrate: int = 4_500_000,
@@ -425,7 +505,10 @@ class XL430Driver:
                  latency_ms: float = 2.0, watchdog_ms: float = 100.0, miss_limit: int = 2,
                  overheat_c: float = 70.0, brownout_v: float = 9.5, overvoltage_v: float = 13.0,
                  temperature_limit_c: int = 72, pwm_limit: int = xt.PWM_FULL_SCALE,
-                 torque_map: TorqueMap | None = None) -> None:
+                 torque_map: TorqueMap | None = None, codec: str = "compiled") -> None:
+        if codec not in ("compiled", "sdk"):
+            raise ValueError(f"codec: expected 'compiled' or 'sdk', got {codec!r}")
+        self.codec = codec
         self.ids = tuple(int(i) for i in ids)
         if len(set(self.ids)) != len(self.ids) or not all(0 <= i <= 252 for i in self.ids):
             raise ValueError(f"ids: expected distinct IDs in 0..252, got {self.ids}")
@@ -476,8 +559,26 @@ class XL430Driver:
         self._reads = 0
         self.stats: dict[str, float] = {
             "cycles": 0, "reads": 0, "missed": 0, "corrupt": 0, "stray": 0, "status_errors": 0,
-            "fast_failures": 0, "bus_errors": 0, "last_cycle_s": 0.0, "max_cycle_s": 0.0,
+            "fast_failures": 0, "fast_short": 0, "bus_errors": 0, "last_cycle_s": 0.0,
+            "max_cycle_s": 0.0,
         }
+        # the compiled cycle's buffers (``open``), allocated once
+        n_tx = p2.max_packet_len(n, max(_GOAL_PWM.size, 1))
+        self._ids_u8 = np.array(self.ids, dtype=np.uint8)
+        self._tx = np.zeros(n_tx, dtype=np.uint8)
+        self._tmp = np.zeros(n_tx, dtype=np.uint8)
+        self._tx_view = memoryview(self._tx)
+        self._wdata = np.zeros((n, _GOAL_PWM.size), dtype=np.uint8)
+        self._pwm = np.zeros(n, dtype=np.int64)
+        self._rx = np.zeros(4096, dtype=np.uint8)
+        self._rx_view = memoryview(self._rx)
+        self._rdata = np.zeros((n, READ_LEN), dtype=np.uint8)
+        self._rerr = np.zeros(n, dtype=np.uint8)
+        self._got = np.zeros(n, dtype=np.bool_)
+        self._fast_req = b""
+        self._fast_reply_len = 8 + n * (READ_LEN + 4)
+        self._fd = -1
+        self._poll: select.poll | None = None
 
     # --- port ------------------------------------------------------------------------------------
     def open(self) -> XL430Driver:
@@ -496,6 +597,11 @@ class XL430Driver:
         self._gsr = GroupSyncRead(port, self._ph, READ_ADDRESS, READ_LEN)
         for sid in self.ids:
             self._gsr.addParam(sid)
+        m = p2.build_sync_read(self._tx, self._tmp, READ_ADDRESS, READ_LEN, self._ids_u8, True)
+        self._fast_req = bytes(self._tx[:m])
+        self._fd = port.ser.fileno()
+        self._poll = select.poll()
+        self._poll.register(self._fd, select.POLLIN)
         return self
 
     def close(self) -> None:
@@ -510,6 +616,8 @@ class XL430Driver:
             self._port.closePort()
         finally:
             self._port = None
+            self._fd = -1
+            self._poll = None
 
     def __enter__(self) -> XL430Driver:
         if self._port is None:
@@ -622,22 +730,10 @@ class XL430Driver:
         self.stats["cycles"] += 1
         r = self.readings
         try:
-            if self.enabled:
-                t = np.asarray(tau, dtype=float).reshape(self.n)
-                w = r.rate if omega is None else np.asarray(omega, dtype=float).reshape(self.n)
-                pwm_axis = self.torque_map.pwm(t, w, r.voltage)
+            if self.codec == "compiled":
+                self._write_compiled(tau, omega)
             else:
-                pwm_axis = np.zeros(self.n, dtype=np.int64)
-            r.pwm_command[:] = pwm_axis
-            servo_pwm = (pwm_axis * self.signs.astype(np.int64)).tolist()
-            gsw = self._gsw
-            for sid, p in zip(self.ids, servo_pwm, strict=True):
-                p &= 0xFFFF
-                gsw.data_dict[sid] = [p & 0xFF, p >> 8]
-            gsw.is_param_changed = True
-            res = gsw.txPacket()
-            if res != COMM_SUCCESS:
-                self._bus_error(f"SYNC WRITE failed: {self._ph.getTxRxResult(res)}")
+                self._write_sdk(tau, omega)
             if (self._cycle - 1) % self.read_every == 0:
                 self._read_cycle()
         except Exception as exc:  # the SDK or the port raised: report, never escape the cycle
@@ -665,6 +761,37 @@ class XL430Driver:
         return self.readings.angle.reshape(-1, 2).copy()
 
     # --- internals ---------------------------------------------------------------------------------
+    def _write_sdk(self, tau, omega) -> None:
+        r = self.readings
+        if self.enabled:
+            t = np.asarray(tau, dtype=float).reshape(self.n)
+            w = r.rate if omega is None else np.asarray(omega, dtype=float).reshape(self.n)
+            pwm_axis = self.torque_map.pwm(t, w, r.voltage)
+        else:
+            pwm_axis = np.zeros(self.n, dtype=np.int64)
+        r.pwm_command[:] = pwm_axis
+        servo_pwm = (pwm_axis * self.signs.astype(np.int64)).tolist()
+        gsw = self._gsw
+        for sid, p in zip(self.ids, servo_pwm, strict=True):
+            p &= 0xFFFF
+            gsw.data_dict[sid] = [p & 0xFF, p >> 8]
+        gsw.is_param_changed = True
+        res = gsw.txPacket()
+        if res != COMM_SUCCESS:
+            self._bus_error(f"SYNC WRITE failed: {self._ph.getTxRxResult(res)}")
+
+    def _write_compiled(self, tau, omega) -> None:
+        r = self.readings
+        m = self.torque_map
+        t = np.asarray(tau, dtype=float).reshape(self.n)
+        w = r.rate if omega is None else np.asarray(omega, dtype=float).reshape(self.n)
+        k = _write_kernel(t, w, r.voltage, self.enabled, m.stall_torque, m.no_load_speed, m.v_nominal,
+                          m.v_floor, float(m.pwm_full), m.pwm_limit, self.signs, self._ids_u8, self._pwm,
+                          self._wdata, self._tx, self._tmp)
+        r.pwm_command[:] = self._pwm
+        if os.write(self._fd, self._tx_view[:k]) != k:
+            self._bus_error("SYNC WRITE: short write")
+
     def _read_cycle(self) -> None:
         self._reads += 1
         self.stats["reads"] += 1
@@ -672,7 +799,8 @@ class XL430Driver:
         r.fresh[:] = False
         use_fast = self.read_mode == "fast" and self._fast_ok
         if use_fast:
-            if not self._fast_read():
+            ok = self._fast_read_compiled() if self.codec == "compiled" else self._fast_read()
+            if not ok:
                 self.stats["fast_failures"] += 1
                 self._fast_ok = False
                 self._fast_hold = self.fast_retry
@@ -685,6 +813,62 @@ class XL430Driver:
                 if self._fast_hold <= 0 and bool(np.all(r.fresh)):
                     self._fast_ok = True
         self._evaluate()
+
+    def _fast_read_compiled(self) -> bool:
+        """FAST SYNC READ on the port's descriptor, parsed by ``protocol2``. A packet that ends
+        short (a silent servo) still gives the slots that arrived, each checked by its CRC: those
+        servos are fresh and the read counts as done (``fast_short``); a corrupted packet is a
+        failure (the caller falls back to a plain SYNC READ)."""
+        fd, rx, got = self._fd, self._rx, self._got
+        termios.tcflush(fd, termios.TCIFLUSH)  # stale bytes out, as the SDK's clearPort
+        if os.write(fd, self._fast_req) != len(self._fast_req):
+            self._bus_error("FAST SYNC READ request: short write")
+            return False
+        port = self.port
+        deadline = time.perf_counter() + (port.tx_time_per_byte * self._fast_reply_len
+                                          + port.latency_ms) * 1e-3
+        got[:] = False
+        n, start, res = 0, 0, p2.FRAME_NEED_MORE
+        poll = self._poll
+        while True:
+            res, start, _total = p2.frame_status(rx, 0, n, BROADCAST_ID)
+            if res != p2.FRAME_NEED_MORE or n >= rx.size:
+                break
+            # what has arrived first (the descriptor does not block): a thread that was not
+            # scheduled until after its deadline still takes the reply that came in time
+            try:
+                k = os.readv(fd, [self._rx_view[n:]])
+            except BlockingIOError:
+                k = 0
+            if k > 0:
+                n += k
+                continue
+            wait_ms = (deadline - time.perf_counter()) * 1e3
+            if wait_ms <= 0.0:
+                break
+            poll.poll(wait_ms)
+        if res == p2.FRAME_CORRUPT:
+            self.stats["corrupt"] += 1
+            return False
+        if n - start < 8:
+            return False
+        end = start + _total if res == p2.FRAME_OK else n
+        taken = p2.parse_fast_status(rx, start, end - start, self._ids_u8, READ_LEN, self._rdata,
+                                     self._rerr, got)
+        if taken == 0:
+            return False
+        r = self.readings
+        self.stats["status_errors"] += _decode_kernel(
+            self._rdata, got, self._rerr, self.signs, self.zero_counts, r.angle, r.rate, r.pwm, r.load,
+            r.voltage, r.temperature, r.hw_error, r.torque_on, r.watchdog, r.fresh, self._status_err,
+            _RAD_PER_COUNT, _RADS_PER_VEL_COUNT, xt.LOAD_UNIT_PERCENT, xt.VOLTAGE_UNIT_V)
+        r.stamp[got] = time.monotonic()
+        if taken < self.n:
+            if res == p2.FRAME_OK:  # a complete packet with a slot not for us: corrupt
+                self.stats["corrupt"] += 1
+                return False
+            self.stats["fast_short"] += 1
+        return True
 
     def _sync_read(self) -> None:
         ph, port = self._ph, self.port
@@ -828,3 +1012,21 @@ class XL430Driver:
             raise DynamixelError(f"servo {sid}: reading {what} refused: "
                                  f"{xt.STATUS_ERRORS.get(err & 0x7F, err)}")
         return bytes(data)
+
+
+def warm_kernels() -> None:
+    """Run the compiled cycle's kernels once with the driver's argument types (the warm-up)."""
+    d = XL430Driver("/dev/null")
+    m = d.torque_map
+    r = d.readings
+    k = _write_kernel(np.zeros(d.n), np.zeros(d.n), r.voltage, True, m.stall_torque, m.no_load_speed,
+                      m.v_nominal, m.v_floor, float(m.pwm_full), m.pwm_limit, d.signs, d._ids_u8, d._pwm,
+                      d._wdata, d._tx, d._tmp)
+    p2.build_sync_read(d._tx, d._tmp, READ_ADDRESS, READ_LEN, d._ids_u8, True)
+    d._rx[:k] = d._tx[:k]
+    p2.frame_status(d._rx, 0, k, BROADCAST_ID)
+    p2.remove_stuffing(d._rx, 0)
+    p2.parse_fast_status(d._rx, 0, k, d._ids_u8, READ_LEN, d._rdata, d._rerr, d._got)
+    _decode_kernel(d._rdata, d._got, d._rerr, d.signs, d.zero_counts, r.angle, r.rate, r.pwm, r.load,
+                   r.voltage, r.temperature, r.hw_error, r.torque_on, r.watchdog, r.fresh, d._status_err,
+                   _RAD_PER_COUNT, _RADS_PER_VEL_COUNT, xt.LOAD_UNIT_PERCENT, xt.VOLTAGE_UNIT_V)

@@ -30,7 +30,11 @@ Two pacing modes:
   ``hold_max_s`` without a command the HAL stops the motors (``COMMAND_TIMEOUT``).
 * ``"periodic"`` (real time, real hardware): the thread cycles at up to ``rate_hz`` with the latest
   command; a command older than ``stale_s`` is treated as disarmed (motors stopped,
-  ``COMMAND_TIMEOUT``).
+  ``COMMAND_TIMEOUT``). With ``servo_loop`` (the default) the servo bus is not cycled by this
+  thread: from the first command on, ``flightstack.hal.xl430_loop`` writes Goal PWM at
+  ``rate_hz`` and reads every ``read_every``-th period from a compiled loop that holds no GIL, and
+  this thread hands it each command's torques and takes its readings and faults (the ESCs stay on
+  this thread).
 
 Fault times (from the cause to ``faults()``; the commander polls at 50 Hz, so add <= 20 ms of
 stack time to act): a silent servo ``miss_limit`` (2) reads, i.e. 2 ``read_every`` cycles (1-2 ms
@@ -47,6 +51,7 @@ brake then release, servo torque off) and closes the ports.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import math
 import sys
@@ -59,6 +64,7 @@ import numpy as np
 
 from flightstack.hal.dynamixel import DEFAULT_IDS, DynamixelError, XL430Driver
 from flightstack.hal.vesc import SpinMotor, VescError, VescEscDriver
+from flightstack.hal.xl430_loop import XL430Loop
 from flightstack.model import (
     VehicleParams,
     gimbal_angles,
@@ -173,6 +179,8 @@ class HardwareActuators:
     rt_priority    periodic mode: SCHED_FIFO priority of the I/O thread where permitted (None: leave)
     switch_interval_s  the interpreter's GIL switch interval while the HAL runs (None: leave it):
                    the I/O thread waits for the GIL at most this long after its port wakes it
+    servo_loop     periodic mode: the servo cycle in ``XL430Loop`` (module docstring); False: this
+                   thread cycles the servos itself
     servo_kw, esc_kw   more keyword arguments for the drivers
     """
 
@@ -186,12 +194,14 @@ class HardwareActuators:
                  legs: np.ndarray | None = None, stack=None, bus=None,
                  switch_interval_s: float | None = 0.0005, motor: SpinMotor | None = None,
                  rate_source: str = "estimate", fault_read_every: int = 50, rt_priority: int | None = 51,
-                 servo_kw: dict | None = None, esc_kw: dict | None = None) -> None:
+                 servo_loop: bool = True, servo_kw: dict | None = None, esc_kw: dict | None = None) -> None:
         if rate_source not in ("estimate", "servo", "none"):
             raise ValueError(f"rate_source: expected 'estimate', 'servo' or 'none', got {rate_source!r}")
         self.rate_source = rate_source
         self.fault_read_every = max(1, int(fault_read_every))
         self.rt_priority = rt_priority
+        self.servo_loop = bool(servo_loop) and mode == "periodic"
+        self._loop: XL430Loop | None = None
         self.rt_config: dict | None = None
         if mode not in ("command", "periodic"):
             raise ValueError(f"mode: expected 'command' or 'periodic', got {mode!r}")
@@ -239,7 +249,7 @@ class HardwareActuators:
         self.stats = _Stats()
         self.counts = {"commands": 0, "overwritten": 0, "cycles": 0, "servo_cycles": 0, "servo_reads": 0,
                        "esc_cycles": 0, "keepalives": 0, "pwm_saturated": 0, "pwm_samples": 0,
-                       "readbacks": 0}
+                       "readbacks": 0, "missed_slots": 0}
         self._err_max = {"servo_angle_rad": 0.0, "servo_rate_rad_s": 0.0, "servo_torque_nm": 0.0,
                          "esc_speed_rad_s": 0.0}
         self._err_sq = dict.fromkeys(self._err_max, 0.0)
@@ -296,6 +306,8 @@ class HardwareActuators:
             sys.setswitchinterval(self.switch_interval_s)
         self._started = True
         self._stop.clear()
+        if self.servo_loop:  # started by the first command, as command mode's first cycle
+            self._loop = XL430Loop(self.servo, self.rate_hz)
         self._thread = threading.Thread(target=self._run, name="hal-io", daemon=True)
         self._thread.start()
         return self
@@ -308,6 +320,9 @@ class HardwareActuators:
         if self._thread is not None:
             self._thread.join(5.0)
             self._thread = None
+        if self._loop is not None:
+            self._loop.stop()
+            self._loop = None
         if self._started:
             for name, fn in (("ESC disarm", self.esc.disarm), ("servo torque off", self.servo.disable)):
                 try:
@@ -405,6 +420,8 @@ class HardwareActuators:
                 self._latest = p
             p = self._latest
             now = time.monotonic()
+            if now - nxt >= period:  # slots this thread overran
+                self.counts["missed_slots"] += int((now - nxt) // period)
             nxt = max(nxt + period, now)
             if p is None:
                 self._collect_faults(None)
@@ -420,7 +437,8 @@ class HardwareActuators:
         if armed and not self._armed:
             self._armed = True
             try:
-                self.servo.enable()
+                with self._servo_bus():
+                    self.servo.enable()
             except DynamixelError as exc:
                 self._own_fault("servo_enable", F.ARMING, f"torque enable failed: {exc}")
             if not self.esc.arm():
@@ -429,8 +447,13 @@ class HardwareActuators:
         elif not armed and self._armed:
             self._armed = False
             self.esc.disarm()
-            self.servo.disable()
+            with self._servo_bus():
+                self.servo.disable()
             log.info("disarmed: ESCs stopped, servo torque off")
+
+    def _servo_bus(self):
+        """The servo bus for a set-up call: the compiled loop paused around it, if it runs."""
+        return self._loop.paused() if self._loop is not None else contextlib.nullcontext()
 
     def _cycle(self, p: _Pending, servo_due: bool, fresh: bool = True) -> None:
         """One I/O cycle with command ``p``; ``fresh``: its first (latencies are counted then)."""
@@ -464,18 +487,26 @@ class HardwareActuators:
                 omega = np.zeros((3, 2))
             else:
                 omega = None  # the servos' own last Present Velocity
-            self.servo.cycle(tau[:, :2], omega)
-            t3 = time.monotonic()
-            self.stats.add("servo_cycle_s", t3 - t2)
-            if fresh:  # the SYNC WRITE leaves at the cycle's start (~0.05 ms to build and write)
-                self.stats.add("servo_write_latency_s", t2 - p.t_actuate)
-            self.counts["servo_cycles"] += 1
+            if self._loop is not None:  # the loop writes it at its next slot
+                self._loop.command(tau[:, :2], omega)
+                if not self._loop.running:
+                    self._loop.start()
+                self._loop.poll()
+                t3 = time.monotonic()
+                self.counts["servo_cycles"] = self.servo.stats["loop_writes"]
+            else:
+                self.servo.cycle(tau[:, :2], omega)
+                t3 = time.monotonic()
+                self.stats.add("servo_cycle_s", t3 - t2)
+                if fresh:  # the SYNC WRITE leaves at the cycle's start (~0.05 ms to build and write)
+                    self.stats.add("servo_write_latency_s", t2 - p.t_actuate)
+                self.counts["servo_cycles"] += 1
             if self.servo.enabled:
                 pw = self.servo.readings.pwm_command
                 self.counts["pwm_saturated"] += int(np.count_nonzero(np.abs(pw) >= self.servo.pwm_limit))
                 self.counts["pwm_samples"] += pw.size
             if self.servo.stats["reads"] > reads:
-                self.counts["servo_reads"] += 1
+                self.counts["servo_reads"] += 1 if self._loop is None else self.servo.stats["reads"] - reads
                 self._readback(p)
         self.counts["cycles"] += 1
         now = time.monotonic()
@@ -493,6 +524,8 @@ class HardwareActuators:
         self._collect_faults(None)
 
     def _collect_faults(self, cmd: msg.ActuatorCommand | None) -> None:
+        if self._loop is not None:
+            self._loop.poll()  # the loop's latches into the driver's faults
         sf = self.servo.faults()
         ef = self.esc.faults()
         bits = msg.ActuatorFault(0)

@@ -77,6 +77,19 @@ _GOALS = {"goal_pwm", "goal_velocity", "goal_position"}
 _VALID_MODES = set(xt.OPERATING_MODE.values())
 _ENVELOPE = XL430._TABLE  # {V: (stall torque N m, no-load rev/min)}
 _R_WINDING = 11.1 / 1.3  # [ohm]: stall current 1.3 A at 11.1 V (datasheet)
+_RAD_PER_COUNT = 2.0 * math.pi / xt.PULSES_PER_REV
+_VEL_UNIT = xt.VELOCITY_UNIT_RPM * 2.0 * math.pi / 60.0
+#: Present PWM, Load, Velocity, Position, Velocity Trajectory, Position Trajectory, Input
+#: Voltage, Temperature: contiguous from 124 to 146 (checked below against the table)
+_PRESENT = struct.Struct("<hhiiiiHB")
+_PRESENT_AT = xt.item("present_pwm").address
+_TICK = struct.Struct("<HBB")  # Realtime Tick(120), Moving(122), Moving Status(123)
+_TICK_AT = xt.item("realtime_tick").address
+_HW_ERROR_AT = xt.item("hardware_error_status").address
+assert [xt.item(n).address - _PRESENT_AT for n in (
+    "present_pwm", "present_load", "present_velocity", "present_position", "velocity_trajectory",
+    "position_trajectory", "present_input_voltage", "present_temperature")] == [0, 2, 4, 8, 12, 16, 20, 22]
+assert [xt.item(n).address - _TICK_AT for n in ("realtime_tick", "moving", "moving_status")] == [0, 2, 3]
 
 
 def _envelope(v: float) -> tuple[float, float]:
@@ -131,6 +144,7 @@ class SimXL430:
         self._injected = 0
         self._overload_s = 0.0
         self._last_rx = None  # clock of the last packet this servo received
+        self._ind_cache: dict[int, tuple[bytes, tuple[int, ...]]] = {}
         self._boot = 0.0
         self.rx_packets = 0
         self.tx_packets = 0
@@ -275,24 +289,29 @@ class SimXL430:
     def refresh(self, clock: float) -> None:
         """Write the present values into the table (before a read)."""
         ts, _ = _envelope(self.supply_voltage)
-        rad_per_count = 2.0 * math.pi / xt.PULSES_PER_REV
-        vel_unit = xt.VELOCITY_UNIT_RPM * 2.0 * math.pi / 60.0
-        pos = int(round(self.theta / rad_per_count)) + self.get("homing_offset")
+        pos = int(round(self.theta / _RAD_PER_COUNT)) + self.get("homing_offset")
         pos = max(-(2**31), min(2**31 - 1, pos))
-        vel = int(round(self.omega / vel_unit))
+        vel = int(round(self.omega / _VEL_UNIT))
         load = 0 if ts <= 0 else int(round(1000.0 * self.tau_motor / ts))
-        self.set("present_position", pos)
-        self.set("present_velocity", max(-(2**31), min(2**31 - 1, vel)))
-        self.set("present_pwm", self.applied_pwm)
-        self.set("present_load", max(-1000, min(1000, load)))
-        self.set("present_input_voltage", max(0, min(65535, int(round(self.supply_voltage * 10.0)))))
-        self.set("present_temperature", max(0, min(255, int(round(self.temp_c)))))
-        self.set("hardware_error_status", self.hardware_error() & 0xFF)
-        self.set("realtime_tick", int((clock - self._boot) * 1000.0) % 32768)
-        self.set("moving", int(abs(vel) > self.get("moving_threshold")))
-        self.set("moving_status", 0)
-        self.set("position_trajectory", pos)
-        self.set("velocity_trajectory", vel)
+        t = self.table
+        # Present PWM(124) .. Present Temperature(146) in one contiguous write
+        _PRESENT.pack_into(t, _PRESENT_AT, self.applied_pwm, max(-1000, min(1000, load)),
+                           max(-(2**31), min(2**31 - 1, vel)), pos, vel, pos,
+                           max(0, min(65535, int(round(self.supply_voltage * 10.0)))),
+                           max(0, min(255, int(round(self.temp_c)))))
+        t[_HW_ERROR_AT] = self.hardware_error() & 0xFF
+        _TICK.pack_into(t, _TICK_AT, int((clock - self._boot) * 1000.0) % 32768,
+                        int(abs(vel) > self.get("moving_threshold")), 0)
+
+    def _indirect(self, abase: int) -> tuple[int, ...]:
+        """The 28 targets of an Indirect Address block (cached until the block changes)."""
+        key = bytes(self.table[abase:abase + 56])
+        hit = self._ind_cache.get(abase)
+        if hit is not None and hit[0] == key:
+            return hit[1]
+        targets = tuple(key[2 * j] | key[2 * j + 1] << 8 for j in range(28))
+        self._ind_cache[abase] = (key, targets)
+        return targets
 
     def read(self, address: int, length: int, clock: float) -> tuple[int, bytes]:
         """(error, data) of a READ of ``length`` bytes at ``address``."""
@@ -303,9 +322,11 @@ class SimXL430:
         out = bytearray(t[address:address + length])
         for base, abase in ((_IND_DATA_1, _IND_ADDR_1), (_IND_DATA_29, _IND_ADDR_29)):
             lo, hi = max(address, base), min(address + length, base + 28)
+            if lo >= hi:
+                continue
+            targets = self._indirect(abase)
             for a in range(lo, hi):  # Indirect Data k reads the byte Indirect Address k names
-                ia = abase + 2 * (a - base)
-                target = t[ia] | t[ia + 1] << 8
+                target = targets[a - base]
                 out[a - address] = t[target] if 0 <= target < xt.TABLE_SIZE else 0
         return 0, bytes(out)
 

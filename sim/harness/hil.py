@@ -14,6 +14,7 @@ import argparse
 import json
 import os
 import signal
+import socket
 import subprocess
 import sys
 import tempfile
@@ -98,6 +99,7 @@ class HilConfig:
     log_dir: str = ""
     timeout_s: float = 300.0
     out_dir: str | None = None
+    mavlink: bool = False  # the stack's MAVLink bridge on (free UDP ports), as users run it
 
 
 def run_hil(cfg: HilConfig) -> dict:
@@ -125,7 +127,12 @@ def run_hil(cfg: HilConfig) -> dict:
         sim_cmd = [*exe, "sim", "--actuators", "servo", "--listen", ep_plant, "--connect", ep_dev,
                    "--speed", cfg.speed, *common, "--report", str(tmp / "plant.json"), *cfg.sim_args]
         procs["plant"] = subprocess.Popen(sim_cmd, env=env)
-        stack_cmd = [*exe, "stack", "--connect", ep_plant, *common, "--no-mavlink",
+        if cfg.mavlink:
+            link = ["--gcs-port", str(_free_udp_port()), "--api-port", str(_free_udp_port()),
+                    "--gcs-listen", "0", "--api-listen", "0"]
+        else:
+            link = ["--no-mavlink"]
+        stack_cmd = [*exe, "stack", "--connect", ep_plant, *common, *link,
                      "--hal", "hardware", "--servo-port", ports["servo_port"],
                      *[a for p in ports["esc_ports"] for a in ("--esc-port", p)],
                      "--servo-every", str(cfg.servo_every), "--log-dir", cfg.log_dir,
@@ -164,6 +171,14 @@ def run_hil(cfg: HilConfig) -> dict:
         except (OSError, ValueError):
             out[name] = None
     return out
+
+
+def _free_udp_port() -> int:
+    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+    s.bind(("127.0.0.1", 0))
+    port = s.getsockname()[1]
+    s.close()
+    return port
 
 
 def _sample_cpu(procs: dict[str, subprocess.Popen], cpu: dict[str, float]) -> None:
