@@ -40,32 +40,49 @@ def _bw_step(x: np.ndarray, z1: np.ndarray, z2: np.ndarray, c: np.ndarray, y: np
         y[k] = yk
 
 
+@njit(cache=True)
+def _bw_reset(v: np.ndarray, z1: np.ndarray, z2: np.ndarray, c: np.ndarray, y: np.ndarray) -> None:
+    """The steady state at v of ``_bw_step``'s filter (its DC gain is 1)."""
+    for k in range(v.size):
+        z2[k] = (c[2] - c[4]) * v[k]
+        z1[k] = (c[1] - c[3]) * v[k] + z2[k]
+        y[k] = v[k]
+
+
 class Butterworth2:
     """Streaming 2nd-order Butterworth low-pass over an array of channels.
 
     fs [Hz] sample rate of ``step``; fc [Hz] cutoff (default 25 Hz, Section 5.1.2); shape the
-    channel array's shape; initial: value (broadcast to shape) to start from in steady state.
+    channel array's shape; initial: value (broadcast to shape) to start from in steady state;
+    buf: a flat float64 view of ``state_size(n)`` values in a module's workspace to keep the
+    filter's state in, laid out [z1 (n), z2 (n), y (n), c (5)] (``_bw_step``'s arrays), so that the
+    module's compiled step finds it there (flightstack.workspace).
     """
 
-    def __init__(self, fs: float, fc: float = 25.0, shape: tuple[int, ...] | int = 3, initial=0.0) -> None:
+    def __init__(self, fs: float, fc: float = 25.0, shape: tuple[int, ...] | int = 3, initial=0.0,
+                 buf: np.ndarray | None = None) -> None:
         self.fs = float(fs)
         self.fc = float(fc)
         self.b, self.a = butter2_coefficients(self.fc, self.fs)
-        self._c = np.array([self.b[0], self.b[1], self.b[2], self.a[1], self.a[2]])
         self.shape = (shape,) if isinstance(shape, int) else tuple(shape)
         n = int(np.prod(self.shape))
-        self._z1 = np.zeros(n)
-        self._z2 = np.zeros(n)
-        self._y = np.zeros(n)
+        if buf is None:
+            buf = np.zeros(self.state_size(n))
+        elif buf.shape != (self.state_size(n),) or buf.dtype != np.float64:
+            raise ValueError(f"buf: expected a float64 array of {self.state_size(n)} values")
+        self._z1, self._z2, self._y, self._c = buf[0:n], buf[n:2 * n], buf[2 * n:3 * n], buf[3 * n:3 * n + 5]
+        self._c[:] = (self.b[0], self.b[1], self.b[2], self.a[1], self.a[2])
         self.reset(initial)
+
+    @staticmethod
+    def state_size(n: int) -> int:
+        """The values the state of n channels takes in a workspace (``buf``)."""
+        return 3 * n + 5
 
     def reset(self, value=0.0) -> None:
         """Set the filter to steady state at ``value`` (no start-up transient)."""
-        v = np.broadcast_to(np.asarray(value, dtype=float), self.shape).reshape(-1)
-        b, a = self.b, self.a
-        self._z2[:] = (b[2] - a[2]) * v
-        self._z1[:] = (b[1] - a[1]) * v + self._z2
-        self._y[:] = v
+        v = np.ascontiguousarray(np.broadcast_to(np.asarray(value, dtype=float), self.shape)).reshape(-1)
+        _bw_reset(v, self._z1, self._z2, self._c, self._y)
 
     def step(self, x) -> np.ndarray:
         """Filter one sample x (shape ``shape``); returns a new array of the same shape."""

@@ -20,6 +20,7 @@ from typing import Any
 from flightstack import commander as _commander
 from flightstack.control import gains as _gains
 from flightstack.control import integral as _integral
+from flightstack.mavlink import signing as _signing
 from flightstack.mission import plan as _plan
 from flightstack.mission import store as _store
 from flightstack.navigator import manager as _manager
@@ -48,6 +49,7 @@ def declarations(commander: Any = None) -> list[tuple[str, list[ParamDef]]]:
         (_store.__name__, list(_store.PARAMS)),
         (_plan.__name__, list(_plan.PARAMS)),
         (_manager.__name__, list(_manager.PARAMS)),
+        (_signing.__name__, list(_signing.PARAMS)),
     ]
 
 

@@ -8,6 +8,7 @@ from gcs.dialect import mavlink
 __all__ = [
     "GcsError",
     "GcsTimeoutError",
+    "SigningRefusedError",
     "CommandDeniedError",
     "MissionRejectedError",
     "ParamRefusedError",
@@ -61,3 +62,7 @@ class MissionRejectedError(GcsError):
 
 class ParamRefusedError(GcsError):
     """PARAM_SET answered with the old value; the vehicle's ``reason``."""
+
+
+class SigningRefusedError(GcsError):
+    """SETUP_SIGNING refused by the vehicle (its STATUSTEXT ``reason``), or never confirmed."""

@@ -50,6 +50,8 @@ class Link:
     connect: a pymavlink URL: "udpin:0.0.0.0:14550" (listen where PX4 SITL sends; default) or
     "udpout:127.0.0.1:18570" (send to the vehicle's port). system_id / component_id: ours (255, 190).
     progress: progress bars for transfers; retries: how often a failed request or transfer is repeated.
+    key: a 32-byte MAVLink 2 signing key: every message sent is signed with it (pymavlink's signing),
+    and only messages signed with it are taken (:mod:`gcs.signing`).
     """
 
     def __init__(
@@ -60,6 +62,7 @@ class Link:
         heartbeat: bool = True,
         progress: bool = False,
         retries: int = 3,
+        key: bytes | None = None,
     ) -> None:
         self.url = connect
         self.conn = mavutil.mavlink_connection(
@@ -74,6 +77,9 @@ class Link:
         self.target_system = 0
         self.target_component = 0
         self._send_lock = threading.Lock()
+        self.key: bytes | None = None
+        if key is not None:
+            self.sign_with(key)  # before the threads start: the first heartbeat is signed
         self._lock = threading.Lock()
         self._waiters: list[Waiter] = []
         self.latest: dict[str, object] = {}
@@ -86,6 +92,18 @@ class Link:
         if heartbeat:
             self._hb = threading.Thread(target=self._heartbeats, name="gcs-hb", daemon=True)
             self._hb.start()
+
+    def sign_with(self, key: bytes | None, also: Callable[[object, int], bool] | None = None) -> None:
+        """Sign with ``key`` from now on and take only messages signed with it (None: neither); ``also``
+        (pymavlink's allow_unsigned_callback) may let other messages through."""
+        with self._send_lock:
+            if key is None:
+                self.conn.disable_signing()
+            else:
+                if len(key) != 32:
+                    raise ValueError(f"a MAVLink signing key has 32 bytes, not {len(key)}")
+                self.conn.setup_signing(bytes(key), sign_outgoing=True, allow_unsigned_callback=also)
+            self.key = None if key is None else bytes(key)
 
     def close(self) -> None:
         self._stop.set()

@@ -6,7 +6,10 @@ for the float form) and ends with MISSION_ACK. Download: MISSION_REQUEST_LIST ->
 each item by MISSION_REQUEST_INT, then our MISSION_ACK. Inside a transfer a request that is not
 answered within ``item_timeout`` is repeated (up to 5 times); a failed transfer is retried up to
 ``retries`` times, as ground stations do. A refused mission raises :class:`MissionRejectedError`
-with the vehicle's reason and is not retried: the stored mission stays as it was.
+with the vehicle's reason and is not retried: the stored mission stays as it was. Each transfer is of
+one mission type (``mission_type``: 0 the mission, 1 the geofence, 2 the rally points); a QGC
+``.plan`` (gcs.planfile) goes up and comes down as all three (:meth:`Missions.upload_plan`,
+:meth:`Missions.download_plan`).
 """
 
 from __future__ import annotations
@@ -18,7 +21,7 @@ from dataclasses import dataclass
 
 from gcs.commands import Commands
 from gcs.dialect import mavlink
-from gcs.errors import GcsTimeoutError, MissionRejectedError
+from gcs.errors import GcsError, GcsTimeoutError, MissionRejectedError
 from gcs.link import Link, Waiter
 from gcs.progress import progress_bar
 
@@ -89,21 +92,24 @@ class _Upload:
     The last message sent is kept (``_last``) and repeated when the vehicle stays silent for
     ``item_timeout`` s, up to ``_REPEATS`` times in a row."""
 
-    def __init__(self, link: Link, items: list[MissionItem], item_timeout: float, bar: object | None) -> None:
+    def __init__(self, link: Link, items: list[MissionItem], item_timeout: float, bar: object | None,
+                 mtype: int = 0) -> None:
         self.link, self.items, self.item_timeout, self.bar = link, items, item_timeout, bar
+        self.mtype = mtype
         self.sent: set[int] = set()
         self.since = time.monotonic()
         self._last: tuple = ()
 
     def run(self) -> None:
         with self.link.expect(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], self._for_us) as w:
-            self._send("mission_count", len(self.items), 0)
+            self._send("mission_count", len(self.items), self.mtype)
             while not self._answer(self._next(w)):
                 pass
 
     def _for_us(self, m: object) -> bool:
-        """A message of the mission (not fence or rally) protocol addressed to us (or to all)."""
-        return getattr(m, "mission_type", 0) == 0 and m.target_system in (0, self.link.conn.mav.srcSystem)
+        """A message of this transfer's mission type addressed to us (or to all)."""
+        ours = getattr(m, "mission_type", 0) == self.mtype
+        return ours and m.target_system in (0, self.link.conn.mav.srcSystem)
 
     def _send(self, name: str, *args: object) -> None:
         self._last = (name, self.link.target_system, self.link.target_component, *args)
@@ -137,7 +143,7 @@ class _Upload:
         x, y = it.xy_int() if as_int else (it.x, it.y)
         self._send(
             "mission_item_int" if as_int else "mission_item", seq, it.frame, it.command, it.current,
-            it.autocontinue, it.param1, it.param2, it.param3, it.param4, x, y, it.z, 0,
+            it.autocontinue, it.param1, it.param2, it.param3, it.param4, x, y, it.z, self.mtype,
         )  # fmt: skip
         if seq not in self.sent:
             self.sent.add(seq)
@@ -154,8 +160,10 @@ class Missions(Commands):
         retries: int | None = None,
         item_timeout: float = 0.5,
         progress: bool | None = None,
+        mission_type: int = 0,
     ) -> float:
-        """Upload ``items`` (MISSION_ITEM_INT; MISSION_ITEM when asked with MISSION_REQUEST).
+        """Upload ``items`` of ``mission_type`` (MISSION_ITEM_INT; MISSION_ITEM when asked with
+        MISSION_REQUEST).
 
         Each request is awaited ``item_timeout`` s, then the last message is repeated (5 times); a failed
         transfer is retried up to ``retries`` times. Raises MissionRejectedError when the vehicle refuses the
@@ -167,7 +175,7 @@ class Missions(Commands):
         t0 = time.monotonic()
         for _attempt in range(retries + 1):
             try:
-                self._upload_once(list(items), item_timeout, progress)
+                self._upload_once(list(items), item_timeout, progress, mission_type)
                 return time.monotonic() - t0
             except MissionRejectedError as exc:
                 if exc.result != mavlink.MAV_MISSION_OPERATION_CANCELLED:
@@ -177,24 +185,27 @@ class Missions(Commands):
                 last_err = exc
         raise GcsTimeoutError(f"mission upload failed after {retries + 1} attempts: {last_err}")
 
-    def _upload_once(self, items: list[MissionItem], item_timeout: float, progress: bool) -> None:
-        bar = progress_bar(len(items), "upload", progress)
+    def _upload_once(self, items: list[MissionItem], item_timeout: float, progress: bool,
+                     mtype: int = 0) -> None:
+        bar = progress_bar(len(items), ("upload", "fence upload", "rally upload")[mtype], progress)
         try:
-            _Upload(self, items, item_timeout, bar).run()
+            _Upload(self, items, item_timeout, bar, mtype).run()
         finally:
             if bar is not None:
                 bar.close()
 
     def download_mission(
-        self, retries: int | None = None, item_timeout: float = 0.3, progress: bool | None = None
+        self, retries: int | None = None, item_timeout: float = 0.3, progress: bool | None = None,
+        mission_type: int = 0,
     ) -> list[MissionItem]:
-        """The vehicle's mission (MISSION_REQUEST_LIST, then each item by MISSION_REQUEST_INT)."""
+        """The vehicle's items of ``mission_type`` (MISSION_REQUEST_LIST, then each item by
+        MISSION_REQUEST_INT)."""
         retries = self.retries if retries is None else retries
         progress = self.progress if progress is None else progress
         last_err: Exception | None = None
         for _attempt in range(retries + 1):
             try:
-                return self._download_once(item_timeout, progress)
+                return self._download_once(item_timeout, progress, mission_type)
             except GcsTimeoutError as exc:
                 last_err = exc
         raise GcsTimeoutError(f"mission download failed after {retries + 1} attempts: {last_err}")
@@ -208,28 +219,56 @@ class Missions(Commands):
                 return m
         raise GcsTimeoutError(f"mission download: no {what}")
 
-    def _download_once(self, item_timeout: float, progress: bool) -> list[MissionItem]:
-        with self.expect(["MISSION_COUNT"]) as w:
-            n = self._request(w, max(item_timeout, 0.5), "MISSION_COUNT", "mission_request_list", 0).count
+    def _download_once(self, item_timeout: float, progress: bool, mtype: int = 0) -> list[MissionItem]:
+        def ours(m: object) -> bool:
+            return getattr(m, "mission_type", 0) == mtype
+
+        with self.expect(["MISSION_COUNT"], ours) as w:
+            n = self._request(w, max(item_timeout, 0.5), "MISSION_COUNT", "mission_request_list", mtype).count
         items: list[MissionItem] = []
-        bar = progress_bar(n, "download", progress)
+        bar = progress_bar(n, ("download", "fence download", "rally download")[mtype], progress)
         try:
             for seq in range(n):
-                with self.expect(["MISSION_ITEM_INT"], lambda m, s=seq: m.seq == s) as w:
-                    m = self._request(w, item_timeout, f"item {seq}", "mission_request_int", seq, 0)
+                with self.expect(["MISSION_ITEM_INT"], lambda m, s=seq: m.seq == s and ours(m)) as w:
+                    m = self._request(w, item_timeout, f"item {seq}", "mission_request_int", seq, mtype)
                 items.append(MissionItem.from_msg(m))
                 if bar is not None:
                     bar.update(1)
         finally:
             if bar is not None:
                 bar.close()
-        self.send("mission_ack", self.target_system, self.target_component, mavlink.MAV_MISSION_ACCEPTED, 0)
+        self.send("mission_ack", self.target_system, self.target_component, mavlink.MAV_MISSION_ACCEPTED,
+                  mtype)
         return items
 
-    def clear_mission(self, timeout: float = 1.0) -> None:
-        with self.expect(["MISSION_ACK"]) as w:
+    def upload_plan(self, plan: object, progress: bool | None = None) -> float:
+        """Upload a gcs.planfile.Plan's three parts: the mission, the geofence, the rally points (each
+        as its own transfer; a refused part raises MissionRejectedError, the vehicle's stored plan of
+        that type intact). Returns the transfer time [s]."""
+        t0 = time.monotonic()
+        for mtype, items in enumerate((plan.mission, plan.fence, plan.rally)):
+            self.upload_mission(items, progress=progress, mission_type=mtype)
+        return time.monotonic() - t0
+
+    def download_plan(self, progress: bool | None = None) -> object:
+        """The vehicle's mission, geofence and rally points as a gcs.planfile.Plan, with its home
+        (HOME_POSITION) as the planned home position."""
+        from gcs.planfile import Plan
+
+        parts = [self.download_mission(progress=progress, mission_type=t) for t in range(3)]
+        home = None
+        try:
+            h = self.home()
+            home = (h.latitude * 1e-7, h.longitude * 1e-7, h.altitude * 1e-3)
+        except GcsError:
+            pass  # no home known: the file's plannedHomePosition is null
+        return Plan(parts[0], parts[1], parts[2], home)
+
+    def clear_mission(self, timeout: float = 1.0, mission_type: int = 0) -> None:
+        """MISSION_CLEAR_ALL of ``mission_type`` (255: all three)."""
+        with self.expect(["MISSION_ACK"], lambda m: getattr(m, "mission_type", 0) == mission_type) as w:
             for _ in range(self.retries + 1):
-                self.send("mission_clear_all", self.target_system, self.target_component, 0)
+                self.send("mission_clear_all", self.target_system, self.target_component, mission_type)
                 ack = w.get(timeout)
                 if ack is not None:
                     break

@@ -17,7 +17,9 @@ when it refuses, :class:`MissionRejectedError` / :class:`ParamRefusedError` like
 - :mod:`gcs.commands`: COMMAND_LONG and its ACK, arming, modes, takeoff, land, return, home;
 - :mod:`gcs.offboard`: the full-pose setpoint stream and ``goto``;
 - :mod:`gcs.missions`: the mission protocol and flying a mission;
-- :mod:`gcs.parameters`: the parameter protocol.
+- :mod:`gcs.parameters`: the parameter protocol;
+- :mod:`gcs.signing`: MAVLink 2 signing (``key``, SETUP_SIGNING);
+- :mod:`gcs.logs`: PX4's log transfer (list, download, erase).
 """
 
 from __future__ import annotations
@@ -33,20 +35,25 @@ from gcs.errors import (
     GcsTimeoutError,
     MissionRejectedError,
     ParamRefusedError,
+    SigningRefusedError,
 )
+from gcs.logs import LogEntry, Logs
 from gcs.missions import MissionItem, Missions
 from gcs.offboard import Offboard
 from gcs.parameters import Parameters
+from gcs.signing import Signing
 from gcs.telemetry import Telemetry
 
 __all__ = [
     "Vehicle",
     "MissionItem",
+    "LogEntry",
     "GcsError",
     "GcsTimeoutError",
     "CommandDeniedError",
     "MissionRejectedError",
     "ParamRefusedError",
+    "SigningRefusedError",
     "PX4_MODES",
     "quat_from_euler_deg",
     "euler_deg_from_quat",
@@ -57,7 +64,7 @@ __all__ = [
 ]
 
 
-class Vehicle(Offboard, Missions, Parameters, Telemetry):
+class Vehicle(Offboard, Missions, Parameters, Signing, Logs, Telemetry):
     """A connection to one vehicle with every operation of the ground station (see module doc)."""
 
     def __init__(
@@ -68,9 +75,10 @@ class Vehicle(Offboard, Missions, Parameters, Telemetry):
         heartbeat: bool = True,
         progress: bool = False,
         retries: int = 3,
+        key: bytes | None = None,
     ) -> None:
         """connect: a pymavlink URL: "udpin:0.0.0.0:14550" (listen where PX4 SITL sends; default) or
         "udpout:127.0.0.1:18570" (send to the vehicle's port). system_id / component_id: ours.
         heartbeat: send ours at 1 Hz. progress: progress bars for transfers. retries: how often a
-        failed request or transfer is repeated."""
-        super().__init__(connect, system_id, component_id, heartbeat, progress, retries)
+        failed request or transfer is repeated. key: a 32-byte MAVLink 2 signing key (gcs.signing)."""
+        super().__init__(connect, system_id, component_id, heartbeat, progress, retries, key)

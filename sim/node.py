@@ -4,8 +4,11 @@ Lockstep (default): the plant owns the clock. Each vectoring period it publishes
 SensorBundle stamped with simulated time and exchange index k on ``sensors`` and waits for the
 ActuatorCommand answering k on ``actuator_command``, applies it at once and integrates the next
 period (PX4's lockstep). ``speed`` paces simulated time against the wall clock (None: as fast as
-possible). Real time: the plant integrates on the wall clock, publishes every period without
-waiting and applies each command as soon as it arrives (at the next 0.1 ms plant step).
+possible). Real time: the plant keeps to the wall clock: it publishes each period's sample at its
+instant without waiting for an answer, blocks on the command's arrival with a deadline (the start of
+the period's last plant step, then the next sample's instant), and integrates the elapsed plant steps
+lazily, each with the latest command that had arrived before it started (``RealtimeDeadlines`` counts,
+end to end, the samples whose answer was applied within one period).
 
 A stack that stops answering for ``peer_timeout`` wall seconds is reported as lost and the
 plant stops (lockstep) or keeps flying its last command with the motors braked (real time).
@@ -18,7 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
-import os
+import math
 import resource
 import signal
 import threading
@@ -31,7 +34,7 @@ import numpy as np
 from flightstack.heap import freeze_gc
 from flightstack.model import VehicleParams
 from flightstack.msg import messages as msg
-from flightstack.msg.topics import ACTUATOR_COMMAND, SENSORS, SIM_INFO
+from flightstack.msg.topics import ACTUATOR_COMMAND, SENSORS, SIM_INFO, TRUTH, TRUTH_RATE_HZ
 from sim.delay import CommandDelay
 from sim.dynamics import w_rel_from_state
 from sim.plant import Plant, initial_state
@@ -41,10 +44,14 @@ from sim.wind import wind_from_spec
 
 log = logging.getLogger("sim.node")
 
-__all__ = ["PlantNodeConfig", "PlantNode"]
+__all__ = ["PlantNodeConfig", "PlantNode", "RealtimeDeadlines"]
 
 RESEND_S = 0.25  # wall seconds before an unanswered lockstep exchange is sent again
 FIRST_ANSWER_S = 10.0  # wall seconds for the answer to exchange 0 once the stack said it is ready
+#: real time: the wait for an answer busy-waits this long before it blocks. None: a spin bought no
+#: latency and cost CPU that the stack, its bridge and a ground station need more (docs/measured.md,
+#: "The plant in real time")
+REALTIME_SPIN_S = 0.0
 
 
 @dataclass
@@ -58,7 +65,8 @@ class PlantNodeConfig:
     (0: on the ground, motors stopped); spin: busy-wait for each lockstep answer instead of
     blocking (keeps this process' CPU out of idle; see flightstack.bus.Poller); command_delay:
     lockstep only, each answer reaches the actuators this much after its sample (sim.delay; None:
-    at the sample, the answer held for the whole period).
+    at the sample, the answer held for the whole period); realtime_spin_s: real time, how long a
+    wait for a command busy-waits before it blocks (``spin``: the whole wait).
     """
 
     seed: int = 0
@@ -77,6 +85,75 @@ class PlantNodeConfig:
     spin0: float = 0.0
     spin: bool = False
     command_delay: CommandDelay | None = None
+    realtime_spin_s: float = REALTIME_SPIN_S
+
+
+class RealtimeDeadlines:
+    """The 2 kHz deadlines as the plant sees them, end to end: the command answering sample k (taken at
+    plant step k * steps) meets its deadline when it is applied from a plant step no later than one
+    period after the sample, step (k + 1) * steps; a later command, or none, is a miss. Also the
+    sample-to-applied latency of each answered sample (to the start of the step it acts from)."""
+
+    def __init__(self, steps: int, dt: float) -> None:
+        self.steps, self.dt = steps, dt
+        self.samples = 0  # sample instants passed (published or not)
+        self.skipped = 0  # samples not published: the plant itself was a period or more behind
+        self.met = 0
+        self.late = 0  # answered, but applied after the deadline
+        self.answered_up_to = -1  # the last sample answered (commands come in order; a repeat counts once)
+        self.applied_steps: list[int] = []  # per answered sample: applied step - sample step
+
+    def sample(self, published: bool = True) -> None:
+        self.samples += 1
+        if not published:
+            self.skipped += 1
+
+    def answered(self, k: int, j: int) -> None:
+        """The first command answering sample k, applied from plant step j."""
+        if k <= self.answered_up_to:
+            return
+        self.answered_up_to = k
+        d = j - k * self.steps
+        self.applied_steps.append(d)
+        if d <= self.steps:
+            self.met += 1
+        else:
+            self.late += 1
+
+    def report(self) -> dict:
+        """Counts and the sample-to-applied percentiles [s]."""
+        n = max(self.samples, 1)
+        miss = self.samples - self.met
+        lat = np.array(self.applied_steps, dtype=float) * self.dt
+        return {"samples": self.samples, "met": self.met, "misses": miss, "miss_pct": 100.0 * miss / n,
+                "late": self.late, "unanswered": max(self.samples - self.met - self.late, 0),
+                "not_published": self.skipped,
+                "sample_to_applied_p50_s": float(np.percentile(lat, 50)) if lat.size else None,
+                "sample_to_applied_p99_s": float(np.percentile(lat, 99)) if lat.size else None,
+                "sample_to_applied_max_s": float(lat.max()) if lat.size else None}
+
+
+def _command_feed(bus):
+    """(poll, wait, close) of the actuator commands for the real-time loop: ``poll()`` the oldest
+    command or None at once, ``wait(timeout, spin_s)`` the oldest command, blocking up to ``timeout`` s
+    for one (None when none came). Over the shared-memory mailbox: its ring, busy-waiting ``spin_s``
+    before blocking on its semaphore; over a bus: a Mailbox fed by the bus' delivery thread."""
+    if getattr(bus, "shm", None) is not None:
+        p = bus.poller(ACTUATOR_COMMAND, depth=256)
+
+        def wait(timeout: float, spin_s: float):
+            cmd = p.poll()
+            if cmd is None and timeout > 0.0 and p.wait(timeout, spin_s):
+                cmd = p.poll()
+            return cmd
+
+        return p.poll, wait, p.close
+    box = bus.mailbox(ACTUATOR_COMMAND, depth=256)
+
+    def wait_box(timeout: float, spin_s: float):  # noqa: ARG001 - a condition variable does not spin
+        return box.wait_for(None, timeout) if timeout > 0.0 else box.poll()
+
+    return box.poll, wait_box, box.close
 
 
 class PlantNode:
@@ -99,6 +176,9 @@ class PlantNode:
         self.sim_info = sim_info(cfg.seed, cfg.ideal, self.params, wind, actuators=cfg.actuators,
                                  ground=cfg.ground, source="plant process")
         self._info_every = max(1, round(cfg.vectoring_hz))
+        # the true state for ground tools (the 3D view) on its own telemetry topic: dropped under
+        # congestion, never in the way of the exchange; on its own phase, not sim_info's
+        self._truth_every = max(1, round(cfg.vectoring_hz / TRUTH_RATE_HZ))
         self.latency_ns: list[int] = []
         self.stack_lost = False
         # set once the stack's starting heartbeat said READY (flightstack.bus.startup): from then
@@ -114,6 +194,9 @@ class PlantNode:
         self.unanswered = 0  # exchanges the command delay model left unanswered
         self._draw_delay = None if cfg.command_delay is None else cfg.command_delay.sampler(cfg.seed, cfg.dt)
         self._in_flight: deque[tuple[int, msg.ActuatorCommand]] = deque()  # (plant step of arrival, command)
+        self.deadlines = RealtimeDeadlines(self.steps, cfg.dt)  # real time, end to end, as the plant sees it
+        self.cpu_seconds: float | None = None  # real time: this process' CPU time in the loop
+        self.publish_late_ns: list[int] = []  # real time: each publication after its sample's instant
 
     # --- messages ----------------------------------------------------------------------------
     def bundle(self) -> msg.SensorBundle:
@@ -134,6 +217,8 @@ class PlantNode:
             truth = msg.TruthState(t=t, x0=y[0:3], v0=y[3:6], R0=y[6:15].reshape(3, 3), w0=y[15:18],
                                    R=y[18:45].reshape(3, 3, 3), w=y[45:54].reshape(3, 3),
                                    u_applied=self.plant.u_applied)
+            if self.k % self._truth_every == self._truth_every // 2:
+                self.bus.publish(TRUTH, truth)
         return msg.SensorBundle(
             t=t, step=self.k,
             imu=msg.ImuSample(t=t, gyro=s.gyro, accel=s.accel),
@@ -183,9 +268,6 @@ class PlantNode:
     def run(self) -> dict:
         """Run until the duration, a stop request or a lost stack; return the report."""
         cfg = self.cfg
-        # real time polls between plant steps: a Poller (zenoh's ring channel, no GIL on the receiving
-        # side, or the shared-memory mailbox's ring); lockstep takes the commands by its callback or poller
-        mb = self.bus.poller(ACTUATOR_COMMAND, depth=256) if cfg.realtime else None
         if hasattr(self.bus, "wait_subscribed"):
             if not self.bus.wait_subscribed(SENSORS, timeout=cfg.startup_timeout):
                 log.error("no flight stack subscribed to %r within %.0f s", SENSORS, cfg.startup_timeout)
@@ -193,14 +275,10 @@ class PlantNode:
                 return self.report(0.0)
         self.gc_config = freeze_gc()  # the heap built so far out of the collector's walks
         wall0 = time.perf_counter()
-        try:
-            if cfg.realtime:
-                self._run_realtime(mb, wall0)
-            else:
-                self._run_lockstep(wall0)
-        finally:
-            if mb is not None:
-                mb.close()
+        if cfg.realtime:
+            self._run_realtime(wall0)
+        else:
+            self._run_lockstep(wall0)
         return self.report(time.perf_counter() - wall0)
 
     def _done(self) -> bool:
@@ -288,46 +366,91 @@ class PlantNode:
         finally:
             sub.close()
 
-    def _run_realtime(self, mb, wall0: float) -> None:
-        """Real time: each 1e-4 s plant step runs at its wall-clock instant, so a command is applied
-        from the next plant step after its arrival (not from the next period); the sensor bundle goes
-        out at the start of each period without waiting for an answer."""
+    def _advance_to(self, j: int) -> None:
+        """Integrate the plant steps before step j, holding the command applied last."""
+        d = j - self.plant.n
+        if d > 0:
+            self.plant.step(self._u, steps=d)
+
+    def arrived(self, cmd: msg.ActuatorCommand, j: int) -> int:
+        """Real time: ``cmd`` was seen when plant step j was the next to start. The steps before j are
+        integrated with the command that held before it, and cmd acts from step j on (from the first
+        step not yet integrated, if j is one already integrated). Returns the step it acts from."""
+        j = max(j, self.plant.n)
+        self._advance_to(j)
+        self._apply(cmd)
+        self.deadlines.answered(cmd.step, j)
+        return j
+
+    def _run_realtime(self, wall0: float) -> None:
+        """Real time: plant step j starts at wall0 + j dt and sample k is taken at step k * steps and
+        published at its instant. The plant blocks on the answer's arrival with a deadline at the start
+        of the period's last step, integrates the steps before the one it acts from with the command
+        before it, then the rest of the period (nothing can act on it any more), builds the next sample,
+        and waits for its instant taking what arrives meanwhile (from the next sample's step on). A
+        command seen at wall time t acts from the first step starting at or after t. A sample whose
+        instant passed a period ago or more is not published (the plant itself fell behind: a miss)."""
         cfg = self.cfg
-        dt = cfg.dt
-        last_cmd_wall = time.perf_counter()
-        sent_ns: dict[int, int] = {}
-        j = 0  # plant steps so far
+        dt, steps = cfg.dt, self.steps
+        period = steps * dt
+        # only the wait for the answer to the latest sample busy-waits (its wake-up is on the loop's
+        # path); the wait for the next sample's instant blocks at once
+        spin = 1.0 if cfg.spin else cfg.realtime_spin_s
+        poll, wait, close = _command_feed(self.bus)
+        dl = self.deadlines
+        pc = time.perf_counter
+        sent: dict[int, float] = {}  # exchange -> wall time of its publication
+        last = {"cmd": pc()}
+        cpu0 = time.process_time()
+
+        def take(cmd, limit: int) -> None:
+            while cmd is not None:
+                now = pc()
+                t_sent = sent.pop(cmd.step, None)
+                if t_sent is not None:
+                    self.latency_ns.append(int((now - t_sent) * 1e9))
+                self.arrived(cmd, min(math.ceil((now - wall0) / dt - 1e-9), limit))
+                last["cmd"] = now
+                cmd = poll()
+
         self.first_exchange_unix_s = time.time()
-        while not self._done():
-            k = self.k
-            sent_ns[k] = time.perf_counter_ns()
+        try:
+            self.deadlines.sample()
+            sent[0] = pc()
             self.bus.publish(SENSORS, self.bundle())
-            for _ in range(self.steps):
-                target = wall0 + j * dt
-                while True:
-                    while (cmd := mb.poll()) is not None:
-                        t_sent = sent_ns.pop(cmd.step, None)
-                        if t_sent is not None:
-                            self.latency_ns.append(time.perf_counter_ns() - t_sent)
-                        self._apply(cmd)
-                        last_cmd_wall = time.perf_counter()
-                    now = time.perf_counter()
-                    if now >= target:
-                        break
-                    if cfg.spin:
-                        os.sched_yield()
-                    elif target - now > 0.0002:
-                        time.sleep(target - now - 0.0001)
-                self.plant.step(self._u, steps=1)
-                j += 1
-            if len(sent_ns) > 64:
-                for old in sorted(sent_ns)[:-64]:
-                    del sent_ns[old]
-            if time.perf_counter() - last_cmd_wall > cfg.peer_timeout and not self.stack_lost:
-                log.error("flight stack lost: no command for %.1f s; motors braked", cfg.peer_timeout)
-                self.stack_lost = True
-                self._u[:] = 0.0
-            self.k += 1
+            while True:
+                n_next = (self.k + 1) * steps
+                t_last, t_pub = wall0 + (n_next - 1) * dt, wall0 + n_next * dt
+                while dl.answered_up_to < self.k and (now := pc()) < t_last:
+                    take(wait(t_last - now, spin), n_next)
+                take(poll(), n_next)
+                # the rest of the period at once: no command can act on it any more, since either the
+                # answer to the latest sample came (commands come in order, and the next one answers a
+                # sample not yet sent) or the period's last step has begun
+                self._advance_to(n_next)
+                self.k += 1
+                done = self._done()
+                if pc() - last["cmd"] > cfg.peer_timeout and not self.stack_lost:
+                    log.error("flight stack lost: no command for %.1f s; motors braked", cfg.peer_timeout)
+                    self.stack_lost = True
+                    self._u[:] = 0.0
+                b = None if done else self.bundle()
+                while (now := pc()) < t_pub:  # what arrives now acts from the next sample's step
+                    take(wait(t_pub - now, 0.0), n_next)
+                if done:
+                    break
+                fresh = pc() - t_pub < period
+                self.deadlines.sample(published=fresh)
+                if fresh:
+                    sent[self.k] = now = pc()
+                    self.publish_late_ns.append(int((now - t_pub) * 1e9))
+                    self.bus.publish(SENSORS, b)
+                if len(sent) > 64:
+                    for old in sorted(sent)[:-64]:
+                        del sent[old]
+        finally:
+            close()
+            self.cpu_seconds = time.process_time() - cpu0
 
     def report(self, wall: float) -> dict:
         lat = np.array(self.latency_ns, dtype=float) * 1e-9
@@ -351,7 +474,17 @@ class PlantNode:
             "saturated": self.plant.saturated,
             "envelope_exceeded": self.plant.envelope_exceeded,
             "gc": self.gc_config,
+            # real time: the 2 kHz deadlines end to end, and this process' share of a core in the loop
+            "deadlines": self.deadlines.report() if self.cfg.realtime else None,
+            "publish_late_p50_s": _pct(self.publish_late_ns, 50),
+            "publish_late_p99_s": _pct(self.publish_late_ns, 99),
+            "cpu_share_pct": (100.0 * self.cpu_seconds / wall if self.cpu_seconds is not None and wall > 0
+                              else None),
         }
+
+
+def _pct(ns: list[int], q: float) -> float | None:
+    return float(np.percentile(np.array(ns, dtype=float), q)) * 1e-9 if ns else None
 
 
 def install_signal_handlers(stop: threading.Event) -> None:

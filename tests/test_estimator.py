@@ -746,3 +746,55 @@ def test_navigation_restarts_after_an_impact_the_imu_could_not_measure() -> None
     assert not h.faults & Fault.POSITION_INNOVATION, h.counters
     assert np.linalg.norm(s.x0) < 0.005 and np.linalg.norm(s.v0) < 0.01, (s.x0, s.v0, h.counters)
     assert h.counters["position_reinit"] <= 3, h.counters
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_compiled_sample_step_equals_the_python_inputs_bit_for_bit(seed: int) -> None:
+    """``Estimator.sample`` (one compiled call in the steady state, packed state) against
+    ``on_imu`` + ``on_encoders`` + ``state`` on the same flight's sensor instants: the start, the TA
+    observer's start on the first commands, motion-capture poses, a refused IMU sample, a refused
+    encoder sample and a dropped instant. Every snapshot, counter and fault equal, bit for bit."""
+    from flightstack.bus import InProcessBus
+    from flightstack.estimator.packed import sample_step
+    from flightstack.runtime import FlightStack, StackConfig
+    from sim.node import PlantNode, PlantNodeConfig
+
+    bus = InProcessBus()
+    node = PlantNode(bus, PlantNodeConfig(seed=seed))
+    stack = FlightStack(bus, StackConfig(hover=1.0, log_dir=None))
+    py, fast = Estimator(stack.vehicle_params), Estimator(stack.vehicle_params)
+    rng = np.random.default_rng(seed)
+    bad_imu, bad_enc, skip = (int(k) for k in rng.integers(2500, 5000, 3))
+    compiled = 0
+    for k in range(5200):
+        b = node.bundle()
+        cmd = stack.on_bundle(b)
+        node.period(cmd)
+        if k == skip:
+            continue  # an instant that never arrives: both see the gap
+        gyro, R0i = b.imu.gyro.copy(), b.encoders.R0i.copy()
+        if k == bad_imu:
+            gyro[1] = np.nan
+        if k == bad_enc:
+            R0i[2, 0, 0] = np.inf
+        py.on_imu(b.t, gyro, b.imu.accel)
+        py.on_encoders(b.t, R0i, b.encoders.angles)
+        if b.mocap is not None:
+            py.on_mocap(b.mocap.t, b.mocap.x, b.mocap.R)
+        status = sample_step(fast._ws, b.t, gyro, b.imu.accel, R0i, b.encoders.angles, b.mocap is None)
+        compiled += status == 0
+        fast.finish_sample(status, b.t, gyro, b.imu.accel, R0i, b.encoders.angles, b.mocap)
+        a, f = py.state(b.t), fast.snapshot()
+        for name in ("t", "x0", "v0", "R0", "w0", "dw0", "dv0", "gyro_bias", "R0i", "w_rel", "accel_error",
+                     "gimbal_angles", "gimbal_rates", "ta_torque_gain", "attitude_sigma_deg", "faults",
+                     "w_rel_source"):
+            assert np.array_equal(getattr(a, name), getattr(f, name)), (k, name)
+        u = stack.chain.u_acting if stack.commander.armed else np.zeros((3, 3))
+        py.on_command(b.t, u)
+        fast.on_command(b.t, u)
+    assert stack.commander.armed and fast.snapshot().w_rel_source == "model"
+    assert compiled > 0.9 * 5200  # the kernel alone: all but the start, the poses and the bad samples
+    assert py.counters == fast.counters
+    assert py.counters["imu_refused"] == 1 and py.counters["encoder_refused"] == 1
+    assert py.counters["mocap_used"] > 0
+    assert py.health(b.t).latched == fast.health(b.t).latched

@@ -160,13 +160,71 @@ def test_geofence_breach_returns_once_and_is_kept_for_the_flight(axis: str) -> N
     for k in range(10):
         c.update(1.02 + 0.02 * k, out, STILL, home=HOME)
     assert c.failsafe & Failsafe.GEOFENCE
-    assert failsafe_texts(c) == ["Failsafe: geofence breached, returning"]
+    why = "5.08 m from home > GF_MAX_HOR_DIST 5 m" if axis == "horizontal" else \
+        "3.10 m above home > GF_MAX_VER_DIST 3 m"
+    assert failsafe_texts(c) == [f"Failsafe: geofence breached, returning ({why})"]
     assert c.nav == NavState.RTL and c.take_request() == NavState.RTL
     c.update(2.0, UP, STILL, home=HOME)  # back inside: the breach stays on record for this flight
     assert c.failsafe & Failsafe.GEOFENCE
     c.disarm(3.0, force=True)
     c.arm(4.0, {"ok": True})  # a new flight
     assert not c.failsafe
+
+
+def _zones(items):
+    from flightstack.mission import MissionStore
+
+    store = MissionStore()
+    chk = store.fence.replace(items)
+    assert chk.ok, chk.text
+    return store.fence
+
+
+def _square(cmd: int, half: float, lat0: float = 47.397742, lon0: float = 8.545594, seq0: int = 0):
+    """A square fence polygon of side 2 half [m] about the PX4 SITL origin (global frame, 4 vertices)."""
+    from flightstack.mission.items import MissionItem
+
+    dlat, dlon = half / 111_195.0, half / (111_195.0 * np.cos(np.radians(lat0)))
+    corners = [(-1, -1), (-1, 1), (1, 1), (1, -1)]
+    return [MissionItem(seq0 + k, 0, cmd, 4.0, x=lat0 + a * dlat, y=lon0 + b * dlon)
+            for k, (a, b) in enumerate(corners)]
+
+
+@pytest.mark.parametrize(("code", "mode", "suffix"), [
+    (0, NavState.HOLD, ""), (1, NavState.HOLD, ""), (2, NavState.HOLD, ", holding position"),
+    (3, NavState.RTL, ", returning"), (4, NavState.HOLD, " (flight termination not offered)"),
+    (5, NavState.LAND, ", landing")])
+def test_leaving_an_inclusion_polygon_takes_gf_action(code: int, mode: NavState, suffix: str) -> None:
+    """PX4's GF_ACTION codes: 0 none, 1 warning, 2 hold, 3 return, 4 terminate (not offered), 5 land."""
+    c = flying(GF_ACTION=code)
+    c.fence = _zones(_square(5001, 4.0))
+    c.update(1.0, np.array([3.5, -3.5, 1.0]), STILL, home=HOME)  # inside the 8 m square
+    assert not c.failsafe
+    c.update(1.02, np.array([4.3, 0.0, 1.0]), STILL, home=HOME)
+    c.update(1.04, np.array([4.5, 0.0, 1.0]), STILL, home=HOME)
+    assert c.failsafe & Failsafe.GEOFENCE
+    assert failsafe_texts(c) == [f"Failsafe: geofence breached{suffix} (outside every inclusion zone)"]
+    assert c.nav == mode
+
+
+def test_exclusion_zones_inside_an_inclusion_circle() -> None:
+    """Inside the inclusion circle and outside the exclusion square and circle is inside the fence."""
+    from flightstack.mission.items import MissionItem
+
+    lat0, lon0 = 47.397742, 8.545594
+    items = _square(5002, 1.0)  # exclusion 2 m square at the origin
+    items.append(MissionItem(4, 0, 5003, 10.0, x=lat0, y=lon0))  # inclusion circle, 10 m
+    items.append(MissionItem(5, 0, 5004, 1.0, x=lat0 + 5.0 / 111_195.0, y=lon0))  # exclusion, 5 m north
+    fence = _zones(items)
+    for x, why in [((3.0, 0.0), ""), ((0.5, 0.5), "inside exclusion polygon 0"),
+                   ((0.0, 5.5), "inside exclusion circle 1"), ((0.0, 10.5), "outside every inclusion zone")]:
+        assert fence.zones.breach(np.array([*x, 1.0])) == why, x
+    c = flying()
+    c.fence = fence
+    c.update(1.0, np.array([3.0, 0.0, 1.0]), STILL, home=HOME)
+    assert not c.failsafe
+    c.update(1.02, np.array([0.0, 5.2, 1.0]), STILL, home=HOME)
+    assert failsafe_texts(c) == ["Failsafe: geofence breached, returning (inside exclusion circle 1)"]
 
 
 def test_a_geofence_limit_of_zero_is_off() -> None:
@@ -224,3 +282,60 @@ def test_the_navigator_flies_the_mode_the_commander_decides() -> None:
     nav.update(0.02)
     assert c.nav == NavState.RTL and nav.after == "rtl" and nav.traj is not None
     assert np.allclose(nav.traj.evaluate(nav.traj.t_end).x[:2], home[:2])  # the return's leg home
+
+
+def test_a_fence_breach_returns_to_the_nearest_rally_point() -> None:
+    """The fence plan wired by the navigator decides the breach; the return flies to the nearest of the
+    rally plan's points (PX4's RTL_TYPE 0 with rally points), then descends and lands there."""
+    from flightstack.control.gains import load_gains
+    from flightstack.mission import MissionStore
+    from flightstack.mission.feasibility import VehicleModel
+    from flightstack.mission.items import MissionItem
+    from flightstack.navigator.manager import Navigator
+    from flightstack.paramtable import build_param_store
+
+    store = build_param_store(load_gains(), CommanderParams())
+    c = Commander()
+    ms = MissionStore(VehicleModel(), params=store)
+    nav = Navigator(c, store, ms)
+    assert c.fence is ms.fence  # the commander reads the fence plan the bridge fills
+    assert ms.fence.replace(_square(5001, 3.0)).ok
+    geo = ms.geo
+    rally = [(4.0, -1.0), (-6.0, 6.0)]  # ENU east, north [m]
+    items = []
+    for k, (e, n) in enumerate(rally):
+        lat, lon, _ = geo.geodetic_from_enu(np.array([e, n, 0.0]))
+        items.append(MissionItem(k, 6, 5100, x=lat, y=lon, z=0.0))
+    assert ms.rally.replace(items).ok and len(ms.rally.points) == 2
+    home = geo.home_enu
+    x = home + np.array([0.0, 0.0, 1.0])
+    nav.observe(0.0, x, STILL, np.eye(3))
+    c.arm(0.0, {"ok": True})
+    nav.hold_here()
+    c.update(0.0, x, STILL, home=home)
+    nav.update(0.0)
+    x = home + np.array([3.2, 0.0, 1.0])  # out of the 6 m square, nearest to rally point 0
+    nav.observe(0.02, x, STILL, np.eye(3))
+    c.update(0.02, x, STILL, home=home)
+    nav.update(0.02)
+    assert c.nav == NavState.RTL and "Returning to rally point 0" in c.text
+    legs = [nav.traj.evaluate(nav.traj.t_end).x] + [leg for leg, _ in nav._rtl_legs]
+    assert np.allclose(legs[0][:2], rally[0], atol=1e-6)
+    assert np.allclose(nav.rtl_target[:2], rally[0], atol=1e-6)
+    ms.rally.clear()
+    assert nav.return_point(x)[1] == "home"
+
+
+def test_a_mission_item_outside_the_fence_plan_is_refused_and_the_stored_mission_kept() -> None:
+    """PX4's feasibility check against the geofence: each item's position inside the zones."""
+    from flightstack.mission import MissionStore
+    from flightstack.mission.items import MissionItem
+
+    ms = MissionStore()
+    ok = [MissionItem(0, 1, 16, x=1.0, y=1.0, z=-1.0), MissionItem(1, 1, 16, x=2.0, y=1.0, z=-1.0)]
+    assert ms.replace(ok).ok
+    assert ms.fence.replace(_square(5001, 3.0)).ok  # 6 m square about home
+    far = [MissionItem(0, 1, 16, x=1.0, y=1.0, z=-1.0), MissionItem(1, 1, 16, x=4.0, y=0.0, z=-1.0)]
+    chk = ms.replace(far)
+    assert not chk.ok and chk.text == "item 1: outside the geofence (outside every inclusion zone)"
+    assert ms.items == tuple(ok)

@@ -155,6 +155,13 @@ def test_stack_log_records_changes_in_flight_the_mission_and_the_plants_truth(tm
     assert 0 in set(run["seq"]) and 1 in set(run["seq"])
     last = np.flatnonzero(run["seq"] == 1)[-1]
     assert run["x"][last] == pytest.approx(0.5, abs=1e-6) and run["z"][last] == pytest.approx(-1.0, abs=1e-6)
+    # the 2 kHz call's stages timed in the log (task_timing, ~10 Hz, each record the runs of its
+    # window): the estimator's, the vectoring group's and the output's
+    names = [n[0] for n in ulog.msg_info_multiple_dict["task_timing_names"]]
+    for stage in ("estimator", "vectoring", "output"):
+        tt = ulog.get_dataset("task_timing", names.index(stage)).data
+        assert len(tt["runs"]) > 50 and sum(tt["runs"]) > 0.9 * 16000, stage
+        assert np.all(tt["exec_us_mean"] > 0.0) and np.all(tt["exec_us_max"] >= tt["exec_us_mean"]), stage
     _check_cli(path, BIG_SEED)
 
 

@@ -290,14 +290,15 @@ def _fig_r(c: Client, as_int: bool = True) -> list:
     return out
 
 
-def upload(c: Client, items: list, drop_first: bool = False, timeout: float = 5.0):
+def upload(c: Client, items: list, drop_first: bool = False, timeout: float = 5.0, mtype: int = 0):
     """Answer the vehicle's requests; returns (MISSION_ACK, request times by seq)."""
-    c.mav.mission_count_send(1, 1, len(items), 0)
+    c.mav.mission_count_send(1, 1, len(items), mtype)
     req_t: dict[int, list[float]] = {}
     dropped = False
     end = time.monotonic() + timeout
     while time.monotonic() < end:
-        m = c.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"], timeout=0.5)
+        m = c.recv(["MISSION_REQUEST_INT", "MISSION_REQUEST", "MISSION_ACK"],
+                   lambda m: m.mission_type == mtype, timeout=0.5)
         if m is None:
             continue
         if m.get_type() == "MISSION_ACK":
@@ -310,18 +311,18 @@ def upload(c: Client, items: list, drop_first: bool = False, timeout: float = 5.
     return None, req_t
 
 
-def download(c: Client, as_int: bool = True) -> list:
-    c.mav.mission_request_list_send(1, 1, 0)
-    n = c.recv("MISSION_COUNT").count
+def download(c: Client, as_int: bool = True, mtype: int = 0) -> list:
+    c.mav.mission_request_list_send(1, 1, mtype)
+    n = c.recv("MISSION_COUNT", lambda m: m.mission_type == mtype).count
     out = []
     for seq in range(n):
         if as_int:
-            c.mav.mission_request_int_send(1, 1, seq, 0)
+            c.mav.mission_request_int_send(1, 1, seq, mtype)
             out.append(c.recv("MISSION_ITEM_INT", lambda m, s=seq: m.seq == s))
         else:
-            c.mav.mission_request_send(1, 1, seq, 0)
+            c.mav.mission_request_send(1, 1, seq, mtype)
             out.append(c.recv("MISSION_ITEM", lambda m, s=seq: m.seq == s))
-    c.mav.mission_ack_send(1, 1, 0, 0)
+    c.mav.mission_ack_send(1, 1, 0, mtype)
     return out
 
 
@@ -347,14 +348,63 @@ def test_mission_round_trip_int_and_float_forms(rig) -> None:
     # MISSION_CURRENT streams seq and total; MISSION_SET_CURRENT answers with it
     c.mav.mission_set_current_send(1, 1, 2)
     assert c.recv("MISSION_CURRENT", lambda m: m.seq == 2 and m.total == 7) is not None
-    # unsupported mission types: an empty fence on download, UNSUPPORTED on upload
+    # no fence stored: an empty fence on download; an unknown mission type: UNSUPPORTED on upload
     c.mav.mission_request_list_send(1, 1, mavlink.MAV_MISSION_TYPE_FENCE)
     assert c.recv("MISSION_COUNT", lambda m: m.mission_type == 1).count == 0
-    c.mav.mission_count_send(1, 1, 3, mavlink.MAV_MISSION_TYPE_FENCE)
-    assert c.recv("MISSION_ACK", lambda m: m.mission_type == 1).type == mavlink.MAV_MISSION_UNSUPPORTED
+    c.mav.mission_count_send(1, 1, 3, 7)
+    assert c.recv("MISSION_ACK", lambda m: m.mission_type == 7).type == mavlink.MAV_MISSION_UNSUPPORTED
     # clear
     c.mav.mission_clear_all_send(1, 1, 0)
     assert c.recv("MISSION_ACK").type == 0 and store.count == 0
+
+
+def _fence_items(c: Client, lat0: float, lon0: float) -> list:
+    """An inclusion square of 20 m and an exclusion circle of 2 m (MAVSDK's / QGC's wire form)."""
+    d = 10.0 / 111_195.0
+    dl = d / math.cos(math.radians(lat0))
+    out = [c.mav.mission_item_int_encode(1, 1, k, 0, 5001, 0, 1, 4, 0, 0, 0, int(round((lat0 + a * d) * 1e7)),
+                                         int(round((lon0 + b * dl) * 1e7)), 0, 1)
+           for k, (a, b) in enumerate([(-1, -1), (-1, 1), (1, 1), (1, -1)])]
+    out.append(c.mav.mission_item_int_encode(1, 1, 4, 0, 5004, 0, 1, 2.0, 0, 0, 0, int(round(lat0 * 1e7)),
+                                             int(round(lon0 * 1e7)), 0, 1))
+    return out
+
+
+def test_fence_and_rally_round_trip_and_a_bad_one_keeps_the_stored_one(rig) -> None:
+    h, c = rig
+    store = h.vehicle.mission_store
+    lat0, lon0 = store.geo.lat0, store.geo.lon0
+    ack, _ = upload(c, _fence_items(c, lat0, lon0), mtype=1)
+    assert ack is not None and ack.type == mavlink.MAV_MISSION_ACCEPTED and ack.mission_type == 1
+    zones = store.fence.zones
+    assert len(zones.polygons) == 1 and zones.polygons[0][0] and len(zones.circles) == 1
+    assert zones.breach(np.array([0.0, 0.0, 1.0])) == "inside exclusion circle 0"
+    back = download(c, mtype=1)
+    assert [m.command for m in back] == [5001] * 4 + [5004] and all(m.mission_type == 1 for m in back)
+    assert back[4].param1 == 2.0 and back[4].x == int(round(lat0 * 1e7))
+    rally = [c.mav.mission_item_int_encode(1, 1, 0, 6, 5100, 0, 1, 0, 0, 0, 0,
+                                           int(round((lat0 + 5e-5) * 1e7)), int(round(lon0 * 1e7)), 2.0, 2)]
+    ack, _ = upload(c, rally, mtype=2)
+    assert ack.type == mavlink.MAV_MISSION_ACCEPTED and ack.mission_type == 2
+    assert store.rally.points[0][1] == pytest.approx(5e-5 * 111_195.0, rel=0.01)
+    assert [m.command for m in download(c, mtype=2)] == [5100]
+    # a polygon whose vertex count does not match: refused naming the item, the stored fence kept
+    bad = _fence_items(c, lat0, lon0)[:3]
+    ack, _ = upload(c, bad, mtype=1)
+    assert ack.type == mavlink.MAV_MISSION_INVALID_PARAM1 and len(store.fence.items) == 5
+    text = c.text_matching("Geofence rejected")
+    assert text is not None and "item 0" in text
+    # a mission item in a fence plan: UNSUPPORTED, the fence kept
+    wrong = _fig_r(c)[:1]
+    wrong[0].mission_type = 1
+    ack, _ = upload(c, wrong, mtype=1)
+    assert ack.type == mavlink.MAV_MISSION_UNSUPPORTED and len(store.fence.items) == 5
+    # clear one type, then all
+    c.mav.mission_clear_all_send(1, 1, 2)
+    assert c.recv("MISSION_ACK", lambda m: m.mission_type == 2).type == 0 and store.rally.count == 0
+    assert store.fence.count == 5
+    c.mav.mission_clear_all_send(1, 1, mavlink.MAV_MISSION_TYPE_ALL)
+    assert c.recv("MISSION_ACK", lambda m: m.mission_type == 255).type == 0 and store.fence.count == 0
 
 
 def test_infeasible_or_malformed_upload_keeps_the_stored_mission(rig) -> None:
@@ -777,3 +827,23 @@ def test_mission_progress_is_reported_as_px4_does(manual) -> None:
     run(4.0)
     assert seen["MISSION_ITEM_REACHED"] == []
     assert {m.mission_state for m in seen["MISSION_CURRENT"]} == {mavlink.MISSION_STATE_NOT_STARTED}
+
+
+def test_a_value_a_stream_cannot_encode_drops_that_message_and_the_link_goes_on(rig) -> None:
+    """A diverged estimate (a rotor spin beyond float32) makes ACTUATOR_OUTPUT_STATUS unencodable:
+    that message is dropped and counted, and every other stream keeps flowing."""
+    import dataclasses
+
+    import numpy as np
+
+    h, c = rig
+    real = h.vehicle.telemetry
+    h.vehicle.telemetry = lambda: dataclasses.replace(real(), ta_spin=np.full(3, 1e40))
+    t0 = time.monotonic()
+    beats = 0
+    while time.monotonic() - t0 < 2.0:
+        beats += c.recv("HEARTBEAT", timeout=1.5) is not None
+    assert beats >= 2 and c.recv("ATTITUDE", timeout=2.0) is not None
+    assert h.bridge.counters.get("unencodable_MAVLink_actuator_output_status_message", 0) >= 2
+    h.vehicle.telemetry = real
+    assert c.recv("ACTUATOR_OUTPUT_STATUS", timeout=3.0) is not None

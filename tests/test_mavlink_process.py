@@ -161,3 +161,27 @@ def test_a_check_that_outlasts_its_deadline_stores_nothing(served) -> None:
     store.validate = slow
     v.upload_mission(_items(3))  # and the next one is stored
     assert store.count == 3
+
+
+def test_a_parameter_set_after_a_single_read_knows_every_name(served) -> None:
+    """The bridge learns the parameters' names from a list: a read of one parameter by name before it
+    (MAVSDK reads some, the signing reads MAV_SIGN_CFG each second) must not leave it knowing that
+    name only, refusing a set of any other as unknown."""
+    from flightstack.mavlink.busvehicle import BusVehicle
+
+    s, v = served
+    from flightstack.mavlink.vehicle import VehicleUnavailableError
+
+    params = BusVehicle(s.bus).params  # a bridge's view that has listed nothing yet
+    end = time.monotonic() + 10.0
+    while True:  # (until it has heard the stack's telemetry)
+        try:
+            value = params.get("MAV_SIGN_CFG")
+            break
+        except VehicleUnavailableError:
+            assert time.monotonic() < end
+            time.sleep(0.05)
+    assert value == pytest.approx(s.vehicle.params["MAV_SIGN_CFG"])
+    assert "MIS_TAKEOFF_ALT" in params and len(params) == len(s.vehicle.params)
+    v.param_set("MIS_TAKEOFF_ALT", 2.5)  # and through the bridge process' own view
+    assert s.vehicle.params["MIS_TAKEOFF_ALT"] == pytest.approx(2.5)

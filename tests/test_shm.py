@@ -344,18 +344,23 @@ def test_a_dead_peer_is_detected_over_the_mailbox_and_its_segment_cleaned(tmp_pa
     finally:
         _stop(sim)
         _stop(stack)
-    # the plant dies: the stack reports it lost; the crashed creator's segment goes at the next start
+    # the plant falls silent: the stack reports it lost and leaves the creator's segment; once the
+    # creator is gone, the next start's cleanup removes it. (The plant is stopped, not killed, until
+    # the stack has exited: its pid stays alive, so no other test's start, on another worker, cleans its
+    # segment up meanwhile.)
     sim, stack, _, rk = _flight(tmp_path, "b")
     try:
         line = _wait_line(stack, "exchange over shared memory: mailbox", 240)
         name = line.split("mailbox ")[1].split()[0]
         time.sleep(2.0)
-        _stop(sim, signal.SIGKILL)
+        os.kill(sim.pid, signal.SIGSTOP)
         assert stack.wait(30) == 1
         rep = json.loads(rk.read_text())
         assert rep["plant_lost"] and rep["exchange"]["mode"] == "shm" and rep["exchanges"] > 100
-        assert len(_files(name)) == 3
-        assert name in clean_stale()
+        assert len(_files(name)) == 3  # the stack (not the creator) removed nothing
+        sim.kill()
+        sim.wait(10)
+        clean_stale()  # (or another worker's start just before it)
         assert _files(name) == []
     finally:
         _stop(sim)

@@ -33,8 +33,14 @@ def test_lockstep_hover_across_two_processes(tmp_path) -> None:
     assert rep["attitude_estimate_error_rms_deg"] < 0.1582
     assert stack["estimator"]["latched_faults"] == [] and stack["estimator"]["counters"]["mocap_used"] > 1000
     assert plant["exchanges"] == 24_000 and not plant["stack_lost"]
-    assert set(rep["tasks"]) >= {"estimator", "pose", "vectoring", "commander"}
+    assert set(rep["tasks"]) >= {"pose", "vectoring", "commander"}
     assert rep["tasks"]["vectoring"]["runs"] == 24_000 and rep["tasks"]["pose"]["runs"] == 6_000
+    # the 2 kHz call's stages, timed inside it: all but the samples with a pose (100 Hz) and the
+    # arming ran compiled
+    st = stack["stages"]
+    assert set(st) == {"estimator", "vectoring", "output"}
+    assert all(0.9 * 24_000 < s["runs"] < 24_000 and 0.0 < s["exec_p50_s"] <= s["exec_p99_s"]
+               for s in st.values())
     assert json.loads((tmp_path / "r.json").read_text())["real_time_factor"] > 0
     # both loops ran with the start-up heap frozen out of the garbage collector's walks
     assert stack["gc"]["frozen"] > 1000 and plant["gc"]["frozen"] > 1000

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import numpy as np
+import pytest
 
 from flightstack.bus import InProcessBus
 from flightstack.msg.messages import Failsafe, NavState
@@ -56,7 +57,8 @@ def test_geofence_breach_returns_lands_and_disarms() -> None:
     _fly(stack, node, 16.0)
     c = stack.commander
     assert c.failsafe & Failsafe.GEOFENCE
-    assert "Failsafe: geofence breached, returning" in c.text and "Landing detected" in c.text
+    assert any(t.startswith("Failsafe: geofence breached, returning (") and "GF_MAX_VER_DIST 1.5 m" in t
+               for t in c.text) and "Landing detected" in c.text
     assert not c.armed and node.plant.y[2] < 0.1
 
 
@@ -93,3 +95,29 @@ def test_arming_with_the_gimbals_tipped_by_the_wind_stays_inside_the_xl430_envel
         assert node.plant.envelope_exceeded == 0
         assert sat[0] == 0
         assert abs(node.plant.y[2] - 1.5) < 0.1 and "Takeoff detected" in stack.commander.text
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_estimate_and_setpoint_stages_are_published_at_50_hz_while_flying(seed: int) -> None:
+    """The live view's and the logs' topics: the estimate, the pose setpoint, the pose law's wrench and
+    the TA setpoints, each at 50 Hz of simulated time once armed (and the estimate from the start)."""
+    from flightstack.msg.topics import ESTIMATE, POSE_SETPOINT, TA_SETPOINTS, WRENCH_SETPOINT
+
+    stack, node = _pair(seed=seed)
+    got: dict[str, list] = {n: [] for n in (ESTIMATE, POSE_SETPOINT, WRENCH_SETPOINT, TA_SETPOINTS)}
+    subs = [stack.bus.subscribe(n, got[n].append) for n in got]
+    _fly(stack, node, 4.0)
+    for s in subs:
+        s.close()
+    assert stack.commander.armed
+    for name, msgs in got.items():
+        t = np.array([m.t for m in msgs])
+        assert len(t) > 20 and np.all(np.diff(t) > 0), name
+        last = t[t >= 2.5]  # flying by then
+        rate = (len(last) - 1) / (last[-1] - last[0])
+        assert 49.0 <= rate <= 51.0, (name, rate)
+    ta = got[TA_SETPOINTS][-1]
+    assert np.allclose(np.linalg.norm(ta.q_d, axis=1), 1.0) and np.all(ta.spin_d > 100.0)
+    w = got[WRENCH_SETPOINT][-1]
+    # hovering: the wrench carries the weight (mass_total g, up to the stack's parameter errors)
+    assert 0.8 < w.f0[2] / (stack.vehicle_params.mass_total * 9.81) < 1.2

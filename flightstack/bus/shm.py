@@ -562,6 +562,11 @@ class ShmPoller(Poller):
         super().__init__(bus, mb.in_topic, mb.in_ring.pop, close)
         self._ring = mb.in_ring
 
+    def wait(self, timeout: float, spin_s: float | None = None) -> bool:
+        """Block until a record is readable (True) or ``timeout`` s passed (False), busy-waiting
+        ``spin_s`` first (None: the ring's budget); ``poll()`` then takes it."""
+        return self._ring.wait(timeout, lambda: self._closed or self._bus.closed, spin_s)
+
     def spin_for(self, predicate: Callable[[Any], bool] | None = None,
                  timeout: float | None = None) -> Any | None:
         deadline = None if timeout is None else time.perf_counter() + timeout

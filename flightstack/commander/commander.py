@@ -81,6 +81,7 @@ class CommanderParams:
     GF_MAX_VER_DIST: float = _DEFAULT["GF_MAX_VER_DIST"]
     NAV_DLL_ACT: int = int(_DEFAULT["NAV_DLL_ACT"])
     COM_OBL_ACT: int = int(_DEFAULT["COM_OBL_ACT"])
+    GF_ACTION: int = int(_DEFAULT["GF_ACTION"])
     ground_z: float = 0.0965
 
 
@@ -107,6 +108,9 @@ class Commander:
         self.takeoff_rule = fs.TakeoffFailed()
         self.gcs_heartbeat_t: float | None = None  # the latest GCS heartbeat, stamped [s]
         self.offboard_t: float | None = None  # the latest offboard setpoint, stamped [s]
+        # the fence plan (flightstack.mission.zones.ZoneStore of MAV_MISSION_TYPE_FENCE; its ``zones``
+        # read at each update), None: GF_MAX_HOR_DIST and GF_MAX_VER_DIST only
+        self.fence = None
         self._arrivals_lock = threading.Lock()
         self._arrivals: dict[str, float | None] = {"gcs": None, "offboard": None}
         self._requested: NavState | None = None
@@ -220,8 +224,10 @@ class Commander:
         self.health.plant_ok = bool(plant_ok)
         self._land_detector(t, x0, v0)
         bits, why = actuator_faults
+        zones = self.fence.zones if self.fence is not None else None
         c = fs.Conditions(t=t, armed=self.armed, in_air=self.land == LandState.IN_AIR, nav=self.nav, x=x0,
-                          home=home, gcs_heartbeat=self.gcs_heartbeat_t, offboard_setpoint=self.offboard_t,
+                          home=home, fence=zones, gcs_heartbeat=self.gcs_heartbeat_t,
+                          offboard_setpoint=self.offboard_t,
                           estimator_ok=estimator_ok, saturated=saturated, actuator_faults=bits,
                           actuator_text=why, plant_ok=plant_ok)
         for r in self.rules:

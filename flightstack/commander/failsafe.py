@@ -14,14 +14,16 @@ rule                    condition                  parameters                   
 :class:`EstimatorFault` estimator faults held      COM_POS_FS_DELAY                        land
 :class:`ActuatorFault`  a new HAL actuator fault   (none: any fault)                       land / disarm
 :class:`SaturationHeld` allocation saturated held  SAT_HOLD_T                              land
-:class:`Geofence`       outside the geofence       GF_MAX_HOR_DIST, GF_MAX_VER_DIST        return
+:class:`Geofence`       outside the geofence       GF_MAX_HOR_DIST, GF_MAX_VER_DIST, the   GF_ACTION
+                        (distance, height, zones)  fence plan's zones
 :class:`PlantLost`      the plant stopped          (the stack's sensor timeout)            disarm
                         answering
 :class:`TakeoffFailed`  a takeoff climb ended on   LNDMC_ALT_MAX                           land
                         the ground
 ======================  =========================  ======================================  ==========
 
-The action codes of NAV_DLL_ACT and COM_OBL_ACT are PX4's (:data:`DLL_ACTIONS`, :data:`OBL_ACTIONS`).
+The action codes of NAV_DLL_ACT, COM_OBL_ACT and GF_ACTION are PX4's (:data:`DLL_ACTIONS`,
+:data:`OBL_ACTIONS`, :data:`GF_ACTIONS`).
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ __all__ = [
     "TakeoffFailed",
     "DLL_ACTIONS",
     "OBL_ACTIONS",
+    "GF_ACTIONS",
     "default_rules",
 ]
 
@@ -72,6 +75,9 @@ DLL_ACTIONS = {0: Action.NONE, 1: Action.HOLD, 2: Action.RTL, 3: Action.LAND}
 #: COM_OBL_ACT's values (PX4's: -1 disabled, 0 land, 1 hold, 2 return; PX4's 3 terminate and
 #: 4 lockdown are not offered)
 OBL_ACTIONS = {-1: Action.NONE, 0: Action.LAND, 1: Action.HOLD, 2: Action.RTL}
+#: GF_ACTION's values (PX4's: 0 none, 1 warning, 2 hold, 3 return, 4 terminate, 5 land); flight
+#: termination is not offered (PX4 too keeps it behind the CBRK_FLIGHTTERM circuit breaker): 4 warns
+GF_ACTIONS = {0: Action.NONE, 1: Action.NONE, 2: Action.HOLD, 3: Action.RTL, 4: Action.NONE, 5: Action.LAND}
 
 #: the failsafes' parameters (PX4's names and meanings)
 PARAMS: list[ParamDef] = [
@@ -86,9 +92,9 @@ PARAMS: list[ParamDef] = [
     ParamDef("COM_POS_FS_DELAY", REAL32, 1.0, 0.0, 60.0, "s",
              "Estimator fault held this long: failsafe (armed: land)", group="commander"),
     ParamDef("GF_MAX_HOR_DIST", REAL32, 20.0, 0.0, 10000.0, "m",
-             "Geofence radius from home (0: off); breached in flight: return", group="commander"),
+             "Geofence radius from home (0: off); breached in flight: GF_ACTION", group="commander"),
     ParamDef("GF_MAX_VER_DIST", REAL32, 10.0, 0.0, 10000.0, "m",
-             "Geofence height above home (0: off); breached in flight: return", group="commander"),
+             "Geofence height above home (0: off); breached in flight: GF_ACTION", group="commander"),
     # the two actions take PX4's codes; their defaults are a lab vehicle's (hold where it is, PX4:
     # NAV_DLL_ACT 0 disabled, COM_OBL_ACT 0 land)
     ParamDef("NAV_DLL_ACT", INT32, 1, 0, 3, "",
@@ -97,6 +103,11 @@ PARAMS: list[ParamDef] = [
     ParamDef("COM_OBL_ACT", INT32, 1, -1, 2, "",
              "Offboard loss action (in OFFBOARD, COM_OF_LOSS_T after the last setpoint): "
              "-1 disabled (announce only), 0 land, 1 hold position, 2 return", group="failsafe"),
+    # PX4's default is 2 (hold); 3 keeps the return this stack has always flown on a breach
+    ParamDef("GF_ACTION", INT32, 3, 0, 5, "",
+             "Geofence breach action (GF_MAX_HOR_DIST, GF_MAX_VER_DIST, the fence plan's zones, in flight): "
+             "0 none, 1 warning, 2 hold position, 3 return, 4 terminate (not offered: a warning), 5 land",
+             group="failsafe"),
 ]
 
 
@@ -105,7 +116,8 @@ class Conditions:
     """What the commander knows this cycle (stack clock, ENU, SI units).
 
     t [s]; armed; in_air (the land detector); nav (the navigation state); x (3,) the estimated
-    position [m]; home (3,) [m] or None (no geofence); gcs_heartbeat, offboard_setpoint [s]: when the
+    position [m]; home (3,) [m] or None (no geofence); fence: the fence plan's zones
+    (flightstack.mission.zones.FenceZones, None: none); gcs_heartbeat, offboard_setpoint [s]: when the
     commander stamped the latest arrival (None: never); estimator_ok; saturated (the allocation);
     actuator_faults and actuator_text: the HAL's faults now (flightstack.hal); plant_ok.
     """
@@ -116,6 +128,7 @@ class Conditions:
     nav: NavState
     x: np.ndarray
     home: np.ndarray | None = None
+    fence: object = None
     gcs_heartbeat: float | None = None
     offboard_setpoint: float | None = None
     estimator_ok: bool = True
@@ -274,21 +287,31 @@ class ActuatorFault(Rule):
 
 
 class Geofence(Rule):
-    """In flight beyond GF_MAX_HOR_DIST from home or GF_MAX_VER_DIST above it (0: that limit off):
-    return. The breach is kept for the flight (cleared at the next arming), so a report shows it."""
+    """In flight beyond GF_MAX_HOR_DIST from home or GF_MAX_VER_DIST above it (0: that limit off), or
+    outside the fence plan's zones (inside an exclusion zone, or outside every inclusion zone when
+    there is one: PX4's rule): the GF_ACTION action, once. The breach is kept for the flight (cleared at
+    the next arming), so a report shows it."""
 
     flag = Failsafe.GEOFENCE
 
     def step(self, c: Conditions, P) -> Event | None:
-        if not c.armed or c.home is None:
+        if not c.armed or c.home is None or not c.in_air or self.active:
             return None
         d = np.asarray(c.x, dtype=float) - np.asarray(c.home, dtype=float)
         hor, ver = float(P.GF_MAX_HOR_DIST), float(P.GF_MAX_VER_DIST)
-        out = (hor > 0.0 and math.hypot(d[0], d[1]) > hor) or (ver > 0.0 and d[2] > ver)
-        if out and c.in_air and not self.active:
-            self.active = True
-            return Event("Failsafe: geofence breached, returning", Action.RTL)
-        return None
+        if hor > 0.0 and math.hypot(d[0], d[1]) > hor:
+            why = f"{math.hypot(d[0], d[1]):.2f} m from home > GF_MAX_HOR_DIST {hor:g} m"
+        elif ver > 0.0 and d[2] > ver:
+            why = f"{d[2]:.2f} m above home > GF_MAX_VER_DIST {ver:g} m"
+        else:
+            why = c.fence.breach(c.x) if c.fence is not None else ""
+        if not why:
+            return None
+        self.active = True
+        code = int(P.GF_ACTION)
+        act = GF_ACTIONS.get(code, Action.NONE)
+        extra = " (flight termination not offered)" if code == 4 else ""
+        return Event(f"Failsafe: geofence breached{_SUFFIX[act]}{extra} ({why})", act)
 
 
 class PlantLost(Rule):

@@ -14,17 +14,17 @@ from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 
 import numpy as np
-from numba import njit
 
-from flightstack.butterworth import Butterworth2, _bw_step
+from flightstack.butterworth import Butterworth2
 from flightstack.control.allocation import allocate, allocation_matrix, allocation_saturated
-from flightstack.control.filters import QdShaper, _shaper_step
+from flightstack.control.filters import QdShaper
 from flightstack.control.gains import Gains
 from flightstack.control.pose import PoseController
 from flightstack.control.prediction import DelayPredictor
-from flightstack.control.vectoring import vectoring_law
-from flightstack.model import XL430, ActuatorLimits, VehicleParams, saturate
+from flightstack.control.step import CHAIN_LAYOUT, C, _spin_signs, acting_into, vectoring_step
+from flightstack.model import XL430, ActuatorLimits, VehicleParams
 from flightstack.trajectory.pose import PoseSetpoint
+from flightstack.workspace import ScalarField
 
 __all__ = ["Measurement", "ControlChain", "ChainOutput", "GimbalAlignment"]
 
@@ -154,50 +154,81 @@ class ControlChain:
         self.P = params_hat
         self.gains = gains
         self.limits = limits or ActuatorLimits()
-        self._lim = self.limits.as_array()
+        # the vectoring group's packed state (flightstack.control.step): the arrays below are views
+        self._cw = cw = np.zeros(CHAIN_LAYOUT.size)
+        ws = CHAIN_LAYOUT.views(cw)
+        self._sc = ws["sc"]
+        self._lim = ws["lim"]
+        self._lim[:] = self.limits.as_array()
         self.dt = 1.0 / gains.rates.vectoring_hz
+        self._sc[C.DT] = self.dt
         self.pose_every = round(gains.rates.vectoring_hz / gains.rates.pose_hz)
         self.pose = PoseController(params_hat, gains)
         sg = gains.shaper
-        self.shaper = QdShaper(self.dt, sg.f_n, sg.f_spin, sg.spin_slew, hold_steps=self.pose_every)
+        self.shaper = QdShaper(self.dt, sg.f_n, sg.f_spin, sg.spin_slew, hold_steps=self.pose_every,
+                               buf=ws["shaper"])
         fc = gains.filter.fc
         fs = gains.rates.vectoring_hz
         # one 9-channel Butterworth for [w0, w0_dot, v0_dot]
-        self._sig_f = Butterworth2(fs, fc, 9)
-        self._sig_x = np.zeros(9)
+        self._sig_f = Butterworth2(fs, fc, 9, buf=ws["sig_bw"])
+        self._sig_x = ws["sig_x"]
         # [x0, v0] for the pose law, through the same Butterworth at the pose rate (``pose_group``)
         self._xv_f = Butterworth2(gains.rates.pose_hz, fc, 6)
         self._xv_started = False
-        self._gyro_prev = np.zeros(3)
-        self._have_prev = False
-        self._q_d = np.zeros((3, 3))
-        self._W_d = np.zeros((3, 3))
-        self._dW_d = np.zeros((3, 3))
+        self._gyro_prev = ws["gyro_prev"]
+        self._q_d = ws["q_d"]
+        self._W_d = ws["W_d"]
+        self._dW_d = ws["dW_d"]
         # the output of ``step``, reused: its arrays are overwritten by the next call
-        self._out = ChainOutput(np.zeros((3, 3)), np.zeros((3, 3)), self._q_d, np.zeros(3),
+        self._out = ChainOutput(ws["u"], ws["u_raw"], self._q_d, ws["psi"],
                                 np.zeros((3, 3), dtype=np.bool_), 0.0, np.zeros(3, dtype=np.int64), 0)
-        self.k = 0
+        self._acting = np.zeros((3, 3))
         self.psi0 = 0.0
         self.pose_fault = 0
-        self.alloc_saturated = False
         self.hold_integral = False
         self.wrench = (np.zeros(3), np.zeros(3))
         self._pose_k = -1
-        self.saturation_count = 0
-        self.samples = 0
         self.q_prev = np.tile(E3, (3, 1))
-        self.gE3 = params_hat.g * E3
-        J = params_hat.J
-        self._vec_args = (np.ascontiguousarray(J), params_hat.m, params_hat.p, params_hat.r,
-                          params_hat.b_T, params_hat.b_m, params_hat.g)
+        self.gE3 = ws["gE3"]
+        self.gE3[:] = params_hat.g * E3
+        sc = self._sc
+        ws["J"][:] = params_hat.J
+        ws["p"][:] = params_hat.p
+        ws["r"][:] = params_hat.r
+        sc[C.M], sc[C.B_T], sc[C.B_M], sc[C.G] = params_hat.m, params_hat.b_T, params_hat.b_m, params_hat.g
+        self._vec_args = (ws["J"], params_hat.m, ws["p"], ws["r"], params_hat.b_T, params_hat.b_m,
+                          params_hat.g)
         vg = gains.vectoring
-        self._vec_gains = (vg.k_q, vg.k_omega, vg.gamma)
+        self._set_vectoring_gains(vg.k_q, vg.k_omega, vg.gamma)
         # the command delay compensated by predicting the TA states (0: off, Eq. (28a) on the sample)
-        self.predictor = DelayPredictor(params_hat, vg.delay_comp, self.dt)
+        self.predictor = DelayPredictor(params_hat, vg.delay_comp, self.dt, buf=ws["predictor"])
         # arming: the gimbals led to the allocation's pointing before the spin-up (GimbalAlignment)
         self.alignment: GimbalAlignment | None = None
         self._align_goal = np.tile(E3, (3, 1))
         self._align_spin = np.zeros(3)
+
+    # the vectoring group's counters, in its workspace
+    k = ScalarField(C.K, int)
+    _have_prev = ScalarField(C.HAVE_PREV, bool)
+    samples = ScalarField(C.SAMPLES, int)
+    saturation_count = ScalarField(C.SATURATION_COUNT, int)
+    alloc_saturated = ScalarField(C.ALLOC_SATURATED, bool)
+
+    def workspace(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(workspace, command history, saturation flags, faults): what ``vectoring_step`` takes, for a
+        compiled loop that runs the vectoring group itself (flightstack.runtime.fastpath,
+        sim.harness.fastloop)."""
+        o = self._out
+        return self._cw, self.predictor.history, o.saturated, o.vectoring_fault
+
+    def start_periods(self) -> None:
+        """Before a compiled loop's vectoring periods in a run of measurements: w0_dot from the previous
+        sample (the in-process scenarios sample every period)."""
+        self._have_prev = True
+
+    def _set_vectoring_gains(self, k_q: float, k_w: float, gamma: float) -> None:
+        self._vec_gains = (k_q, k_w, gamma)
+        self._sc[C.K_Q], self._sc[C.K_W], self._sc[C.GAMMA] = k_q, k_w, gamma
 
     def set_gains(self, gains: Gains) -> None:
         """New gains, from the next period on (PX4's ``parameters_updated()``): the pose law's, the
@@ -208,7 +239,7 @@ class ControlChain:
         self.gains = gains
         self.pose.gains = gains
         vg = gains.vectoring
-        self._vec_gains = (vg.k_q, vg.k_omega, vg.gamma)
+        self._set_vectoring_gains(vg.k_q, vg.k_omega, vg.gamma)
         if vg.delay_comp != self.predictor.tau:
             self.predictor.set_delay(vg.delay_comp)
 
@@ -322,35 +353,12 @@ class ControlChain:
         """The vectoring rate group: Section 5.1.2's filters, the shaper, Eq. (28a) x3, Eq. (46).
         With a compensated delay, Eq. (28a) runs on the TA states predicted to the instant the
         command acts (flightstack.control.prediction)."""
-        self.k += 1
-        sh, bw = self.shaper, self._sig_f
         aligning = self.alignment is not None
         if aligning:
-            self._align_step(sh)
+            self._align_step(self.shaper)
         o = self._out
-        pr = self.predictor
-        R0i, w_rel = (m.R0i, m.w_rel) if pr.tau <= 0.0 else pr.predict(m.R0i, m.w_rel, m.gyro, m.ta_gain)
-        n_sat = _vectoring_group(
-            m.gyro, m.accel, m.R0, R0i, w_rel, self._gyro_prev, self._have_prev, self.gE3, self.dt,
-            self._sig_x, bw._z1, bw._z2, bw._c, bw._y,
-            sh.q, sh.w, sh.spin, sh.spin_rate, sh.q_t, sh.w_t, sh.spin_t, sh.q_e, sh.spin_e, sh.left, sh.wn,
-            sh.wn_s, sh.spin_slew, self._q_d, self._W_d, self._dW_d, *self._vec_args, *self._vec_gains,
-            self._lim, o.u, o.u_raw, o.psi, o.saturated, o.vectoring_fault,
-        )
-        if aligning:
-            # the spin motors stay stopped while the gimbals align (no torque, not a saturation: the
-            # tilting of a TA with J_11 != J_22 drifts its spin by ~1 rad/s, Euler's equation, and a
-            # motor whose lower limit is 0 cannot brake it, Eq. (46b))
-            o.u[:, 2] = 0.0
-            o.saturated[:, 2] = False
-            n_sat = int(np.count_nonzero(o.saturated))
-        if pr.tau > 0.0:
-            pr.push(o.u)
-        self._have_prev = True
-        self.samples += 1
-        if n_sat:
-            self.saturation_count += 1
-            self.alloc_saturated = True
+        vectoring_step(self._cw, self.predictor.history, o.saturated, o.vectoring_fault, m.gyro, m.accel,
+                       m.R0, m.R0i, m.w_rel, m.ta_gain, aligning)
         o.q_d = self._q_d
         o.psi0 = self.psi0
         o.pose_fault = self.pose_fault
@@ -373,57 +381,17 @@ class ControlChain:
     @property
     def u_acting(self) -> np.ndarray:
         """(3, 3) the torque acting on the TAs over the coming period: the last command, or with a
-        compensated delay the mean of the commands sent earlier that act then (``DelayPredictor``)."""
-        return self._out.u if self.predictor.tau <= 0.0 else self.predictor.acting()
+        compensated delay the mean of the commands sent earlier that act then (``DelayPredictor``);
+        reused by the next call."""
+        acting_into(self._cw, self.predictor.history, self._acting)
+        return self._acting
+
+    def ta_setpoints(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """(q_d, W_d, dW_d (3, 3) body 0, spin_d (3,) [rad/s]): what the vectoring loops track now, the
+        shaper's output (copies)."""
+        return self._q_d.copy(), self._W_d.copy(), self._dW_d.copy(), np.array(self.shaper.spin, dtype=float)
 
     @property
     def signals(self) -> np.ndarray:
         """(9,) the filtered [w0 (body 0), w0_dot, v0_dot (inertial)] of Section 5.1.2."""
         return self._sig_f._y.copy()
-
-
-
-@njit(cache=True)
-def _vectoring_group(gyro, accel, R0, R0i, w_rel, gyro_prev, have_prev, gE3, dt, x, z1, z2, c, y,
-                     sq, sw, ssig, sdsig, sq_t, sw_t, ssig_t, sq_e, ssig_e, sleft, wn, wn_s, slew, q_d, W_d,
-                     dW_d, J, m, p, r, b_T, b_m, g, k_q, k_w, gamma, lim, u, u_raw, psi, sat, fault):
-    """The vectoring rate group in one compiled call: Section 5.1.2's Butterworth on
-    [w0, w0_dot, v0_dot], the q_d shaper, Eq. (28a) for the three TAs and Eq. (46).
-
-    Writes u, u_raw (3,3), psi (3,), sat (3,3) bool, fault (3,) in place; returns the number of
-    saturated command components."""
-    for a in range(3):
-        x[a] = gyro[a]
-        x[3 + a] = (gyro[a] - gyro_prev[a]) / dt if have_prev else 0.0
-        x[6 + a] = R0[a, 0] * accel[0] + R0[a, 1] * accel[1] + R0[a, 2] * accel[2] - gE3[a]
-        gyro_prev[a] = gyro[a]
-    _bw_step(x, z1, z2, c, y)
-    w0 = y[0:3].copy()
-    dw0 = y[3:6].copy()
-    dv0 = y[6:9].copy()
-    _shaper_step(sq, sw, ssig, sdsig, sq_t, sw_t, ssig_t, sq_e, ssig_e, sleft, w0, dw0, dt, wn, wn_s, slew,
-                 q_d, W_d, dW_d)
-    ur, ps, _, _, fl = vectoring_law(R0, w0, dw0, dv0, R0i, w_rel, q_d, W_d, dW_d, J, m, p, r,
-                                     b_T, b_m, g, k_q, k_w, gamma)
-    us, st = saturate(ur, lim)
-    n = 0
-    for i in range(3):
-        psi[i] = ps[i]
-        fault[i] = fl[i]
-        for j in range(3):
-            u_raw[i, j] = ur[i, j]
-            u[i, j] = us[i, j]
-            sat[i, j] = st[i, j]
-            if st[i, j]:
-                n += 1
-    return n
-
-
-@njit(cache=True)
-def _spin_signs(R0i, w_rel, w0):
-    """(3,) sgn(^i omega_i3), the absolute spin of each TA: w_rel[i, 2] + (^iR_0 w0)_3."""
-    out = np.empty(3)
-    for i in range(3):
-        s = w_rel[i, 2] + R0i[i, 0, 2] * w0[0] + R0i[i, 1, 2] * w0[1] + R0i[i, 2, 2] * w0[2]
-        out[i] = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
-    return out

@@ -15,6 +15,8 @@ import math
 import numpy as np
 from numba import njit
 
+from flightstack.workspace import Layout, ScalarField
+
 __all__ = ["QdShaper"]
 
 
@@ -147,6 +149,12 @@ def _set_target(q_t, spin_t, q_store, spin_store) -> bool:
     return ok
 
 
+# the shaper's workspace (QdShaper's ``buf``); par = [dt, wn, wn_s, spin_slew]
+SHAPER_LAYOUT = Layout(("q", (3, 3)), ("w", (3, 3)), ("spin", 3), ("spin_rate", 3), ("q_t", (3, 3)),
+                       ("w_t", (3, 3)), ("spin_t", 3), ("q_e", (3, 3)), ("spin_e", 3), ("left", 1),
+                       ("par", 4))
+
+
 class QdShaper:
     """Per-TA critically damped 2nd-order reference model on S^2 for (q_d, W_d, dW_d).
 
@@ -166,7 +174,16 @@ class QdShaper:
     (wn^2 times the step); in the spinning TA that is the 500 - 2 spin / 2 pi line beside the
     nutation line of Eq. (19) (docs/measured.md). Writing ``q_t`` directly (the arming alignment)
     must set ``left[0] = 0``.
+
+    buf: a float64 array of ``SHAPER_LAYOUT.size`` in a module's workspace to keep the state and
+    the constants (dt, wn, wn_s, spin_slew) in (flightstack.workspace); the compiled step of the
+    control chain finds them there.
     """
+
+    dt = ScalarField(0, array="par")
+    wn = ScalarField(1, array="par")
+    wn_s = ScalarField(2, array="par")
+    spin_slew = ScalarField(3, array="par")
 
     def __init__(
         self,
@@ -177,6 +194,7 @@ class QdShaper:
         q0: np.ndarray | None = None,
         spin0: np.ndarray | float = 0.0,
         hold_steps: int = 1,
+        buf: np.ndarray | None = None,
     ) -> None:
         if int(hold_steps) != hold_steps or hold_steps < 1:
             raise ValueError(f"hold_steps: must be a positive integer, got {hold_steps}")
@@ -185,21 +203,25 @@ class QdShaper:
                 raise ValueError(f"{name}: must be positive and finite, got {v}")
         if 2.0 * math.pi * max(f_n, f_spin) * dt > 0.5:
             raise ValueError("f_n, f_spin: too high for dt (need 2 pi f dt <= 0.5)")
+        if buf is None:
+            buf = np.zeros(SHAPER_LAYOUT.size)
+        for name, view in SHAPER_LAYOUT.views(buf).items():
+            setattr(self, name, view)
         self.dt = float(dt)
         self.wn = 2.0 * math.pi * f_n
         self.wn_s = 2.0 * math.pi * f_spin
         self.spin_slew = float(spin_slew)
-        self.q = np.tile([0.0, 0.0, 1.0], (3, 1))
-        self.w = np.zeros((3, 3))
-        self.spin = np.zeros(3)
-        self.spin_rate = np.zeros(3)
-        self.q_t = self.q.copy()
-        self.w_t = np.zeros((3, 3))
-        self.spin_t = np.zeros(3)
+        self.q[:] = (0.0, 0.0, 1.0)
+        self.w[:] = 0.0
+        self.spin[:] = 0.0
+        self.spin_rate[:] = 0.0
+        self.q_t[:] = self.q
+        self.w_t[:] = 0.0
+        self.spin_t[:] = 0.0
         self.hold_steps = int(hold_steps)
-        self.q_e = self.q.copy()  # the allocation's target the hold moves q_t to
-        self.spin_e = np.zeros(3)
-        self.left = np.zeros(1, dtype=np.int64)  # hold steps to go
+        self.q_e[:] = self.q  # the allocation's target the hold moves q_t to
+        self.spin_e[:] = 0.0
+        self.left[0] = 0  # hold steps to go (a count, kept as float64 in the workspace)
         self._out = (np.empty((3, 3)), np.empty((3, 3)), np.empty((3, 3)))
         self.reset(self.q if q0 is None else q0, spin0)
 

@@ -24,8 +24,9 @@ from numba import njit
 
 from flightstack.estimator._kernels import ta_observer_predict
 from flightstack.model import VehicleParams
+from flightstack.workspace import Layout, ScalarField
 
-__all__ = ["DelayPredictor", "predict_ta_states"]
+__all__ = ["DelayPredictor", "PREDICTOR_LAYOUT", "acting_command", "predict_ta_states"]
 
 H_MAX = 2.5e-4  # [s] longest RK4 substep (the observer's: 2 per 0.5 ms period, 0.19 rad of spin each)
 
@@ -64,23 +65,53 @@ def predict_ta_states(
             w_rel_p[i, a] = x_p[i, a] - (R_p[i, 0, a] * w0[0] + R_p[i, 1, a] * w0[1] + R_p[i, 2, a] * w0[2])
 
 
+# the predictor's workspace (DelayPredictor's ``buf``); sc = [tau, T, head, b_m b_T]
+PREDICTOR_LAYOUT = Layout(("sc", 4), ("J", (3, 3)), ("Ji", (3, 3)), ("R_p", (3, 3, 3)), ("x_p", (3, 5)),
+                          ("P_s", (3, 8, 8)), ("q0", 3), ("w_rel_p", (3, 3)), ("u_mean", (3, 3)))
+
+
+@njit(cache=True)
+def acting_command(u_hist: np.ndarray, head: int, tau: float, T: float, u_mean: np.ndarray) -> np.ndarray:
+    """(3, 3) the mean of the commands acting over the next period [t_k, t_k + T] (after the push
+    of u_k at ``head``): with tau = (m + f) T, f u_{k-m-1} + (1 - f) u_{k-m} (the TA observer's torque
+    input for that period; u_k itself when tau = 0), a row of u_hist or u_mean."""
+    N = u_hist.shape[0]
+    m = math.floor(tau / T + 1e-9)
+    f = max(0.0, tau / T - m)
+    if f < 1e-9:
+        return u_hist[(head - m) % N]
+    a, b = u_hist[(head - m) % N], u_hist[(head - m - 1) % N]
+    for i in range(3):
+        for j in range(3):
+            u_mean[i, j] = a[i, j] * (1.0 - f) + f * b[i, j]
+    return u_mean
+
+
 class DelayPredictor:
     """The commands sent and the prediction of the TA states over the compensated delay tau [s].
 
     params_hat: the stack's VehicleParams (J_hat, b_m_hat, b_T_hat; b = 0 as the TA observer);
-    T [s]: the vectoring period. ``predict`` returns views of reused arrays (copy what you keep).
+    T [s]: the vectoring period; buf: a float64 array of ``PREDICTOR_LAYOUT.size`` in a module's
+    workspace to keep the state in (flightstack.workspace; the history ``u_hist``, whose length
+    follows tau, stays an array of its own). ``predict`` returns views of reused arrays (copy what
+    you keep).
     """
 
-    def __init__(self, params_hat: VehicleParams, tau: float, T: float) -> None:
+    tau = ScalarField(0)
+    T = ScalarField(1)
+    _head = ScalarField(2, int)
+    _bmbt = ScalarField(3)
+
+    def __init__(self, params_hat: VehicleParams, tau: float, T: float,
+                 buf: np.ndarray | None = None) -> None:
+        if buf is None:
+            buf = np.zeros(PREDICTOR_LAYOUT.size)
+        for name, view in PREDICTOR_LAYOUT.views(buf).items():
+            setattr(self, "_" + name, view)
         self.T = float(T)
-        self._J = np.ascontiguousarray(np.array(params_hat.J, dtype=float))
-        self._Ji = np.ascontiguousarray(np.linalg.inv(self._J))
+        self._J[:] = np.array(params_hat.J, dtype=float)
+        self._Ji[:] = np.linalg.inv(self._J)
         self._bmbt = float(params_hat.b_m * params_hat.b_T)
-        self._R_p = np.zeros((3, 3, 3))
-        self._x_p = np.zeros((3, 5))
-        self._P_s = np.zeros((3, 8, 8))
-        self._q0 = np.zeros(3)
-        self._w_rel_p = np.zeros((3, 3))
         self.set_delay(tau)
 
     def set_delay(self, tau: float) -> None:
@@ -88,7 +119,12 @@ class DelayPredictor:
         self.tau = float(tau)
         self._u_hist = np.zeros((math.ceil(self.tau / self.T - 1e-9) + 1, 3, 3))
         self._head = 0
-        self._u_mean = np.zeros((3, 3))
+        self._u_mean[:] = 0.0
+
+    @property
+    def history(self) -> np.ndarray:
+        """(N, 3, 3) the commands sent, newest at the head (the compiled step pushes into it)."""
+        return self._u_hist
 
     def reset(self) -> None:
         """No command sent yet (all zero torque)."""
@@ -100,17 +136,8 @@ class DelayPredictor:
         self._u_hist[self._head] = u
 
     def acting(self) -> np.ndarray:
-        """(3, 3) the mean of the commands acting over the next period [t_k, t_k + T] (after ``push``
-        of u_k): with tau = (m + f) T, f u_{k-m-1} + (1 - f) u_{k-m} (the TA observer's torque input
-        for that period; u_k itself when tau = 0)."""
-        N, h = self._u_hist.shape[0], self._head
-        m = math.floor(self.tau / self.T + 1e-9)
-        f = max(0.0, self.tau / self.T - m)
-        if f < 1e-9:
-            return self._u_hist[(h - m) % N]
-        np.multiply(self._u_hist[(h - m) % N], 1.0 - f, out=self._u_mean)
-        self._u_mean += f * self._u_hist[(h - m - 1) % N]
-        return self._u_mean
+        """(3, 3) the commands acting over the next period (``acting_command``)."""
+        return acting_command(self._u_hist, self._head, self.tau, self.T, self._u_mean)
 
     def predict(self, R0i: np.ndarray, w_rel: np.ndarray, w0: np.ndarray,
                 kap: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

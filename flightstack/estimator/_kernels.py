@@ -776,14 +776,13 @@ STATE_SIZE = 87
 
 
 @njit(cache=True)
-def pack_state(
+def pack_state_into(
     R: np.ndarray, b: np.ndarray, nav: np.ndarray, sig: np.ndarray, R0i: np.ndarray, w_rel: np.ndarray,
-    trk: np.ndarray, obs_x: np.ndarray,
-) -> np.ndarray:
-    """A new flat snapshot (87,): x0, v0 (3 each), R0 (9), w0, dw0, dv0, gyro bias (3 each), R0i (27),
-    w_rel (9), accelerometer bias (3, body 0), gimbal angles (9), gimbal rates (9), TA torque gains
-    (3)."""
-    out = np.empty(STATE_SIZE)
+    trk: np.ndarray, obs_x: np.ndarray, out: np.ndarray,
+) -> None:
+    """The flat snapshot (87,) of the estimate into out: x0, v0 (3 each), R0 (9), w0, dw0, dv0, gyro bias
+    (3 each), R0i (27), w_rel (9), accelerometer bias (3, body 0), gimbal angles (9), gimbal rates (9),
+    TA torque gains (3)."""
     for k in range(3):
         out[k] = nav[k, 0]
         out[3 + k] = nav[k, 1]
@@ -798,4 +797,3 @@ def pack_state(
             out[75 + 3 * k + j] = trk[k, j, 1]
             for m in range(3):
                 out[27 + 9 * k + 3 * j + m] = R0i[k, j, m]
-    return out

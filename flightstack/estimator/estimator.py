@@ -59,6 +59,19 @@ from flightstack.butterworth import Butterworth2
 from flightstack.estimator import _kernels as kn
 from flightstack.estimator.encoders import quantum, rate_noise, rate_response, tracker_gain
 from flightstack.estimator.health import Fault, Health
+from flightstack.estimator.packed import (
+    ENCODERS_REFUSED,
+    IMU_REFUSED,
+    LAYOUT,
+    SLOW_ENCODERS,
+    SLOW_IMU,
+    S,
+    ScalarField,
+    bind_history,
+    history_size,
+    pack_into,
+    sample_step,
+)
 from flightstack.model import VehicleParams, gimbal_frame
 
 __all__ = ["EstimatorConfig", "EstimatorState", "Estimator", "start_up", "steady_state"]
@@ -306,6 +319,23 @@ class Estimator:
     order within an instant; a pose waits for its IMU sample) and ``state()``; ``health()``.
     """
 
+    # the scalars of the packed state (the compiled step reads and writes them in the workspace)
+    _now = ScalarField(S.NOW)  # latest time seen on any input
+    _t_imu = ScalarField(S.T_IMU)
+    _t = ScalarField(S.T)  # time of the estimate (latest IMU sample)
+    _flags = ScalarField(S.FLAGS, int)  # Fault bits present (stale ones added by ``faults``)
+    _latched = ScalarField(S.LATCHED, int)
+    _slot = ScalarField(S.SLOT, int)
+    _bw_seeded = ScalarField(S.BW_SEEDED, bool)
+    _enc_mode = ScalarField(S.ENC_MODE, int)
+    _t_enc = ScalarField(S.T_ENC)
+    _t_u = ScalarField(S.T_U)
+    _obs_on = ScalarField(S.OBS_ON, bool)
+    _initialised = ScalarField(S.INITIALISED, bool)
+    _n_pending = ScalarField(S.N_PENDING, int)
+    _t_reset = ScalarField(S.T_RESET)
+    _t_mocap = ScalarField(S.T_MOCAP)
+
     def __init__(
         self, params_hat: VehicleParams | None = None, config: EstimatorConfig | None = None
     ) -> None:
@@ -313,35 +343,52 @@ class Estimator:
         self.config = c = config if config is not None else EstimatorConfig()
         self.g = float(self.params.g)
         self.dt_nominal = 1.0 / c.imu_rate
-        self._G = np.ascontiguousarray(np.stack([gimbal_frame(np.asarray(self.params.r[i], dtype=float))
-                                                 for i in range(3)]))
+        # the estimator's packed state (flightstack.estimator.packed): every array and scalar its
+        # 2 kHz step touches, as views of one workspace
+        n_hist = int(math.ceil(c.history_s * c.imu_rate)) + 2
+        self._ws = ws = np.zeros(LAYOUT.size + history_size(n_hist))
+        for name, view in LAYOUT.views(ws).items():
+            setattr(self, "_" + name, view)
+        self._hist_R, self._hist_x, self._hist_t = bind_history(ws, n_hist)
+        sc = self._sc
+        sc[S.N_HIST] = n_hist
+        self._G[:] = np.stack([gimbal_frame(np.asarray(self.params.r[i], dtype=float)) for i in range(3)])
         # kernel parameters [N^2, sigma_b^2, accel density^2, accel-bias density^2, g, renormalise,
         # gyro range, accel range]
-        self._par = np.array([c.q_arw, c.q_gyro_bias, c.q_accel, c.q_accel_bias, self.g, 1.0,
-                              c.gyro_range_deg_s * DEG, c.accel_range_g * 9.80665])
+        self._par[:] = (c.q_arw, c.q_gyro_bias, c.q_accel, c.q_accel_bias, self.g, 1.0,
+                        c.gyro_range_deg_s * DEG, c.accel_range_g * 9.80665)
         self._var_att = c.mocap_attitude_var
         self._var_pos = c.mocap_position_std**2
         q = quantum(c.counts_per_rev)
         self.encoder_r = q * q / 12.0  # mid-tread quantiser noise [rad^2]
         kg = tracker_gain(self.dt_nominal, c.gimbal_jerk_density, self.encoder_r, c.gimbal_tracker_order)
         ks = tracker_gain(self.dt_nominal, c.spin_jerk_density, self.encoder_r, c.spin_tracker_order)
-        self._enc_gains = np.ascontiguousarray(np.stack([kg, kg, ks]))
+        self._enc_gains[:] = np.stack([kg, kg, ks])
         # model-aided TA observer (b = 0): J_hat, its inverse, b_m b_T, noise densities^2
         self.ta_model_available = bool(c.ta_model and self.params.b == 0.0)
-        self._J = np.ascontiguousarray(np.array(self.params.J, dtype=float))
-        self._Ji = np.ascontiguousarray(np.linalg.inv(self._J))
+        self._J[:] = np.array(self.params.J, dtype=float)
+        self._Ji[:] = np.linalg.inv(self._J)
         self._bmbt = float(self.params.b_m * self.params.b_T)
-        self._q_ta = np.array([c.ta_torque_noise**2, c.ta_gain_walk**2, c.ta_drag_walk**2])
+        self._q_ta[:] = (c.ta_torque_noise**2, c.ta_gain_walk**2, c.ta_drag_walk**2)
         self._ta_substeps = int(c.ta_substeps)
         self._kap_lim = (float(c.ta_gain_min), float(c.ta_gain_max))
-        n_hist = int(math.ceil(c.history_s * c.imu_rate)) + 2
-        self._hist_R = np.zeros((n_hist, 3, 3))
-        self._hist_x = np.zeros((n_hist, 3))
-        self._hist_t = np.full(n_hist, -np.inf)
-        self._bw = Butterworth2(c.imu_rate, c.filter_fc, (3, 3))
-        self._nis_alpha = 1.0 / c.nis_average_updates
+        self._bw = Butterworth2(c.imu_rate, c.filter_fc, (3, 3), buf=self._bw_state)
         self._att_var_max = (c.attitude_sigma_max_deg * DEG) ** 2  # on trace P_theta
         self._pos_var_max = c.position_sigma_max**2 / 3.0  # on P_pp of one axis
+        # the constants the compiled step reads from the workspace
+        sc[S.K_DT_NOMINAL] = self.dt_nominal
+        sc[S.K_ATT_VAR_MAX] = self._att_var_max
+        sc[S.K_POS_VAR_MAX] = self._pos_var_max
+        sc[S.K_TA_MODEL] = self.ta_model_available
+        sc[S.K_COMMAND_TIMEOUT] = c.command_timeout_s
+        sc[S.K_BMBT] = self._bmbt
+        sc[S.K_ENCODER_R] = self.encoder_r
+        sc[S.K_TA_SUBSTEPS] = self._ta_substeps
+        sc[S.K_KAP_MIN], sc[S.K_KAP_MAX] = self._kap_lim
+        sc[S.K_IMU_TIMEOUT] = c.imu_timeout_s
+        sc[S.K_ENCODER_TIMEOUT] = c.encoder_timeout_s
+        sc[S.K_MOCAP_TIMEOUT] = c.mocap_timeout_s
+        self._nis_alpha = 1.0 / c.nis_average_updates
         self.reset(0.0)
 
     # --- start -----------------------------------------------------------------------------------
@@ -369,28 +416,28 @@ class Estimator:
         sample instead of starting from two samples.
         """
         c = self.config
-        self._R = np.eye(3)
-        self._b = np.zeros(3)
-        self._P = np.zeros((kn.N_ERR, kn.N_ERR))  # joint error covariance [dtheta, db_g, dp, dv, db_a]
-        self._nav = np.zeros((3, 3))  # columns: p, v (inertial), accelerometer bias (body 0)
-        self._prev = np.zeros(7)
-        self._out = np.zeros(11)
+        self._R[:] = np.eye(3)
+        self._b[:] = 0.0
+        self._P[:] = 0.0  # joint error covariance [dtheta, db_g, dp, dv, db_a]
+        self._nav[:] = 0.0  # columns: p, v (inertial), accelerometer bias (body 0)
+        self._prev[:] = 0.0
+        self._out[:] = 0.0
         self._res = np.zeros(4)
-        self._sig = np.zeros((3, 3))  # filtered [w0, dw0, dv0]
+        self._sig[:] = 0.0  # filtered [w0, dw0, dv0]
         self._bw_seeded = False
-        self._trk = np.zeros((3, 3, 3))
-        self._w_rel = np.zeros((3, 3))
-        self._w_rel_kin = np.zeros((3, 3))  # from the trackers alone
-        self._obs_R = np.stack([np.eye(3)] * 3)
-        self._obs_x = np.zeros((3, 5))
-        self._obs_P = np.zeros((3, 8, 8))
-        self._obs_res = np.zeros(3)
+        self._trk[:] = 0.0
+        self._w_rel[:] = 0.0
+        self._w_rel_kin[:] = 0.0  # from the trackers alone
+        self._obs_R[:] = np.eye(3)
+        self._obs_x[:] = 0.0
+        self._obs_P[:] = 0.0
+        self._obs_res[:] = 0.0
         self._obs_on = False
-        self._obs_w0 = np.zeros(3)  # body rate at the observer's time
-        self._u = np.zeros((3, 3))
+        self._obs_w0[:] = 0.0  # body rate at the observer's time
+        self._u[:] = 0.0
         self._t_u = -math.inf
         self._w0 = self._out[:3]  # view: gyro - b_hat at the latest IMU sample
-        self._R0i = np.stack([np.eye(3)] * 3)
+        self._R0i[:] = np.eye(3)
         self._enc_mode = 0
         if gimbal_rates is not None:
             self._trk[:, :, 1] = np.asarray(gimbal_rates, dtype=float).reshape(3, 3)
@@ -398,6 +445,7 @@ class Estimator:
         self._hist_t[:] = -np.inf
         self._slot = 0
         self._pending: list[tuple[float, np.ndarray, np.ndarray]] = []
+        self._n_pending = 0
         t = float(t)
         self._t_reset = t
         self._t = t  # time of the estimate (latest IMU sample)
@@ -523,13 +571,14 @@ class Estimator:
         if not self._bw_seeded:
             self._bw.reset(out[:9].reshape(3, 3))
             self._bw_seeded = True
-        self._sig = self._bw.step(out[:9])
+        self._sig[:] = self._bw.step(out[:9])
         if not (out[9] <= self._att_var_max and 0.0 < out[10] <= self._pos_var_max):
             self._raise(_COVARIANCE)
         elif self._flags & _COVARIANCE:
             self._flags &= ~_COVARIANCE
         if self._pending:
             self._apply_pending()
+            self._n_pending = len(self._pending)
 
     def on_encoders(self, t: float, R0i: np.ndarray, angles: np.ndarray) -> None:
         """Encoder sample at t [s]: R0i (3, 3, 3) ^0 R_i, angles (3, 3) [rad] (outer, inner, spin)
@@ -613,6 +662,7 @@ class Estimator:
             if len(self._pending) > _MAX_PENDING:
                 self._pending.pop(0)
                 self.counters["mocap_refused"] += 1
+            self._n_pending = len(self._pending)
             return
         self._use_pose(t, x, R)
 
@@ -737,16 +787,56 @@ class Estimator:
 
     def state(self, t: float | None = None) -> EstimatorState:
         """The current estimate (a fresh snapshot); faults evaluated at t (default: latest input time)."""
-        v = kn.pack_state(self._R, self._b, self._nav, self._sig, self._R0i, self._w_rel, self._trk,
-                          self._obs_x)
+        self.pack(self._now if t is None else t)
+        return self.snapshot()
+
+    def snapshot(self) -> EstimatorState:
+        """The estimate as last packed (by ``state`` or by the compiled step, ``sample``): a fresh copy."""
+        v = self._state.copy()
         out = self._out
+        f = int(self._sc[S.FAULTS])
+        faults = _FAULTS.get(f)
+        if faults is None:
+            faults = _FAULTS[f] = Fault(f)
         return EstimatorState(
             self._t, v[0:3], v[3:6], v[6:15].reshape(3, 3), v[15:18], v[18:21], v[21:24], v[24:27],
-            v[27:54].reshape(3, 3, 3), v[54:63].reshape(3, 3), self.faults(t), v[63:66],
+            v[27:54].reshape(3, 3, 3), v[54:63].reshape(3, 3), faults, v[63:66],
             v[66:75].reshape(3, 3), v[75:84].reshape(3, 3),
             math.sqrt(max(0.0, out[9])) / DEG, math.sqrt(max(0.0, 3.0 * out[10])),
             v[84:87], "model" if self._obs_on else "trackers",
         )
+
+    def sample(self, t: float, gyro: np.ndarray, accel: np.ndarray, R0i: np.ndarray, angles: np.ndarray,
+               mocap=None) -> None:
+        """One sensor instant: ``on_imu``, ``on_encoders``, ``on_mocap`` (when ``mocap``, a pose with
+        t, x, R, is given) and the snapshot of t packed for ``snapshot()``, in one compiled call in the
+        steady state without a pose (flightstack.estimator.packed); Python runs what the kernel hands
+        back."""
+        t = float(t)
+        status = sample_step(self._ws, t, gyro, accel, R0i, angles, mocap is None)
+        self.finish_sample(status, t, gyro, accel, R0i, angles, mocap)
+
+    def finish_sample(self, status: int, t: float, gyro: np.ndarray, accel: np.ndarray, R0i: np.ndarray,
+                      angles: np.ndarray, mocap=None) -> None:
+        """What ``sample_step`` (status) handed back: the refusals' counts, the inputs it left to Python,
+        and the packing of the snapshot after them."""
+        if status & IMU_REFUSED:
+            self.counters["imu_refused"] += 1
+        if status & ENCODERS_REFUSED:
+            self.counters["encoder_refused"] += 1
+        if status & SLOW_IMU:
+            self.on_imu(t, gyro, accel)
+        if status & (SLOW_IMU | SLOW_ENCODERS):
+            self.on_encoders(t, R0i, angles)
+        if mocap is not None:
+            self.on_mocap(mocap.t, mocap.x, mocap.R)
+        if mocap is not None or status & (SLOW_IMU | SLOW_ENCODERS):
+            self.pack(t)
+
+    def pack(self, t: float) -> None:
+        """Pack the snapshot of t (faults evaluated at t) for ``snapshot``: after an input outside
+        ``sample``."""
+        pack_into(self._ws, float(t))
 
     @property
     def attitude_sigma_deg(self) -> float:

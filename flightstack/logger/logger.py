@@ -146,7 +146,7 @@ DEFAULT_RATES_HZ: dict[str, float] = {
 }
 
 #: default instances of task_timing (rate groups of the stack)
-DEFAULT_TASKS: tuple[str, ...] = ("vectoring", "pose", "estimator", "navigator", "commander")
+DEFAULT_TASKS: tuple[str, ...] = ("vectoring", "pose", "estimator", "navigator", "commander", "output")
 
 #: event topics (no rate: every call logs), in :func:`default_topics`
 MISSION_TOPICS: tuple[str, ...] = ("mission_item", "mission_waypoint")

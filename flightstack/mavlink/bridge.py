@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import queue
 import select
+import struct
 import threading
 import time
 from collections.abc import Callable
@@ -66,9 +67,11 @@ from pymavlink.dialects.v20 import common as mavlink2
 from flightstack.mavlink import streams
 from flightstack.mavlink.commands import Commands
 from flightstack.mavlink.link import Link, Links
+from flightstack.mavlink.logs import Logs
 from flightstack.mavlink.missions import Missions
 from flightstack.mavlink.offboard import Offboard
 from flightstack.mavlink.parameters import Parameters
+from flightstack.mavlink.signing import Signing
 from flightstack.mavlink.streams import DEFAULT_RATES_API, DEFAULT_RATES_GCS, heartbeat
 from flightstack.mavlink.vehicle import Severity, Telemetry, VehicleApi, VehicleUnavailableError
 from flightstack.msg.messages import NavState
@@ -103,6 +106,7 @@ class BridgeConfig:
     rates_gcs: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_RATES_GCS))
     rates_api: dict[str, float] = field(default_factory=lambda: dict(DEFAULT_RATES_API))
     peer_timeout: float = 30.0  # [s] a peer silent this long stops getting telemetry (not the default one)
+    state_dir: str | None = None  # where the signing key persists (flightstack.mavlink.signing); None: memory
 
 
 @dataclass
@@ -149,6 +153,10 @@ class Bridge:
         self.on_message: Callable[[object], None] | None = None  # test/diagnostic hook (receive thread)
         # the protocols, sharing the links, the lock and the counters
         self.io = Links(self.links, c.peer_timeout, self._lock, self.counters)
+        self.signing = Signing(c.system_id, c.state_dir, self.counters, self._lock,
+                               lambda text: self.statustext(text, Severity.WARNING))
+        for i, lk in enumerate(self.links):
+            lk.mav.signing = self.signing.tx(i)
         self.stream_context = streams.StreamContext(vehicle, c.system_id, self._lock, self.counters)
 
         def telemetry() -> Telemetry | None:
@@ -158,6 +166,7 @@ class Bridge:
         self.missions = Missions(vehicle, self.io, telemetry)
         self.offboard = Offboard(vehicle, self.io, telemetry)
         self.commands = Commands(vehicle, self.io, telemetry, self.stream_context, self.offboard)
+        self.logs = Logs(vehicle, self.io, telemetry)
         # message type -> handler, on the receive thread (the queued ones run in poll(), see _executors)
         self._handlers: dict[str, Handler] = {
             "COMMAND_LONG": self._command,
@@ -177,6 +186,11 @@ class Bridge:
             "MISSION_SET_CURRENT": self._queued("mission_set_current"),
             "SET_POSITION_TARGET_LOCAL_NED": self.offboard.position_target,
             "SET_ATTITUDE_TARGET": self.offboard.attitude_target,
+            "SETUP_SIGNING": self._setup_signing,
+            "LOG_REQUEST_LIST": self.logs.request_list,
+            "LOG_REQUEST_DATA": self.logs.request_data,
+            "LOG_REQUEST_END": self.logs.request_end,
+            "LOG_ERASE": self.logs.erase,
         }
         # queued action kind -> handler, on the stack's thread
         self._executors: dict[str, Handler] = {
@@ -196,15 +210,18 @@ class Bridge:
         if self._thread is None:
             self._thread = threading.Thread(target=self._run, name="mavlink-rx", daemon=True)
             self._thread.start()
+            self.logs.start()
         return self
 
     def stop(self) -> None:
         self._stop.set()
+        self.logs.stop()
         if self._thread is not None:
             self._thread.join(timeout=2.0)
             self._thread = None
         for lk in self.links:
             lk.sock.close()
+        self.signing.save()
 
     def __enter__(self) -> Bridge:
         return self.start()
@@ -262,9 +279,10 @@ class Bridge:
             if parser is None:
                 parser = MAV.MAVLink(None)
                 parser.robust_parsing = True
+                self.signing.attach(parser)
                 link.parsers[addr] = parser
         try:
-            msgs = parser.parse_buffer(data) or []
+            msgs = self.signing.parse(parser, data)
         except Exception:
             with self._lock:
                 self.counters["parse_errors"] += 1
@@ -272,6 +290,8 @@ class Bridge:
             parser.buf_index = 0
             return
         for m in msgs:
+            if self.signing.refused(m):
+                continue  # counted and announced by the signing callback; no protocol sees it
             if m.get_type() == "BAD_DATA":
                 with self._lock:
                     self.counters["parse_errors"] += 1
@@ -312,6 +332,15 @@ class Bridge:
         if handler is not None:
             handler(link, addr, m)
 
+    def _setup_signing(self, link: Link, addr: tuple[str, int], m: object) -> None:
+        tel = self._tel
+        silent = getattr(self.vehicle, "silent_for", None)  # a vehicle over the bus may have gone quiet
+        unknown = tel is None or (silent is not None and silent() > 1.0)
+        armed = None if unknown else bool(tel.armed)
+        ok, text = self.signing.setup(m, armed)
+        self.statustext(text, Severity.INFO if ok else Severity.WARNING, None if ok else link,
+                        None if ok else addr)
+
     def _command(self, link: Link, addr: tuple[str, int], m: object) -> None:
         with self._lock:
             self.counters["commands"] += 1
@@ -340,6 +369,7 @@ class Bridge:
             else:
                 self.statustext(str(entry))
         self.missions.reached(tel)
+        self.signing.tick()
         self.serve_actions()
         sp, _ = self.offboard.take(now)
         if sp is not None:
@@ -397,7 +427,13 @@ class Bridge:
             for mid in due:
                 msg = streams.build(self.stream_context, lk.mav, mid, tel, now)
                 if msg is not None:
-                    self.io.send(lk, msg)
+                    try:
+                        self.io.send(lk, msg)
+                    except (OverflowError, struct.error):
+                        # a value its MAVLink field cannot hold (a diverged estimate's spin beyond
+                        # float32): this message is dropped and counted, the other streams go on
+                        key = f"unencodable_{type(msg).__name__}"
+                        self.counters[key] = self.counters.get(key, 0) + 1
                 if mid == hb:
                     lk.heartbeat_wall = wall
                 elif mid == mission_current:

@@ -11,6 +11,7 @@ topic or a query of flightstack.msg.topics, served by the stack's vehicle servic
   ``vehicle/command`` query; parameters: ``param/list``, ``param/get``, ``param/set``; missions:
   ``mission/upload`` (reply deadline :data:`MISSION_UPLOAD_TIMEOUT_S`, shorter than the ground
   station's MISSION_ACK timeout :data:`GCS_MISSION_ACK_TIMEOUT_S`), ``mission/download``, ``mission/clear``;
+- the logger's files (PX4's log transfer): ``log/request`` (:meth:`BusVehicle.log_request`);
 - arrivals (``gcs_heartbeat``, ``offboard_setpoint_arrived``) and the paired offboard setpoint: topics.
 
 A stack that is silent (no telemetry for :data:`STALE_S`) or does not answer in time raises
@@ -38,10 +39,11 @@ from flightstack.mavlink.vehicle import (
     record_item,
 )
 from flightstack.mission.geo import GeoFrame
-from flightstack.mission.items import MissionItem, MissionResult
+from flightstack.mission.items import MissionItem, MissionResult, MissionType
 from flightstack.msg import messages as m
 from flightstack.msg.topics import (
     GCS_HEARTBEAT,
+    LOG_REQUEST,
     MISSION_CLEAR,
     MISSION_DOWNLOAD,
     MISSION_ITEM_REACHED,
@@ -106,6 +108,7 @@ class BusParams:
         self._v = vehicle
         self._lock = threading.Lock()
         self._values: dict[str, tuple[float, str, int]] = {}
+        self._listed = False  # the names, types and order known from a list (a get adds one name)
         self._count = 0
 
     def _ask(self, name: str, req: m.ParamRequest) -> m.ParamReply:
@@ -117,12 +120,14 @@ class BusParams:
         return rep
 
     def _names(self) -> dict[str, tuple[float, str, int]]:
-        if not self._values:
+        # listed once: a get before it (the signing's MAV_SIGN_CFG each second) knows one name only
+        if not self._listed:
             self.items()
         return self._values
 
     def items(self) -> list[tuple[str, float]]:
         rep = self._ask(PARAM_LIST, m.ParamRequest(op=m.ParamOp.LIST, timeout_s=COMMAND_TIMEOUT_S))
+        self._listed = True
         return [(p.name, float(p.value)) for p in rep.params]
 
     def get(self, name: str) -> float:
@@ -179,6 +184,43 @@ class BusGeo(GeoFrame):
         super().set_home_enu(x_enu)
 
 
+class BusZoneStore:
+    """The stack's fence or rally plan (flightstack.mission.zones.ZoneStore) as the mission protocol
+    uses it: the same queries as the mission's, for its mission type."""
+
+    def __init__(self, vehicle: BusVehicle, mission_type: int) -> None:
+        self._v = vehicle
+        self.mission_type = int(mission_type)
+        self.max_items = 500
+        self.count = 0
+        self.generation = 0
+        self.current = 0
+
+    def _req(self, op: m.MissionOp, **kw) -> m.MissionRequest:
+        return m.MissionRequest(op=op, mission_type=self.mission_type, **kw)
+
+    @property
+    def items(self) -> tuple[MissionItem, ...]:
+        rep = self._v._ask(MISSION_DOWNLOAD, self._req(m.MissionOp.DOWNLOAD, timeout_s=COMMAND_TIMEOUT_S))
+        out = tuple(record_item(r) for r in rep.items)
+        self.count = len(out)
+        return out
+
+    def replace(self, items: list[MissionItem], **_ignored) -> _Check:
+        """Validate and store (only if accepted) on the stack, as BusMissionStore.replace."""
+        req = self._req(m.MissionOp.UPLOAD, items=[item_record(it) for it in items],
+                        timeout_s=MISSION_UPLOAD_TIMEOUT_S)
+        rep = self._v._ask(MISSION_UPLOAD, req, MISSION_UPLOAD_TIMEOUT_S)
+        if rep.ok:
+            self.generation, self.count = int(rep.generation), len(items)
+        return _Check(bool(rep.ok), MissionResult(int(rep.result)) if not rep.ok else MissionResult.ACCEPTED,
+                      rep.text)
+
+    def clear(self) -> None:
+        rep = self._v._ask(MISSION_CLEAR, self._req(m.MissionOp.CLEAR, timeout_s=COMMAND_TIMEOUT_S))
+        self.generation, self.count = int(rep.generation), 0
+
+
 class BusMissionStore:
     """The stack's mission store as the mission protocol uses it (see the module doc)."""
 
@@ -190,6 +232,13 @@ class BusMissionStore:
         self.count = 0
         self.current = 0
         self.generation = 0
+        self.fence = BusZoneStore(vehicle, MissionType.FENCE)
+        self.rally = BusZoneStore(vehicle, MissionType.RALLY)
+
+    def of_type(self, mission_type: int):
+        """The store of a MAV_MISSION_TYPE (as flightstack.mission.MissionStore.of_type)."""
+        return {MissionType.MISSION: self, MissionType.FENCE: self.fence, MissionType.RALLY: self.rally}[
+            MissionType(mission_type)]
 
     def update(self, s: m.VehicleStatus) -> None:
         self.count, self.current = int(s.mission_count), int(s.mission_current)
@@ -356,6 +405,11 @@ class BusVehicle:
 
     def set_mission_current(self, seq: int) -> Result:
         return self._command(_Req(op=_Op.SET_MISSION_CURRENT, seq=int(seq)))
+
+    def log_request(self, req: m.LogRequest) -> m.LogReply:
+        """The stack's logger: list, read a block of, or erase its files (flightstack.logger.files)."""
+        req.timeout_s = COMMAND_TIMEOUT_S
+        return self._ask(LOG_REQUEST, req)
 
     # ------------------------------------------------------------------------------- arrivals
     def gcs_heartbeat(self) -> None:

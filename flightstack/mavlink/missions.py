@@ -7,8 +7,10 @@ validated into the store's staging copy and swapped in only when accepted, else 
 lost final ACK is repeated when the ground station repeats the last item. Download (MISSION_REQUEST_LIST,
 then MISSION_REQUEST(_INT)) serves a snapshot of the items taken at the list request. MISSION_CLEAR_ALL,
 MISSION_SET_CURRENT (queued by the bridge, run on the stack's thread) and MISSION_ITEM_REACHED (repeated
-with the next REACHED_REPEATS MISSION_CURRENTs, as PX4) complete it. Only mission_type MISSION has items;
-fence and rally plans are empty.
+with the next REACHED_REPEATS MISSION_CURRENTs, as PX4) complete it. The three mission types go through
+the same state machines, one transfer at a time: MISSION (checked item by item by
+flightstack.mission.plan.check_item, then planned and checked for feasibility), FENCE and RALLY (checked
+by flightstack.mission.zones: polygon vertices and circles, rally points), each into its own store.
 """
 
 from __future__ import annotations
@@ -22,12 +24,15 @@ from flightstack.mavlink.link import REACHED_REPEATS, Link, Links
 from flightstack.mavlink.vehicle import Severity, Telemetry, VehicleApi, VehicleUnavailableError
 from flightstack.mission.items import MissionItem, MissionResult, MissionType, xy_from_int, xy_to_int
 from flightstack.mission.plan import MissionError, StartPose, check_item
+from flightstack.mission.zones import check_zone_item
 
 __all__ = ["Missions", "item_from_msg", "MIS_ITEM_TIMEOUT", "MIS_RETRIES", "MIS_TIMEOUT"]
 
 MIS_ITEM_TIMEOUT = 0.25  # [s] re-request a mission item after this long (MAVLink mission protocol)
 MIS_RETRIES = 5
 MIS_TIMEOUT = 1.5  # [s] default timeout of a transfer waiting for the other side
+#: the announcement's name of each mission type
+_NAMES = {MissionType.MISSION: "Mission", MissionType.FENCE: "Geofence", MissionType.RALLY: "Rally points"}
 
 
 @dataclass
@@ -41,6 +46,7 @@ class _Upload:
     next: int = 0
     last: float = 0.0
     retries: int = 0
+    mtype: int = MissionType.MISSION
 
 
 def item_from_msg(m: object) -> MissionItem:
@@ -83,7 +89,7 @@ def item_to_msg(link: Link, it: MissionItem, src: tuple[int, int], current: int,
             xy_to_int(it.frame, it.x),
             xy_to_int(it.frame, it.y),
             it.z,
-            MissionType.MISSION,
+            it.mission_type,
         )
     return link.mav.mission_item_encode(
         *src,
@@ -99,7 +105,7 @@ def item_to_msg(link: Link, it: MissionItem, src: tuple[int, int], current: int,
         it.x,
         it.y,
         it.z,
-        MissionType.MISSION,
+        it.mission_type,
     )
 
 
@@ -115,8 +121,10 @@ class Missions:
         self._telemetry = telemetry
         self._generation = vehicle.mission_store.generation
         self._upload: _Upload | None = None
-        self._last_upload_ack: tuple[tuple[str, int], int, int, float] | None = None  # addr, count, result, t
-        self._downloads: dict[tuple[str, int], tuple[tuple[MissionItem, ...], float]] = {}
+        # addr, count, result, t, mission type
+        self._last_upload_ack: tuple[tuple[str, int], int, int, float, int] | None = None
+        # addr -> (the items' snapshot, when last asked, their mission type)
+        self._downloads: dict[tuple[str, int], tuple[tuple[MissionItem, ...], float, int]] = {}
 
     def _ack(
         self, link: Link, addr: tuple[str, int], sysid: int, compid: int, result: int, mtype: int = 0
@@ -126,9 +134,9 @@ class Missions:
     def _request_item(self, up: _Upload) -> None:
         # MISSION_REQUEST_INT as the spec recommends; from the 3rd retry alternate with the float form
         if up.retries >= 3 and up.retries % 2 == 1:
-            msg = up.link.mav.mission_request_encode(up.sysid, up.compid, up.next, MissionType.MISSION)
+            msg = up.link.mav.mission_request_encode(up.sysid, up.compid, up.next, up.mtype)
         else:
-            msg = up.link.mav.mission_request_int_encode(up.sysid, up.compid, up.next, MissionType.MISSION)
+            msg = up.link.mav.mission_request_int_encode(up.sysid, up.compid, up.next, up.mtype)
         self.links.send(up.link, msg, up.addr)
 
     # ------------------------------------------------------------------------------------ upload
@@ -137,10 +145,10 @@ class Missions:
         now = self.vehicle.now()
         mtype = getattr(m, "mission_type", 0)
         src = (m.get_srcSystem(), m.get_srcComponent())
-        if mtype != MissionType.MISSION:
+        if mtype not in _NAMES:
             self._ack(link, addr, *src, MissionResult.UNSUPPORTED, mtype)
             self.links.statustext(
-                f"Mission type {mtype} not supported (only missions)", Severity.WARNING, link, addr
+                f"Mission type {mtype} not supported (mission, fence and rally)", Severity.WARNING, link, addr
             )
             return
         with self._lock:
@@ -149,29 +157,35 @@ class Missions:
                 busy = True
             else:
                 busy = False
-                if up is not None and up.addr == addr and up.count == m.count and up.next == 0:
+                if (up is not None and up.addr == addr and up.count == m.count and up.next == 0
+                        and up.mtype == mtype):
                     self._upload.last = now  # a repeated MISSION_COUNT: just ask again
                     self._request_item(up)
                     return
                 self._upload = None
         if busy:
-            self._ack(link, addr, *src, MissionResult.DENIED)
+            self._ack(link, addr, *src, MissionResult.DENIED, mtype)
             self.links.statustext(
                 "Mission upload denied: another transfer in progress", Severity.WARNING, link, addr
             )
             return
-        store = self.vehicle.mission_store
+        store = self.vehicle.mission_store.of_type(mtype)
         if m.count == 0:
-            store.clear()
-            self._ack(link, addr, *src, MissionResult.ACCEPTED)
+            try:
+                store.clear()
+            except VehicleUnavailableError as exc:
+                self._ack(link, addr, *src, MissionResult.ERROR, mtype)
+                self.links.statustext(f"{_NAMES[mtype]} clear failed: {exc}", Severity.ERROR, link, addr)
+                return
+            self._ack(link, addr, *src, MissionResult.ACCEPTED, mtype)
             return
         if m.count > store.max_items:
-            self._ack(link, addr, *src, MissionResult.NO_SPACE)
+            self._ack(link, addr, *src, MissionResult.NO_SPACE, mtype)
             self.links.statustext(
-                f"Mission rejected: {m.count} items > {store.max_items}", Severity.WARNING, link, addr
+                f"{_NAMES[mtype]} rejected: {m.count} items > {store.max_items}", Severity.WARNING, link, addr
             )
             return
-        up = _Upload(link, addr, src[0], src[1], int(m.count), [None] * int(m.count), 0, now, 0)
+        up = _Upload(link, addr, src[0], src[1], int(m.count), [None] * int(m.count), 0, now, 0, int(mtype))
         with self._lock:
             self._upload = up
             self._downloads.pop(addr, None)
@@ -191,9 +205,9 @@ class Missions:
                 up = None
         if up is None:
             if resend is not None:  # our ACK was lost and the GCS repeats the last item
-                self._ack(link, addr, m.get_srcSystem(), m.get_srcComponent(), resend)
+                self._ack(link, addr, m.get_srcSystem(), m.get_srcComponent(), resend, last[4])
             return
-        if getattr(m, "mission_type", 0) != MissionType.MISSION:
+        if getattr(m, "mission_type", 0) != up.mtype:
             return
         if m.seq != up.next:
             if m.seq >= up.count or m.seq < up.next - 1:
@@ -204,10 +218,14 @@ class Missions:
             self._request_item(up)
             return
         item = item_from_msg(m)
+        name = _NAMES[up.mtype]
         try:
-            check_item(item)
+            if up.mtype == MissionType.MISSION:
+                check_item(item)
+            else:
+                check_zone_item(item, up.mtype)
         except MissionError as exc:
-            self._finish_upload(up, exc.result, f"Mission rejected: {exc.text}")
+            self._finish_upload(up, exc.result, f"{name} rejected: {exc.text}")
             return
         up.items[up.next] = item
         up.next += 1
@@ -217,7 +235,7 @@ class Missions:
             self._request_item(up)
             return
         # complete: validate into the staging copy and swap only if accepted
-        store = self.vehicle.mission_store
+        store = self.vehicle.mission_store.of_type(up.mtype)
         tel = self._telemetry()
         fallback = StartPose(np.array(tel.x), np.array(tel.R0)) if tel is not None else None
         # MIS_TKO_LAND_REQ 5 asks a landing item of a mission uploaded in the air
@@ -226,38 +244,40 @@ class Missions:
             chk = store.replace(up.items, fallback_start=fallback, landed=landed)
         except VehicleUnavailableError as exc:  # no answer within the reply deadline: nothing stored
             self._finish_upload(up, MissionResult.ERROR,
-                                f"Mission upload failed: {exc}; kept the old mission")
+                                f"{name} upload failed: {exc}; kept the old {name.lower()}")
             return
         if chk.ok:
             self._finish_upload(up, MissionResult.ACCEPTED, "")
         else:
-            self._finish_upload(up, chk.result, f"Mission rejected: {chk.text}")
+            self._finish_upload(up, chk.result, f"{name} rejected: {chk.text}")
 
     def _finish_upload(self, up: _Upload, result: int, text: str) -> None:
         with self._lock:
             if self._upload is up:
                 self._upload = None
-            self._last_upload_ack = (up.addr, up.count, int(result), self.vehicle.now())
-        self._ack(up.link, up.addr, up.sysid, up.compid, result)
+            self._last_upload_ack = (up.addr, up.count, int(result), self.vehicle.now(), up.mtype)
+        self._ack(up.link, up.addr, up.sysid, up.compid, result, up.mtype)
         if text:
             self.links.statustext(text, Severity.WARNING, up.link, up.addr)
         elif result == MissionResult.ACCEPTED:
-            self.links.statustext(f"Mission accepted: {up.count} items", Severity.INFO, up.link, up.addr)
+            self.links.statustext(f"{_NAMES[up.mtype]} accepted: {up.count} items", Severity.INFO, up.link,
+                                  up.addr)
 
     def tick(self, now: float) -> None:
         """The transfers' timers (receive thread, vehicle clock): re-request items, expire downloads."""
         with self._lock:
             up = self._upload
-            for a, (_, t0) in list(self._downloads.items()):
+            for a, (_, t0, _) in list(self._downloads.items()):
                 if now - t0 > MIS_TIMEOUT:
                     del self._downloads[a]
         if up is None or now - up.last < MIS_ITEM_TIMEOUT:
             return
         if up.retries >= MIS_RETRIES:
+            name = _NAMES[up.mtype]
             self._finish_upload(
                 up,
                 MissionResult.OPERATION_CANCELLED,
-                f"Mission upload timed out waiting for item {up.next}; kept the old mission",
+                f"{name} upload timed out waiting for item {up.next}; kept the old {name.lower()}",
             )
             return
         up.retries += 1
@@ -271,29 +291,34 @@ class Missions:
         """MISSION_REQUEST_LIST: the count, and a snapshot of the items for the requests to follow."""
         mtype = getattr(m, "mission_type", 0)
         src = (m.get_srcSystem(), m.get_srcComponent())
-        if mtype == MissionType.MISSION:
-            items = self.vehicle.mission_store.items
-            with self._lock:
-                self._downloads[addr] = (items, self.vehicle.now())
-            count = len(items)
-        else:
-            count = 0  # no fence or rally points: an empty plan of that type
-        self.links.send(link, link.mav.mission_count_encode(*src, count, mtype), addr)
+        if mtype not in _NAMES:
+            self._ack(link, addr, *src, MissionResult.UNSUPPORTED, mtype)
+            return
+        items = self.vehicle.mission_store.of_type(mtype).items
+        with self._lock:
+            self._downloads[addr] = (items, self.vehicle.now(), int(mtype))
+        self.links.send(link, link.mav.mission_count_encode(*src, len(items), mtype), addr)
 
     def request(self, link: Link, addr: tuple[str, int], m: object) -> None:
         """MISSION_REQUEST_INT / MISSION_REQUEST: one item, in the form asked for."""
         mtype = getattr(m, "mission_type", 0)
         src = (m.get_srcSystem(), m.get_srcComponent())
+        if mtype not in _NAMES:
+            self._ack(link, addr, *src, MissionResult.UNSUPPORTED, mtype)
+            return
         with self._lock:
             dl = self._downloads.get(addr)
-            if dl is not None:
-                self._downloads[addr] = (dl[0], self.vehicle.now())
-        items = dl[0] if dl is not None else self.vehicle.mission_store.items
-        if mtype != MissionType.MISSION or not 0 <= m.seq < len(items):
+            if dl is not None and dl[2] == mtype:
+                self._downloads[addr] = (dl[0], self.vehicle.now(), dl[2])
+            else:
+                dl = None
+        store = self.vehicle.mission_store.of_type(mtype)
+        items = dl[0] if dl is not None else store.items
+        if not 0 <= m.seq < len(items):
             self._ack(link, addr, *src, MissionResult.INVALID_SEQUENCE, mtype)
             return
         it = items[m.seq]
-        current = 1 if it.seq == self.vehicle.mission_store.current else 0
+        current = 1 if mtype == MissionType.MISSION and it.seq == store.current else 0
         msg = item_to_msg(link, it, src, current, m.get_type() == "MISSION_REQUEST_INT")
         self.links.send(link, msg, addr)
 
@@ -309,7 +334,8 @@ class Missions:
                 cancelled = False
         if cancelled:
             self.links.statustext(
-                "Mission upload cancelled by the ground station; kept the old mission",
+                f"{_NAMES[up.mtype]} upload cancelled by the ground station; kept the old "
+                f"{_NAMES[up.mtype].lower()}",
                 Severity.WARNING,
                 link,
                 addr,
@@ -317,11 +343,21 @@ class Missions:
 
     # ------------------------------------------------------------------------------ the rest
     def clear(self, link: Link, addr: tuple[str, int], m: object) -> None:
-        """MISSION_CLEAR_ALL."""
+        """MISSION_CLEAR_ALL of one mission type, or of all three (MAV_MISSION_TYPE_ALL)."""
         mtype = getattr(m, "mission_type", 0)
-        if mtype in (MissionType.MISSION, MissionType.ALL):
-            self.vehicle.mission_store.clear()
-        self._ack(link, addr, m.get_srcSystem(), m.get_srcComponent(), MissionResult.ACCEPTED, mtype)
+        src = (m.get_srcSystem(), m.get_srcComponent())
+        types = list(_NAMES) if mtype == MissionType.ALL else [mtype] if mtype in _NAMES else []
+        if not types:
+            self._ack(link, addr, *src, MissionResult.UNSUPPORTED, mtype)
+            return
+        try:
+            for t in types:
+                self.vehicle.mission_store.of_type(t).clear()
+        except VehicleUnavailableError as exc:
+            self._ack(link, addr, *src, MissionResult.ERROR, mtype)
+            self.links.statustext(f"Clear failed: {exc}", Severity.ERROR, link, addr)
+            return
+        self._ack(link, addr, *src, MissionResult.ACCEPTED, mtype)
 
     def set_current(self, link: Link, addr: tuple[str, int], m: object) -> None:
         """MISSION_SET_CURRENT (on the stack's thread), answered with MISSION_CURRENT."""

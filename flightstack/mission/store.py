@@ -16,8 +16,9 @@ import numpy as np
 
 from flightstack.mission.feasibility import FeasibilityReport, VehicleModel, check_plan
 from flightstack.mission.geo import GeoFrame
-from flightstack.mission.items import MissionItem, MissionResult
+from flightstack.mission.items import MissionItem, MissionResult, MissionType
 from flightstack.mission.plan import MissionError, MissionLimits, MissionPlan, StartPose, plan_mission
+from flightstack.mission.zones import ZoneStore
 from flightstack.params import INT32, ParamDef
 from flightstack.trajectory.pose import PoseTrajectory
 
@@ -152,7 +153,8 @@ def plan_id(items: list[MissionItem]) -> int:
 
 
 class MissionStore:
-    """The vehicle's mission (MAV_MISSION_TYPE_MISSION).
+    """The vehicle's mission (MAV_MISSION_TYPE_MISSION), with its geofence (``fence``) and rally
+    points (``rally``), the two other mission types (flightstack.mission.zones.ZoneStore).
 
     model: VehicleModel for the feasibility check; params: a ParamStore (limits are read from it at
     each validation; None -> MissionLimits defaults); geo: the GeoFrame (origin and home) shared with
@@ -179,6 +181,13 @@ class MissionStore:
         # progress report (PX4 resets its mission_result: not started, nothing reached), even when
         # its content (plan_id) is the same as before
         self._generation = 0
+        self.fence = ZoneStore(MissionType.FENCE, self.geo)
+        self.rally = ZoneStore(MissionType.RALLY, self.geo)
+
+    def of_type(self, mission_type: int):
+        """The store of a MAV_MISSION_TYPE: this one (MISSION), ``fence`` or ``rally``."""
+        return {MissionType.MISSION: self, MissionType.FENCE: self.fence, MissionType.RALLY: self.rally}[
+            MissionType(mission_type)]
 
     def limits(self) -> MissionLimits:
         if self.params is None:
@@ -231,9 +240,19 @@ class MissionStore:
             why = takeoff_land_refusal(list(items), int(self.params["MIS_TKO_LAND_REQ"]), landed)
             if why:
                 return MissionCheck(False, MissionResult.INVALID, why)
-        return validate(
+        chk = validate(
             list(items), self.model, self.limits(), self.geo, start, fallback_start=fallback_start
         )
+        if chk.ok and chk.plan is not None:
+            # PX4's feasibility check (MissionFeasibilityChecker::checkGeofence): every item's position
+            # inside the fence plan's zones
+            zones = self.fence.zones
+            for wp, seq in zip(chk.plan.waypoints, chk.plan.knot_seq, strict=True):
+                why = zones.breach(wp.x) if seq >= 0 else ""
+                if why:
+                    return MissionCheck(False, MissionResult.INVALID,
+                                        f"item {seq}: outside the geofence ({why})", seq)
+        return chk
 
     def replace(
         self,

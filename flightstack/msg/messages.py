@@ -27,7 +27,8 @@ __all__ = [
     "SimInfo", "VehicleCommandOp", "MissionOp", "ParamOp",
     "VehicleOdometry", "VehicleOutputs", "VehicleStatus", "StatusText", "MissionItemReached", "GcsHeartbeat",
     "OffboardArrival", "OffboardTarget", "VehicleCommandRequest", "CommandReply", "ParamRequest",
-    "ParamValue", "ParamReply", "MissionItemRecord", "MissionRequest", "MissionReply",
+    "ParamValue", "ParamReply", "MissionItemRecord", "MissionRequest", "MissionReply", "MavlinkStatus",
+    "LogOp", "LogRequest", "LogEntryRecord", "LogReply",
 ]
 
 
@@ -571,13 +572,15 @@ class MissionItemRecord(Message):
     mission_type: int = scalar("u1", "1", "-", "MAV_MISSION_TYPE")
 
 
-@message(id=64, version=1)
+@message(id=64, version=2)
 class MissionRequest(Message):
     """A request to the stack's mission store (queries ``mission/upload``, ``mission/download``,
-    ``mission/clear``). An upload is served only within ``timeout_s`` of its arrival: one the bridge
-    stopped waiting for never replaces the stored mission."""
+    ``mission/clear``) for one mission type (the mission, the geofence or the rally points). An upload
+    is served only within ``timeout_s`` of its arrival: one the bridge stopped waiting for never
+    replaces the stored plan."""
 
     op: MissionOp = scalar("u1", "enum", "-", "upload, download or clear", enum=MissionOp)
+    mission_type: int = scalar("u1", "1", "-", "MAV_MISSION_TYPE: 0 mission, 1 fence, 2 rally")
     items: list[MissionItemRecord] = records(MissionItemRecord, "the mission (upload)")
     has_start: bool = scalar("?", "bool", "-", "start_x and start_R hold the fallback start pose")
     start_x: np.ndarray = array("f8", (3,), "m", "ENU", "fallback start position")
@@ -596,3 +599,65 @@ class MissionReply(Message):
     generation: int = scalar("u8", "count", "-", "missions stored so far")
     current: int = scalar("u4", "count", "-", "the current item")
     items: list[MissionItemRecord] = records(MissionItemRecord, "the stored mission (download)")
+
+
+# --- the MAVLink bridge's own state (``tricopter status``) and the log transfer ---------------------
+@message(id=80, version=1)
+class MavlinkStatus(Message):
+    """The MAVLink bridge process' link state, once per second (shown by ``tricopter status``)."""
+
+    t: float = scalar("f8", "s", "-", "wall seconds since the bridge started")
+    system_id: int = scalar("u1", "count", "-", "the vehicle's MAVLink system id")
+    rx: int = scalar("u8", "count", "-", "messages received and accepted")
+    tx: int = scalar("u8", "count", "-", "messages sent")
+    parse_errors: int = scalar("u8", "count", "-", "malformed frames dropped")
+    signing_key: bool = scalar("?", "bool", "-", "a signing key is set")
+    sign_cfg: int = scalar("u1", "1", "-", "MAV_SIGN_CFG in force at the bridge")
+    signing_enforced: bool = scalar("?", "bool", "-", "outgoing signed, incoming checked")
+    refused_unsigned: int = scalar("u8", "count", "-", "unsigned messages refused")
+    refused_bad_signature: int = scalar("u8", "count", "-", "refused: a wrong key or a replayed timestamp")
+    accepted_signed: int = scalar("u8", "count", "-", "messages with a valid signature")
+    accepted_unsigned: int = scalar("u8", "count", "-", "unsigned messages let through (RADIO_STATUS, "
+                                    "MAV_SIGN_CFG 0)")
+    key_file: str = text_field("where the key persists ('' : in memory only)")
+
+
+class LogOp(enum.IntEnum):
+    """What a LogRequest asks of the stack's logger."""
+
+    LIST = 0    # the log files, oldest first
+    DATA = 1    # bytes of one file
+    ERASE = 2   # remove every finished log
+
+
+@message(id=81, version=1)
+class LogRequest(Message):
+    """A request to the stack's logger (query ``log/request``): list, read or erase its files."""
+
+    op: LogOp = scalar("u1", "enum", "-", "list, data or erase", enum=LogOp)
+    id: int = scalar("u2", "count", "-", "the log (data): its index in the list, oldest first, from 0")
+    offset: int = scalar("u4", "count", "-", "first byte (data)")
+    count: int = scalar("u4", "count", "-", "bytes wanted (data; at most the logger's block)")
+    timeout_s: float = scalar("f8", "s", "-", "served only within this many seconds of its arrival")
+
+
+@record(version=1)
+class LogEntryRecord(Message):
+    """One log file (a LogReply list element)."""
+
+    id: int = scalar("u2", "count", "-", "index in the list, oldest first, from 0")
+    name: str = text_field("file name")
+    time_utc: int = scalar("u4", "s", "-", "start of the log, seconds since 1970 (0: unknown)")
+    size: int = scalar("u4", "count", "-", "bytes now")
+    writing: bool = scalar("?", "bool", "-", "the log being written (its size still grows)")
+
+
+@message(id=82, version=1)
+class LogReply(Message):
+    """The logger's answer to a LogRequest: the list, or the bytes asked for (base64)."""
+
+    ok: bool = scalar("?", "bool", "-", "done")
+    reason: str = text_field("why not")
+    entries: list[LogEntryRecord] = records(LogEntryRecord, "the logs (list; data: the one read)")
+    offset: int = scalar("u4", "count", "-", "first byte of data")
+    data: str = text_field("the bytes read, base64 (fewer than asked at the end of the file)")

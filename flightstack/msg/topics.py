@@ -19,7 +19,7 @@ __all__ = ["Topic", "TOPICS", "topic_type", "SENSORS", "ACTUATOR_COMMAND", "CLOC
            "VEHICLE_ODOMETRY", "VEHICLE_OUTPUTS", "VEHICLE_STATUS", "STATUSTEXT", "MISSION_ITEM_REACHED",
            "GCS_HEARTBEAT", "OFFBOARD_ARRIVAL", "OFFBOARD_TARGET", "Query", "QUERIES", "VEHICLE_COMMAND",
            "PARAM_LIST", "PARAM_GET", "PARAM_SET", "MISSION_UPLOAD", "MISSION_DOWNLOAD", "MISSION_CLEAR",
-           "BRIDGE_RATE_HZ"]
+           "BRIDGE_RATE_HZ", "MAVLINK_STATUS", "LOG_REQUEST", "TRUTH_RATE_HZ"]
 
 
 @dataclass(frozen=True)
@@ -58,16 +58,22 @@ MISSION_ITEM_REACHED = "mission_item_reached"
 GCS_HEARTBEAT = "mavlink/gcs_heartbeat"
 OFFBOARD_ARRIVAL = "mavlink/offboard_arrival"
 OFFBOARD_TARGET = "mavlink/offboard_target"
+MAVLINK_STATUS = "mavlink/status"
 
 #: [Hz] the stack publishes the bridge's state topics at its commander's rate: at least the fastest
 #: stream built from them (ATTITUDE on the offboard-API link, 50 Hz)
 BRIDGE_RATE_HZ = 50.0
 
+#: [Hz] the plant publishes its true state on ``truth`` at this rate (ground tools: the 3D view); the
+#: flight stack's logger takes it from the sensor bundle, every exchange
+TRUTH_RATE_HZ = 50.0
+
 TOPICS: dict[str, Topic] = {t.name: t for t in (
     Topic(SENSORS, m.SensorBundle, "plant", True, "one lockstep sensor exchange per vectoring period"),
     Topic(ACTUATOR_COMMAND, m.ActuatorCommand, "stack", True, "the command answering a SensorBundle"),
     Topic(CLOCK, m.Clock, "plant (lockstep) or stack (real time)", False, "time base"),
-    Topic(TRUTH, m.TruthState, "plant", False, "true state for logging and metrics only"),
+    Topic(TRUTH, m.TruthState, "plant", False,
+          "TRUTH_RATE_HZ: true state for logging, metrics and the 3D view only"),
     Topic(IMU, m.ImuSample, "HAL (hardware)", True, "IMU samples when sensors arrive one by one"),
     Topic(ENCODERS, m.EncoderSample, "HAL (hardware)", True, "encoder samples"),
     Topic(MOCAP, m.PoseMeasurement, "HAL / motion capture", False, "motion-capture poses"),
@@ -96,6 +102,8 @@ TOPICS: dict[str, Topic] = {t.name: t for t in (
           "each accepted offboard setpoint half"),
     Topic(OFFBOARD_TARGET, m.OffboardTarget, "MAVLink bridge", False,
           "the paired offboard setpoint, at the bridge's poll (50 Hz) while one streams"),
+    Topic(MAVLINK_STATUS, m.MavlinkStatus, "MAVLink bridge", False,
+          "1 Hz: traffic and signing (keys, refusals) for tricopter status"),
 )}
 
 
@@ -118,6 +126,7 @@ PARAM_SET = "param/set"
 MISSION_UPLOAD = "mission/upload"
 MISSION_DOWNLOAD = "mission/download"
 MISSION_CLEAR = "mission/clear"
+LOG_REQUEST = "log/request"
 
 QUERIES: dict[str, Query] = {q.name: q for q in (
     Query(VEHICLE_COMMAND, m.VehicleCommandRequest, m.CommandReply, "stack (vehicle service)",
@@ -130,6 +139,8 @@ QUERIES: dict[str, Query] = {q.name: q for q in (
     Query(MISSION_DOWNLOAD, m.MissionRequest, m.MissionReply, "stack (vehicle service)",
           "the stored mission"),
     Query(MISSION_CLEAR, m.MissionRequest, m.MissionReply, "stack (vehicle service)", "clear the mission"),
+    Query(LOG_REQUEST, m.LogRequest, m.LogReply, "stack (logger)",
+          "the log files: list (oldest first), read a block, erase (PX4's log transfer)"),
 )}
 
 

@@ -104,6 +104,10 @@ class Navigator:
         self._deferred = None  # the request to re-plan when the actuators are ready
         self._rtl_legs: list[tuple[np.ndarray, float]] = []  # the return's legs still to fly
         self._rtl_land_at: float | None = None  # when the return's hover above home ends
+        self.rtl_target: np.ndarray | None = None  # where the latest return lands (home or a rally point)
+        if commander.fence is None:
+            # the fence plan the commander's geofence failsafe reads is the one this store holds
+            commander.fence = mission_store.fence
         params.on_change(self._on_param)
 
     # --- shaping limits --------------------------------------------------------------------------
@@ -225,12 +229,22 @@ class Navigator:
             self.progress = None
             return True, ""
 
+    def return_point(self, start: np.ndarray) -> tuple[np.ndarray, str]:
+        """Where a return goes from ``start`` (3,) ENU: the horizontally nearest rally point when the
+        rally plan has one, else home; with its name for the announcement."""
+        pts = self.mission_store.rally.points
+        if len(pts) == 0:
+            return np.array(self.mission_store.geo.home_enu, dtype=float), "home"
+        k = int(np.argmin(np.hypot(pts[:, 0] - start[0], pts[:, 1] - start[1])))
+        return np.array(pts[k], dtype=float), f"rally point {k}"
+
     def rtl(self) -> Result:
-        """PX4's return (RTL_TYPE 0): climb to RTL_RETURN_ALT above home when lower (else keep the
-        altitude), fly to above home at it, descend to RTL_DESCEND_ALT (at most the return altitude),
-        hover RTL_LAND_DELAY s (-1: until told otherwise), land. Level, heading held; each leg a
-        shaped rest-to-rest transition at the mission speeds (MPC_Z_V_AUTO_UP, MPC_XY_CRUISE,
-        MPC_Z_V_AUTO_DN)."""
+        """PX4's return (RTL_TYPE 0) to the nearest rally point, or home when there is none: climb to
+        RTL_RETURN_ALT above home when lower (else keep the altitude), fly to above the return point at
+        it, descend to RTL_DESCEND_ALT (at most the return altitude), hover RTL_LAND_DELAY s (-1: until
+        told otherwise), land. Heights count from home (PX4's rally altitudes are relative to home too).
+        Level, heading held; each leg a shaped rest-to-rest transition at the mission speeds
+        (MPC_Z_V_AUTO_UP, MPC_XY_CRUISE, MPC_Z_V_AUTO_DN)."""
         with self.lock:
             if not self.armed:
                 return False, "Return denied: not armed"
@@ -238,14 +252,18 @@ class Navigator:
             home = self.mission_store.geo.home_enu
             self.commander.set_mode(self.t, NavState.RTL)
             start = self.shaper.x if self._shaping else self.x
+            dest, name = self.return_point(start)
+            self.rtl_target = dest
+            if name != "home":
+                self.commander.say(f"Returning to {name}")
             z_ret = max(float(start[2]), float(home[2]) + float(P["RTL_RETURN_ALT"]))
             z_desc = min(float(home[2]) + float(P["RTL_DESCEND_ALT"]), z_ret)
             legs = []
             if z_ret > start[2] + 0.05:
                 legs.append((np.array([start[0], start[1], z_ret]), float(P["MPC_Z_V_AUTO_UP"])))
-            legs.append((np.array([home[0], home[1], z_ret]), float(P["MPC_XY_CRUISE"])))
+            legs.append((np.array([dest[0], dest[1], z_ret]), float(P["MPC_XY_CRUISE"])))
             if z_desc < z_ret - 0.05:
-                legs.append((np.array([home[0], home[1], z_desc]), float(P["MPC_Z_V_AUTO_DN"])))
+                legs.append((np.array([dest[0], dest[1], z_desc]), float(P["MPC_Z_V_AUTO_DN"])))
             self._rtl_legs = legs
             self._rtl_land_at = None
             self._rtl_next(self.t)
@@ -328,8 +346,8 @@ class Navigator:
 
     def _refusal(self, sp) -> str:
         """Why an offboard setpoint is refused ('' when accepted): a position outside the geofence
-        (GF_MAX_HOR_DIST, GF_MAX_VER_DIST about home, 0 = off), or an attitude tilted beyond
-        TRI_TILT_MAX (the body's up axis from the inertial up axis)."""
+        (GF_MAX_HOR_DIST, GF_MAX_VER_DIST about home, 0 = off; the fence plan's zones), or an attitude
+        tilted beyond TRI_TILT_MAX (the body's up axis from the inertial up axis)."""
         home = self.mission_store.geo.home_enu
         x = np.asarray(sp.x, dtype=float)
         hor_lim, ver_lim = float(self.params["GF_MAX_HOR_DIST"]), float(self.params["GF_MAX_VER_DIST"])
@@ -339,6 +357,10 @@ class Navigator:
                 return f"{d:.1f} m from home > GF_MAX_HOR_DIST {hor_lim:g} m"
         if math.isfinite(x[2]) and ver_lim > 0.0 and x[2] - home[2] > ver_lim:
             return f"{x[2] - home[2]:.1f} m above home > GF_MAX_VER_DIST {ver_lim:g} m"
+        if np.all(np.isfinite(x[:2])):
+            why = self.mission_store.fence.zones.breach(x)
+            if why:
+                return f"outside the geofence ({why})"
         if sp.R_d is not None:
             tilt = math.degrees(math.acos(max(-1.0, min(1.0, float(np.asarray(sp.R_d)[2, 2])))))
             lim = float(self.params["TRI_TILT_MAX"])

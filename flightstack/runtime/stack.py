@@ -28,8 +28,7 @@ from flightstack.commander import Commander, CommanderParams, LandState, params_
 from flightstack.control.chain import ControlChain, Measurement
 from flightstack.control.gains import Gains, load_gains
 from flightstack.estimator import Estimator, fault_names
-from flightstack.geometry import psi0 as psi0_fn
-from flightstack.geometry import rotation_angle
+from flightstack.estimator.packed import SLOW_ENCODERS, SLOW_IMU
 from flightstack.mavlink.vehicle import OffboardSetpoint, Result, Telemetry
 from flightstack.mission import MissionStore
 from flightstack.mission.feasibility import VehicleModel
@@ -37,14 +36,33 @@ from flightstack.model import PAPER_ERRORS, VehicleParams
 from flightstack.msg import messages as msg
 from flightstack.msg.topics import (
     ACTUATOR_COMMAND,
-    COMMANDER_STATUS,
-    ESTIMATE,
     SCHEDULER_STATUS,
     SENSORS,
 )
 from flightstack.navigator.manager import Navigator
 from flightstack.paramtable import build_param_store, gains_from_store
+from flightstack.runtime.fastpath import (
+    FLY,
+    MEASUREMENT_LAYOUT,
+    STAGES,
+    TA_ATT2,
+    TA_N,
+    TA_N_HOLD,
+    TA_POS2,
+    TA_PSI0_MAX,
+    TA_TRACK_MAX,
+    TRUTH_ACC_SIZE,
+    W_REL_BUNDLE,
+    StageRing,
+    accumulate_truth,
+    fast_step,
+    measure,
+)
+from flightstack.runtime.telemetry import RATE_HZ as TELEMETRY_HZ
+from flightstack.runtime.telemetry import TelemetryPublisher
 from flightstack.scheduler import LockstepClock, MonotonicClock, Scheduler, Task, freeze_gc, spread_phases
+from flightstack.scheduler.gil import GilProbe
+from flightstack.scheduler.stats import LogHistogram
 
 log = logging.getLogger("flightstack.runtime")
 
@@ -125,23 +143,27 @@ class FlightStack:
         # pose group or another slow group), the costly ones placed first
         d_cmd, d_tel, d_st, d_log = round(f / 50), round(f / 10), round(f), round(f / 250)
         _, ph_st, ph_tel, ph_cmd, ph_log = spread_phases([div, d_st, d_tel, d_cmd, d_log])
+        d_pub = round(f / TELEMETRY_HZ)
         self.scheduler = Scheduler(self.clock, [
-            Task("estimator", self._task_estimator, f, trigger=SENSORS, priority=40),
-            Task("vectoring", self._task_vectoring, f, trigger=SENSORS, priority=30),
-            # the command leaves the moment the vectoring group has run; the slower groups run after
-            # it, while the plant integrates (PX4: the allocator's outputs go out at once)
-            Task("output", self._task_output, f, trigger=SENSORS, priority=20),
+            # the estimator, the vectoring group and the output in one compiled call
+            # (flightstack.runtime.fastpath); the command leaves the moment the vectoring group has
+            # run, and the slower groups run after it, while the plant integrates (PX4: the
+            # allocator's outputs go out at once)
+            Task("vectoring", self._task_sample, f, trigger=SENSORS, priority=30),
             # the pose group (Eq. (37), allocation) from this sample sets the shaper's target for the
             # vectoring periods that follow (as PX4's rate loop takes the latest attitude setpoint)
             Task("pose", self._task_pose, f / div, trigger=SENSORS, divider=div, priority=15),
             Task("commander", self._task_commander, 50.0, trigger=SENSORS, divider=d_cmd, phase=ph_cmd,
                  priority=10),
-            Task("telemetry", self._task_telemetry, 10.0, trigger=SENSORS, divider=d_tel, phase=ph_tel,
-                 priority=5),
+            # (at the commander's rate, on a sample of its own where the dividers allow; publishing
+            # changes nothing the flight depends on)
+            Task("telemetry", self._task_telemetry, TELEMETRY_HZ, trigger=SENSORS, divider=d_pub,
+                 phase=ph_tel % d_pub, priority=5),
             Task("status", self._task_status, 1.0, trigger=SENSORS, divider=d_st, phase=ph_st, priority=0),
             Task("logger", self._task_logger, 250.0, trigger=SENSORS, divider=d_log, phase=ph_log,
                  priority=1),
         ], on_error=self._task_error)
+        self.publishers = TelemetryPublisher(bus)
         self.logger = None
         self.log_feed = None
         if cfg.log_dir:
@@ -161,11 +183,20 @@ class FlightStack:
                                          bus=bus, hat=self.vehicle_params, now=self.clock.now)
         self._logged_text = 0
         self._bridge_text = 0
-        self.meas = Measurement(np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3),
-                                np.stack([np.eye(3)] * 3), np.zeros((3, 3)))
+        # what the chain flies on, as views of the fast path's measurement workspace
+        self._mws = np.zeros(MEASUREMENT_LAYOUT.size)
+        self.meas = Measurement(**MEASUREMENT_LAYOUT.views(self._mws))
+        self.meas.R0[:] = np.eye(3)
+        self.meas.R0i[:] = np.eye(3)
+        self.meas.ta_gain[:] = 1.0
+        # the stage times of the 2 kHz call (estimator, vectoring, output), drained by the status task
+        self.stage_hist = {name: LogHistogram() for name in STAGES}
+        self.stage_ring = StageRing(self.stage_hist)
+        self._mode_bundle = W_REL_BUNDLE if cfg.w_rel_source == "bundle" else 0
         self.u = np.zeros((3, 3))
         self.bundle: msg.SensorBundle | None = None
-        self.est = None
+        self._est = None  # the estimate's snapshot of this sample, taken when first asked for
+        self._have_estimate = False
         self.started_at: float | None = None
         self.plant_lost = False
         self.stop_event = threading.Event()
@@ -174,13 +205,12 @@ class FlightStack:
         self.exchanges = 0
         self.repeats = 0
         self.gc_config: dict | None = None  # run(): the garbage collector's settings for the loop
+        self.gil_probe = None  # run(), in real time: how long other threads hold the GIL (scheduler.gil)
         self.skipped_bundles = 0  # real time, busy-waiting: samples older than a newer queued one
         self._last_cmd: msg.ActuatorCommand | None = None
         # report accumulators (truth only for metrics)
-        self._att_err2: list[float] = []
-        self._pos_err2: list[float] = []
-        self._track_err: list[float] = []
-        self._psi0: list[float] = []
+        # truth-only error sums (flightstack.runtime.fastpath.accumulate_truth)
+        self._truth_acc = np.zeros(TRUTH_ACC_SIZE)
         self._hold_from: float | None = None
         self._auto_done = False
         self.vehicle_service = None
@@ -207,31 +237,60 @@ class FlightStack:
         self._accumulate(b)
         return self._last_cmd
 
-    def _task_output(self, t: float) -> None:
+    # --- tasks ------------------------------------------------------------------------------------
+    def _task_sample(self, t: float) -> None:
+        """The 2 kHz group: estimator, vectoring group, command (module doc; ``fast_step``)."""
         b = self.bundle
+        E, ch = self.estimator, self.chain
+        o = ch._out
+        fly = self.commander.armed and self._chain_ready
+        imu, enc = b.imu, b.encoders
+        self._est = None
+        self._have_estimate = True
+        if b.mocap is None and not (fly and (ch.aligning or not ch.pose_started)):
+            status = fast_step(E._ws, ch._cw, ch.predictor.history, o.saturated, o.vectoring_fault, self._mws,
+                               b.t, imu.gyro, imu.accel, enc.R0i, enc.angles, b.w_rel,
+                               (FLY if fly else 0) | self._mode_bundle, self.u, self.stage_ring.rows)
+            if status:
+                E.finish_sample(status, b.t, imu.gyro, imu.accel, enc.R0i, enc.angles)
+            compiled = not status & (SLOW_IMU | SLOW_ENCODERS)
+            if not compiled:
+                self._control(t, fly)
+        else:
+            compiled = False
+            E.sample(b.t, imu.gyro, imu.accel, enc.R0i, enc.angles, b.mocap)
+            self._control(t, fly)
+        t0 = time.perf_counter()
         self._last_cmd = cmd = msg.ActuatorCommand(t=b.t, step=b.step, u=self.u.copy(),
                                                    armed=self.commander.armed)
         self.hal.actuate(cmd)
+        if compiled:  # the output stage of the row fast_step wrote
+            self.stage_ring.set_output(time.perf_counter() - t0)
 
-    # --- tasks ------------------------------------------------------------------------------------
-    def _task_estimator(self, t: float) -> None:
-        b = self.bundle
-        E = self.estimator
-        E.on_imu(b.t, b.imu.gyro, b.imu.accel)
-        E.on_encoders(b.t, b.encoders.R0i, b.encoders.angles)
-        if b.mocap is not None:
-            E.on_mocap(b.mocap.t, b.mocap.x, b.mocap.R)
-        self.est = est = E.state(b.t)
-        m = self.meas
-        m.x0, m.v0, m.R0 = est.x0, est.v0, est.R0
-        m.gyro = b.imu.gyro - est.gyro_bias
-        m.accel = b.imu.accel
-        # TA attitudes and rates from the estimator: the encoders, with the model-aided TA observer
-        # that also integrates the torque commands (flightstack.estimator); ``w_rel_source`` = "bundle"
-        # flies on the bundle's ESC/servo velocity feedback instead
-        m.R0i = est.R0i
-        m.w_rel = b.w_rel if self.cfg.w_rel_source == "bundle" else est.w_rel
-        m.ta_gain = est.ta_torque_gain
+    def _control(self, t: float, fly: bool) -> None:
+        """The vectoring group through the chain's Python method (the same kernel): the first period
+        after arming runs the pose group first, and the arming alignment leads the shaper."""
+        b, E, ch = self.bundle, self.estimator, self.chain
+        measure(E._ws, self._mws, b.imu.gyro, b.imu.accel, b.w_rel, self._mode_bundle != 0)
+        if not fly:
+            self.u[:] = 0.0
+            E.on_command(b.t, self.u)
+            return
+        if not ch.pose_started:  # the first tick after arming: no target yet
+            ch.pose_group(self.meas, self._setpoint(t))
+        out = ch.vectoring_group(self.meas)
+        self.u[:] = out.u
+        # the TA observer integrates the torque that acts until the next sample (with a compensated
+        # command delay: the commands sent earlier)
+        E.on_command(b.t, ch.u_acting)
+
+    @property
+    def est(self):
+        """The estimator's state at the latest sample (a snapshot, taken when first asked for; None
+        before the first sample)."""
+        if self._est is None and self._have_estimate:
+            self._est = self.estimator.snapshot()
+        return self._est
 
     def _estimator_ok(self) -> bool:
         return self.est is not None and int(self.est.faults) == 0
@@ -241,19 +300,6 @@ class FlightStack:
             return
         self.chain.hold_integral = self.commander.land == LandState.ON_GROUND
         self.chain.pose_group(self.meas, self._setpoint(t))
-
-    def _task_vectoring(self, t: float) -> None:
-        if not (self.commander.armed and self._chain_ready):
-            self.u[:] = 0.0
-            self.estimator.on_command(self.bundle.t, self.u)
-            return
-        if not self.chain.pose_started:  # the first tick after arming: no target yet
-            self.chain.pose_group(self.meas, self._setpoint(t))
-        out = self.chain.vectoring_group(self.meas)
-        self.u[:] = out.u
-        # the TA observer integrates the torque that acts until the next sample (with a compensated
-        # command delay: the commands sent earlier)
-        self.estimator.on_command(self.bundle.t, self.chain.u_acting)
 
     def _setpoint(self, t: float):
         return self.navigator.setpoint(t)
@@ -317,18 +363,10 @@ class FlightStack:
         self._chain_ready = True
 
     def _task_telemetry(self, t: float) -> None:
-        est = self.est
-        if est is None:
-            return
-        self.bus.publish(ESTIMATE, msg.VehicleStateEstimate(
-            t=t, x0=est.x0, v0=est.v0, R0=est.R0, w0=est.w0, dw0=est.dw0, dv0=est.dv0,
-            gyro_bias=est.gyro_bias, accel_bias=est.accel_error, attitude_std=np.full(3, math.nan),
-            position_std=np.full(3, math.nan), R0i=est.R0i, w_rel=est.w_rel, health=msg.EstimatorHealth(0)))
-        c = self.commander
-        text = c.text[-1] if c.text else ""
-        self.bus.publish(COMMANDER_STATUS, msg.CommanderStatus(
-            t=t, arming_state=c.arming, nav_state=c.nav, failsafe=c.failsafe,
-            faults=msg.Fault(0), text=text))
+        # the 2 kHz call's stage times into the report's and the flight log's (task_timing) statistics
+        # (the ring holds 256 samples: 40 pass between two drains)
+        self.stage_ring.drain(self.logger.log_task_timing if self.logger is not None else None)
+        self.publishers.publish(t, self.est, self.commander, self.navigator, self.chain)
 
     def _task_logger(self, t: float) -> None:
         L, est = self.logger, self.est
@@ -477,6 +515,7 @@ class FlightStack:
         busy-waits for each bundle (flightstack.bus.Poller) and does both. Before the loop the heap
         built so far is frozen out of the garbage collector's walks (``freeze_gc``)."""
         self.gc_config = freeze_gc()
+        self.gil_probe = GilProbe.start(self.scheduler) if self.cfg.realtime else None
         wall0 = time.perf_counter()
         done = threading.Event()
         state = {"last": None}
@@ -561,15 +600,13 @@ class FlightStack:
     # --- report -------------------------------------------------------------------------------------
     def _accumulate(self, b: msg.SensorBundle) -> None:
         tr = b.truth
-        est = self.est
-        if tr is None or est is None:
+        if tr is None or not self._have_estimate:
             return
-        self._att_err2.append(rotation_angle(est.R0.T @ tr.R0) ** 2)
-        self._pos_err2.append(float(np.sum((est.x0 - tr.x0) ** 2)))
         sp = self.navigator.last
-        if self._hold_from is not None and sp is not None and self.commander.nav == msg.NavState.HOLD:
-            self._track_err.append(float(np.linalg.norm(tr.x0 - sp.x)))
-            self._psi0.append(psi0_fn(tr.R0, sp.R_d))
+        hold = self._hold_from is not None and sp is not None and self.commander.nav == msg.NavState.HOLD
+        m = self.meas
+        accumulate_truth(self._truth_acc, m.R0, m.x0, tr.R0, tr.x0, hold, sp.x if hold else m.x0,
+                         sp.R_d if hold else m.R0)
 
     def report(self, wall: float) -> dict:
         stats = {s.name: {"rate_hz": 1.0 / s.period_s, "runs": s.runs, "exec_p50_s": s.exec_p50_s,
@@ -577,8 +614,17 @@ class FlightStack:
                           "jitter_p50_s": s.jitter_p50_s, "jitter_p99_s": s.jitter_p99_s,
                           "deadline_misses": s.deadline_misses, "overruns": s.overruns}
                  for s in self.scheduler.stats()}
-        n = len(self._att_err2)
-        att_rms = math.degrees(math.sqrt(np.mean(self._att_err2))) if n else None
+        # the stages of the 2 kHz call (the vectoring task), from its timestamps: the samples it ran
+        # compiled (the estimator's start, poses and the arming run through Python)
+        self.stage_ring.drain(self.logger.log_task_timing if self.logger is not None else None)
+        stages = {}
+        for name, h in self.stage_hist.items():
+            p50, p99 = h.quantiles((0.5, 0.99))
+            stages[name] = {"runs": h.n, "exec_p50_s": p50, "exec_p99_s": p99,
+                            "exec_max_s": h.max if h.n else 0.0}
+        acc = self._truth_acc
+        n, n_hold = int(acc[TA_N]), int(acc[TA_N_HOLD])
+        att_rms = math.degrees(math.sqrt(acc[TA_ATT2] / n)) if n else None
         return {
             "process": "stack",
             "exchanges": self.exchanges,
@@ -586,12 +632,13 @@ class FlightStack:
             "skipped_bundles": self.skipped_bundles,
             "wall_seconds": wall,
             "tasks": stats,
+            "stages": stages,
             "task_errors": self.errors,
             "attitude_estimate_error_rms_deg": att_rms,
-            "position_estimate_error_rms_m": math.sqrt(np.mean(self._pos_err2)) if n else None,
-            "position_error_max_m": max(self._track_err) if self._track_err else None,
-            "psi0_max_pct": 50.0 * max(self._psi0) if self._psi0 else None,
-            "hold_seconds": len(self._track_err) / self.gains.rates.vectoring_hz,
+            "position_estimate_error_rms_m": math.sqrt(acc[TA_POS2] / n) if n else None,
+            "position_error_max_m": float(acc[TA_TRACK_MAX]) if n_hold else None,
+            "psi0_max_pct": 50.0 * float(acc[TA_PSI0_MAX]) if n_hold else None,
+            "hold_seconds": n_hold / self.gains.rates.vectoring_hz,
             "armed": self.commander.armed,
             "nav_state": self.commander.nav.name,
             "plant_lost": self.plant_lost,
@@ -600,6 +647,7 @@ class FlightStack:
             "peak_rss_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0,
             "realtime": self.scheduler.realtime_config,
             "gc": self.gc_config,
+            "gil": self.gil_probe.report() if self.gil_probe is not None else None,
             # the estimator's latched faults (by name) and counters: why a failsafe said "estimator fault"
             "estimator": {"latched_faults": fault_names(self.estimator.health().latched),
                           "counters": dict(self.estimator.counters)},

@@ -14,6 +14,10 @@ to seconds for a long mission on a loaded machine) runs on a worker thread, so t
 goes on meanwhile; the commander's rate then stores the checked mission, if its request is still
 within its deadline, and replies.
 
+The logger's files (PX4's log transfer) are served on ``log/request`` by flightstack.logger.files in
+the transport's thread, never on the stack's: a block read from disk does not wait for, or delay, the
+commander's rate.
+
 Each serve then publishes the bridge's state topics (vehicle_odometry, vehicle_outputs,
 vehicle_status at the commander's rate, flightstack.msg.topics.BRIDGE_RATE_HZ), each new announcement
 on ``statustext`` and each mission item reached on ``mission_item_reached``.
@@ -29,6 +33,7 @@ import threading
 import numpy as np
 
 from flightstack.bus.query import Query, serve
+from flightstack.logger.files import LogFiles, LogServer
 from flightstack.mavlink.vehicle import OffboardSetpoint, VehicleApi, item_record, record_item, text_severity
 from flightstack.mission.items import MissionResult
 from flightstack.mission.plan import StartPose
@@ -105,11 +110,19 @@ class VehicleService:
         self.counters = {"served": 0, "expired": 0, "heartbeats": 0, "offboard": 0}
         self._subs = [serve(bus, name, self._inbox.put) for name in _QUERIES]
         self._subs += [bus.subscribe(name, lambda msg, n=name: self._inbox.put((n, msg))) for name in _TOPICS]
+        log_dir = getattr(getattr(vehicle, "cfg", None), "log_dir", None)
+        self.logs = None
+        if log_dir:  # the vehicle's logger writes there: its files, the one being written marked
+            self.logs = LogServer(bus, LogFiles(log_dir, lambda: getattr(getattr(vehicle, "logger", None),
+                                                                         "path", None)))
 
     def close(self) -> None:
         for s in self._subs:
             s.close()
         self._subs = []
+        if self.logs is not None:
+            self.logs.close()
+            self.logs = None
 
     # ------------------------------------------------------------------------- the commander's rate
     def serve(self, t: float) -> None:
@@ -188,8 +201,12 @@ class VehicleService:
         ok, why = store.set(r.name, float(r.value))
         return m.ParamReply(ok=ok, reason=why, count=len(store), params=[value(r.name)])
 
+    def _store(self, r: m.MissionRequest):
+        """The store of the request's mission type: the mission, the fence or the rally plan."""
+        return self.vehicle.mission_store.of_type(int(r.mission_type))
+
     def _mission(self, name: str, r: m.MissionRequest) -> m.MissionReply:
-        store = self.vehicle.mission_store
+        store = self._store(r)
         if name == MISSION_CLEAR:
             store.clear()
         items = [item_record(it) for it in store.items] if name == MISSION_DOWNLOAD else []
@@ -198,7 +215,7 @@ class VehicleService:
     def _check(self, q: Query) -> None:
         """The worker: validate an uploaded mission (MissionStore.validate, which stores nothing)."""
         r = q.request
-        store = self.vehicle.mission_store
+        store = self._store(r)
         fallback = StartPose(np.array(r.start_x), np.array(r.start_R)) if r.has_start else None
         items = [record_item(x) for x in r.items]
         try:
@@ -211,7 +228,7 @@ class VehicleService:
     def _store_checked(self, q: Query, items: list, chk) -> None:
         """On the stack's thread: store a checked mission (as MissionStore.replace does after its own
         check) only while its request is within its deadline, and reply."""
-        store = self.vehicle.mission_store
+        store = self._store(q.request)
         if q.expired(q.request.timeout_s):
             self.counters["expired"] += 1
             log.warning("vehicle service: a mission check outlasted its %.2f s: not stored (the bridge "

@@ -21,23 +21,32 @@ __all__ = ["stack_stages"]
 def _geometry() -> None:
     from flightstack.geometry import psi0, rotation_angle
     from flightstack.model import VehicleParams, gimbal_angles
+    from flightstack.runtime.fastpath import TRUTH_ACC_SIZE, accumulate_truth
 
     p = VehicleParams()
     eye = np.eye(3)
     psi0(eye, eye)
     rotation_angle(eye)
     gimbal_angles(np.asarray(p.r[0], dtype=float), eye)
+    # the report's truth errors: first called on the plant's first bundle with truth (the warm-up
+    # flight's bundles carry none)
+    z = np.zeros(3)
+    accumulate_truth(np.zeros(TRUTH_ACC_SIZE), eye, z, eye.copy(), z.copy(), True, z, eye)
 
 
 def _hal() -> None:
     # the hardware HAL's gimbal geometry (servo torques and rates from the TA commands)
+    from flightstack.hal.dynamixel import warm_kernels
     from flightstack.hal.hardware import axis_torques, gimbal_rates
+    from flightstack.hal.xl430_loop import warm_loop
     from flightstack.model import VehicleParams
 
     r = np.asarray(VehicleParams().r, dtype=float)
     eye = np.stack([np.eye(3)] * 3)
     axis_torques(np.zeros((3, 3)), eye, r)
     gimbal_rates(eye, np.zeros((3, 3)), r)
+    warm_kernels()  # the servo cycle's packets
+    warm_loop()  # the servo cycle without the GIL (real time)
 
 
 def _delay_predictor() -> None:

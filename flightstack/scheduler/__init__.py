@@ -8,6 +8,8 @@
 - ``configure_realtime``: SCHED_FIFO, affinity, timer slack, gc settings where the system permits.
 - ``flightstack.scheduler.bench``: ``bench_realtime``, ``bench_trigger``
   (``python -m flightstack.scheduler.bench``).
+- ``flightstack.scheduler.gil``: ``GilProbe``, how long other threads hold the GIL while the loop's sample
+  waits, and the switch interval that bounds it.
 """
 
 from flightstack.scheduler.clock import Clock, LockstepClock, ManualClock, MonotonicClock

@@ -439,6 +439,15 @@ class Scheduler:
         """True while ``run`` loops."""
         return self._running
 
+    def activity(self) -> tuple[bool, int]:
+        """(whether another thread is in ``step`` or in a task of ``run`` now, the number of ``step`` calls
+        so far): how a probe tells the loop's own work apart (flightstack.scheduler.gil)."""
+        lock = self._exec_lock
+        if lock.acquire(blocking=False):
+            lock.release()
+            return False, self._step_no
+        return True, self._step_no
+
     # --- statistics ---------------------------------------------------------------------------
     def stats(self) -> list[TaskStats]:
         """Per-task statistics, in dispatch order."""

@@ -53,7 +53,7 @@ def _sitl_error(out: Path) -> str:
 
 
 def run_demo(out: Path | None = None, speed: float | None = 1.0, seed: int = 0, mission: Path = MISSION,
-             progress: bool = True, timeout: float = 600.0) -> dict:
+             progress: bool = True, timeout: float = 600.0, view_port: int | None = None) -> dict:
     """Fly the demo; return its summary (also written to ``out/summary.json``)."""
     from tqdm import tqdm
 
@@ -69,6 +69,8 @@ def run_demo(out: Path | None = None, speed: float | None = 1.0, seed: int = 0, 
            "--speed", "max" if speed is None else str(speed), "--log-dir", str(out / "logs"),
            "--report", str(out / "sitl_report.json"), "--gcs-port", str(gcs_port),
            "--api-port", str(api_port), "--gcs-listen", str(gl), "--api-listen", str(al)]
+    if view_port is not None:  # the 3D view, a fourth process of the SITL
+        cmd += ["--view", "--view-port", str(view_port)]
     summary: dict = {"folder": str(out), "mission": str(mission), "items": len(items)}
     t0 = time.monotonic()
     # the kernels of both SITL processes, compiled here where the user sees the progress (a cold cache:
@@ -80,6 +82,8 @@ def run_demo(out: Path | None = None, speed: float | None = 1.0, seed: int = 0, 
         with Vehicle(f"udpin:127.0.0.1:{gcs_port}", progress=progress) as v:
             say = (lambda s: tqdm.write(s)) if progress else (lambda s: None)
             say(f"demo: starting the SITL (log {out / 'sitl.log'}) ...")
+            if view_port is not None:
+                say(f"demo: the 3D view: open http://127.0.0.1:{view_port}/ in a browser")
             # the SITL's two processes load numba's cache and zenoh first: wait while it runs
             while True:
                 try:
@@ -148,9 +152,12 @@ def add_parser(sub) -> None:
     p.add_argument("--out", default=None, help="output folder (default demo-<UTC time>)")
     p.add_argument("--speed", default="1", help="lockstep pacing (sim s per wall s) or max")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--view", action="store_true", help="watch the flight in the 3D view in the browser")
+    p.add_argument("--view-port", type=int, default=8080, help="the view's HTTP port (default 8080)")
 
 
 def main(args) -> int:
     speed = None if args.speed == "max" else float(args.speed)
-    s = run_demo(Path(args.out) if args.out else None, speed=speed, seed=args.seed)
+    s = run_demo(Path(args.out) if args.out else None, speed=speed, seed=args.seed,
+                 view_port=args.view_port if args.view else None)
     return 0 if len(s.get("reached", [])) == s["items"] else 1

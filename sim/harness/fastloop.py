@@ -2,7 +2,8 @@
 
 Between two pose updates (every 4th vectoring period) nothing needs Python: per period the
 sensor models sample the plant (``sim.sensors._suite_kernel``), the chain's vectoring rate group
-runs (``flightstack.control.chain._vectoring_group``), and the plant integrates its 5 steps
+runs over its packed state (``flightstack.control.step.vectoring_step``, the kernel the flight
+stack's 2 kHz call runs), and the plant integrates its 5 steps
 (``sim.integrator.command_hold`` + ``rkmk4_steps``): the same kernels the object API calls one at
 a time (Plant.step, SensorSuite.sample, ControlChain.vectoring_group), composed here without the
 interpreter in between. The sensor normals are drawn beforehand from the suite's own streams, so
@@ -13,7 +14,7 @@ from __future__ import annotations
 
 from numba import njit
 
-from flightstack.control.chain import _vectoring_group
+from flightstack.control.step import vectoring_step
 from sim.dynamics import w_rel_from_state
 from sim.integrator import command_hold, rkmk4_steps
 from sim.sensors import _suite_kernel
@@ -25,25 +26,22 @@ __all__ = ["run_periods"]
 def run_periods(nper, y, mp, hold, mode, lim, act, steps, dt, f0, n0, winds, cda, arm, rho, air, feet, gp,
                 anchors, ground, acc, u_applied, stats,
                 z_imu, z_att, sp, bias, Gs, offsets, noise,
-                gyro_prev, gE3, cdt, x, z1, z2, c, ybw, sq, sw, ssig, sdsig, sq_t, sw_t, ssig_t, sq_e, ssig_e,
-                sleft, wn, wn_s, slew,
-                q_d, W_d, dW_d, J, m, p, r, b_T, b_m, g, k_q, k_w, gamma, slim, u, u_raw, psi, sat, fault,
-                mx0, mv0, mR0, mgyro, maccel, mR0i, mw_rel,
+                cw, u_hist, sat, fault, q_d, u,
+                mx0, mv0, mR0, mgyro, maccel, mR0i, mw_rel, kap,
                 rec_y, rec_u, rec_qd, rec_sat):
     """nper vectoring periods (see module doc) starting from the measurement already in the m*
     buffers; every period after the first samples its own, and the sample of the period after
     the last is left in the buffers (for the pose update that precedes it). z_imu, z_att, noise
-    hold one row per sample taken: max(nper, 1) (nper = 0 only samples). Returns (periods with a
-    saturated command, ok); ok is False if a command was not finite (the loop stops there)."""
+    hold one row per sample taken: max(nper, 1) (nper = 0 only samples). cw, u_hist, sat, fault:
+    the chain's workspace and its own arrays (``ControlChain``), q_d and u views of it. Returns
+    (periods with a saturated command, ok); ok is False if a command was not finite (the loop stops
+    there)."""
     n_sat_periods = 0
     for j in range(nper):
         if j > 0:
             _measure(y, acc, z_imu[j - 1], z_att[j - 1], noise[j - 1], sp, bias, Gs, offsets,
                      mx0, mv0, mR0, mgyro, maccel, mR0i, mw_rel)
-        n = _vectoring_group(mgyro, maccel, mR0, mR0i, mw_rel, gyro_prev, True, gE3, cdt, x, z1, z2, c, ybw,
-                             sq, sw, ssig, sdsig, sq_t, sw_t, ssig_t, sq_e, ssig_e, sleft, wn, wn_s, slew,
-                             q_d, W_d, dW_d,
-                             J, m, p, r, b_T, b_m, g, k_q, k_w, gamma, slim, u, u_raw, psi, sat, fault)
+        n = vectoring_step(cw, u_hist, sat, fault, mgyro, maccel, mR0, mR0i, mw_rel, kap, False)
         for k in range(54):
             rec_y[j, k] = y[k]
         for i in range(3):

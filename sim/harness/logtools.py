@@ -363,11 +363,20 @@ def main(argv: Sequence[str] | None = None) -> int:
     pp = sub.add_parser("plot", help="PNG plots: pose tracking, pointing errors, TA torques, loop timing")
     pp.add_argument("file")
     pp.add_argument("--out", default=None, help="output folder (default: <file stem>_plots beside it)")
+    pv = sub.add_parser("view", help="the flight in the 3D view in the browser, with a time slider")
+    pv.add_argument("file")
+    from sim.view.cli import add_view_args
+
+    add_view_args(pv)
     args = parser.parse_args(list(argv) if argv is not None else None)
     if not Path(args.file).is_file():
         print(f"tricopter log: no such file: {args.file}", file=sys.stderr)
         return 1
     try:
+        if args.action == "view":
+            from sim.view.cli import log_view
+
+            return log_view(args.file, args.host, args.port, args.rate)
         if args.action == "info":
             sys.stdout.write(log_info(args.file))
         else:

@@ -1,21 +1,28 @@
-"""Helpers for protocol tests: free UDP ports, a stand-in vehicle behind a bridge, a lossy UDP proxy.
+"""Helpers for protocol tests: free UDP ports, a stand-in vehicle behind a bridge, a lossy UDP proxy, and
+the SITL as its three processes.
 
 Test infrastructure (used by tests/test_mavlink_*.py, tests/test_gcs.py, tests/test_sitl_clients.py and
-the SITL flows); the vehicle here is the KINEMATIC STAND-IN (sim.harness.standin), not the flight stack.
+the SITL flows); the vehicle of :class:`StandInHarness` is the KINEMATIC STAND-IN (sim.harness.standin),
+not the flight stack; :class:`SitlProcesses` runs the real one.
 """
 
 from __future__ import annotations
 
+import os
 import random
 import select
+import signal
 import socket
+import subprocess
+import sys
 import threading
 from collections.abc import Callable
+from pathlib import Path
 
 from flightstack.mavlink.bridge import Bridge, BridgeConfig
 from sim.harness.standin import KinematicStandIn, StandInRunner
 
-__all__ = ["free_udp_port", "StandInHarness", "LossyUdpProxy"]
+__all__ = ["free_udp_port", "StandInHarness", "LossyUdpProxy", "SitlProcesses"]
 
 
 def free_udp_port() -> int:
@@ -113,3 +120,60 @@ class LossyUdpProxy:
         self._t.join(timeout=1.0)
         self.a.close()
         self.b.close()
+
+
+class SitlProcesses:
+    """``tricopter sim``, ``tricopter stack`` and ``tricopter mavlink`` as three processes (the SITL's),
+    on free ports, each stopped by its own pid; logs in ``folder``.
+
+    The bridge listens for ground stations on ``gcs_listen`` and sends its telemetry to ``gcs_port``
+    (default a free port nobody reads); ``ep_bridge`` is where the stack listens for the bridge (a zenoh
+    session connecting there reaches the bridge too, by zenoh's gossip). ``stack_args`` / ``bridge_args``:
+    more options (``--log-dir``, ``--state-dir``, ``--hover`` ...).
+    """
+
+    def __init__(self, folder: Path, speed: str = "1", stack_args: tuple[str, ...] = ("--log-dir", ""),
+                 bridge_args: tuple[str, ...] = (), gcs_port: int | None = None, seed: int = 1) -> None:
+        from flightstack.bus.net import free_endpoint
+
+        self.folder = Path(folder)
+        self.ep, self.ep_bridge = free_endpoint(), free_endpoint()
+        self.gcs_listen = free_udp_port()
+        self.gcs_port = free_udp_port() if gcs_port is None else gcs_port
+        self.bridge_args = tuple(bridge_args)
+        self.procs: dict[str, subprocess.Popen] = {}
+        common = ["--seed", str(seed), "--duration", "3000"]
+        self._start("plant", ["sim", "--listen", self.ep, "--speed", speed, *common])
+        self._start("stack", ["stack", "--connect", self.ep, "--bridge-endpoint", self.ep_bridge, *common,
+                              *stack_args])
+        self.start_bridge()
+
+    def _start(self, name: str, args: list[str]) -> None:
+        log = open(self.folder / f"{name}.log", "a")  # noqa: SIM115 - the child writes it
+        root = Path(__file__).resolve().parents[2]
+        self.procs[name] = subprocess.Popen([sys.executable, "-m", "sim.harness.cli", *args], cwd=root,
+                                            stdout=log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+                                            start_new_session=True)
+        log.close()
+
+    def start_bridge(self) -> None:
+        self._start("bridge", ["mavlink", "--connect", self.ep_bridge, "--gcs-port", str(self.gcs_port),
+                               "--api-port", "0", "--gcs-listen", str(self.gcs_listen), *self.bridge_args])
+
+    def stop(self, name: str) -> None:
+        p = self.procs.pop(name)
+        if p.poll() is None:
+            p.send_signal(signal.SIGTERM)
+            try:
+                p.wait(20)
+            except subprocess.TimeoutExpired:
+                os.killpg(p.pid, signal.SIGKILL)  # its own session
+                p.wait(5)
+
+    def close(self) -> None:
+        for name in ("bridge", "stack", "plant"):
+            if name in self.procs:
+                self.stop(name)
+
+    def log_tail(self, n: int = 1500) -> str:
+        return "\n".join((self.folder / f"{k}.log").read_text()[-n:] for k in ("plant", "stack", "bridge"))

@@ -51,6 +51,9 @@ def add_parsers(sub) -> None:
     from sim.harness import demo
 
     demo.add_parser(sub)
+    from sim.view import cli as view_cli
+
+    view_cli.add_parser(sub)
     p = sub.add_parser("sim", help="the plant process alone (publishes sensors, applies commands)")
     _zenoh_args(p)
     _common(p)
@@ -93,6 +96,8 @@ def add_parsers(sub) -> None:
     p.add_argument("--low-latency", action=argparse.BooleanOptionalAction, default=True,
                    help="zenoh's low-latency transport between the two (default on)")
     p.add_argument("--log-dir", default="logs", help="ULog folder, one file per flight ('' to disable)")
+    p.add_argument("--view", action="store_true", help="start the 3D view in the browser with the flight")
+    p.add_argument("--view-port", type=int, default=None, help="the view's HTTP port (default 8080)")
     _param_args(p)
     _mavlink_args(p)
 
@@ -122,19 +127,24 @@ def _mavlink_args(p: argparse.ArgumentParser, bridge: bool = False) -> None:
     g.add_argument("--gcs-listen", type=int, default=18570, help="local UDP port of the GCS link (0: free)")
     g.add_argument("--api-listen", type=int, default=14580, help="local UDP port of the API link (0: free)")
     g.add_argument("--system-id", type=int, default=1, help="MAVLink system id")
+    g.add_argument("--state-dir", default="", metavar="DIR",
+                   help="where the MAVLink signing key and its last timestamp persist, one file per system "
+                        "id (mavlink-signing-key-<id>.bin); default '': in memory only")
 
 
 def _mavlink_cfg(args) -> dict | None:
     if getattr(args, "no_mavlink", False):
         return None
     return {"gcs_port": args.gcs_port or None, "api_port": args.api_port or None,
-            "gcs_listen": args.gcs_listen, "api_listen": args.api_listen, "system_id": args.system_id}
+            "gcs_listen": args.gcs_listen, "api_listen": args.api_listen, "system_id": args.system_id,
+            "state_dir": args.state_dir or None}
 
 
 def _mavlink_argv(args) -> list[str]:
     """The bridge process' MAVLink options."""
     return ["--gcs-port", str(args.gcs_port), "--api-port", str(args.api_port), "--gcs-listen",
-            str(args.gcs_listen), "--api-listen", str(args.api_listen), "--system-id", str(args.system_id)]
+            str(args.gcs_listen), "--api-listen", str(args.api_listen), "--system-id", str(args.system_id),
+            "--state-dir", args.state_dir]
 
 
 def add_passthrough_parsers(sub) -> None:
@@ -263,7 +273,16 @@ def cmd_sim(args) -> int:
                     bus.use(mb)
         if why is None:
             node.peer_ready = True  # the stack is ready: the dead-peer timeout holds from exchange 0
+            rt = None
+            if cfg.realtime:
+                from flightstack.scheduler import configure_realtime
+
+                # the loop thread (this one) as the stack's: SCHED_FIFO where permitted, no timer slack, so
+                # that the machine's other work does not delay a sample or the wake-up on its command
+                # (not when spinning: a SCHED_FIFO thread that busy-waits starves the process' others)
+                rt = configure_realtime(priority=None if cfg.spin else 50)
             report = node.run()
+            report["realtime"] = rt
         else:
             if not node.stop_event.is_set():
                 logging.getLogger("sim").error("%s", why)
@@ -441,13 +460,17 @@ def cmd_mavlink(args) -> int:
 
     _log_setup("mavlink")
     log = logging.getLogger("mavlink")
+    if not args.listen:
+        # a loopback listener of its own, so a peer that reaches the stack (tricopter status) is told of
+        # the bridge by zenoh's gossip and hears its topics: peers do not forward each other's
+        args.listen = ["tcp/127.0.0.1:0"]
     with _bus(args) as bus:
         beacon = StartupBeacon(bus, "bridge")
         try:
             node = BridgeNode(bus, BridgeConfig(**_mavlink_cfg(args)))
-        except OSError as exc:  # a port taken
-            log.error("cannot open the MAVLink links: %s", exc)
-            beacon.failed(f"cannot open the MAVLink links: {exc}"[:200])
+        except (OSError, ValueError) as exc:  # a port taken, a broken key file
+            log.error("cannot start the MAVLink bridge: %s", exc)
+            beacon.failed(f"cannot start the MAVLink bridge: {exc}"[:200])
             time.sleep(0.6)  # one more heartbeat carries it to the stack
             beacon.close()
             return 2
@@ -469,6 +492,7 @@ def cmd_sitl(args) -> int:
                      report=args.report, paper_laws=args.paper_laws, low_latency=args.low_latency,
                      spin=bool(args.spin), exchange=args.exchange,
                      mavlink=None if args.no_mavlink else _mavlink_argv(args),
+                     view=(["--port", str(args.view_port)] if args.view_port else []) if args.view else None,
                      extra_stack_args=["--log-dir", args.log_dir,
                                        *(["--no-mavlink"] if args.no_mavlink else []),
                                        *(f"--param={n}={v!r}" for n, v in args.param)])
@@ -493,14 +517,17 @@ def cmd_devices(args) -> int:
 
 
 def cmd_status(args) -> int:
-    """Print the latest SchedulerStatus (per-task timing) and CommanderStatus of a running stack."""
-    from flightstack.msg.topics import COMMANDER_STATUS, SCHEDULER_STATUS
+    """Print the latest SchedulerStatus (per-task timing), CommanderStatus and the MAVLink bridge's
+    MavlinkStatus (traffic, signing, refusals) of a running stack."""
+    from flightstack.msg.topics import COMMANDER_STATUS, MAVLINK_STATUS, SCHEDULER_STATUS
 
     with _bus(args) as bus:
         sch, com = bus.mailbox(SCHEDULER_STATUS), bus.mailbox(COMMANDER_STATUS)
+        mav = bus.mailbox(MAVLINK_STATUS)
         s = sch.wait_for(None, timeout=args.timeout)
         c = com.wait_for(None, timeout=args.timeout)
-    if s is None and c is None:
+        b = mav.wait_for(None, timeout=min(args.timeout, 1.5))  # 1 Hz; no bridge: none
+    if s is None and c is None and b is None:
         print(f"tricopter status: no status from vehicle {args.vehicle!r} within {args.timeout} s",
               file=sys.stderr)
         return 1
@@ -515,6 +542,14 @@ def cmd_status(args) -> int:
             print(f"{k.name:<12}{1 / k.period_s:>9.1f}{k.runs:>9}{k.exec_p50_s * 1e6:>9.1f}us"
                   f"{k.exec_p99_s * 1e6:>9.1f}us{k.exec_max_s * 1e6:>9.1f}us{k.jitter_p99_s * 1e6:>9.1f}us"
                   f"{k.deadline_misses:>8}")
+    if b is not None:
+        sig = ("off (no key)" if not b.signing_key else
+               f"{'on' if b.signing_enforced else 'key set, not enforced'} (MAV_SIGN_CFG {b.sign_cfg}; key "
+               f"{b.key_file or 'in memory only'})")
+        print(f"MAVLink system {b.system_id}: rx {b.rx}  tx {b.tx}  malformed {b.parse_errors}")
+        print(f"signing {sig}: refused {b.refused_unsigned} unsigned, {b.refused_bad_signature} bad "
+              f"signature (wrong key or replayed); accepted {b.accepted_signed} signed, "
+              f"{b.accepted_unsigned} unsigned let through")
     return 0
 
 
@@ -524,8 +559,14 @@ def cmd_demo(args) -> int:
     return main(args)
 
 
+def cmd_view(args) -> int:
+    from sim.view.cli import main
+
+    return main(args)
+
+
 COMMANDS = {"demo": cmd_demo, "sim": cmd_sim, "stack": cmd_stack, "mavlink": cmd_mavlink, "sitl": cmd_sitl,
-            "log": cmd_log, "devices": cmd_devices, "status": cmd_status}
+            "log": cmd_log, "devices": cmd_devices, "status": cmd_status, "view": cmd_view}
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -284,14 +284,10 @@ class _CompiledPeriods:
                             plant._zero43, plant._zero43)
         self._air = (plant._cda, plant._arm, plant._rho, plant.wind is not None, plant._feet, plant._gp,
                      plant._anchors, plant.ground, plant.acc, plant.u_applied, plant.stats)
-        sh, bw, o = chain.shaper, chain._sig_f, chain._out
-        self._chain_args = (chain._gyro_prev, chain.gE3, chain.dt, chain._sig_x, bw._z1, bw._z2, bw._c, bw._y,
-                            sh.q, sh.w, sh.spin, sh.spin_rate, sh.q_t, sh.w_t, sh.spin_t, sh.q_e, sh.spin_e,
-                            sh.left, sh.wn, sh.wn_s, sh.spin_slew, chain._q_d, chain._W_d, chain._dW_d,
-                            *chain._vec_args, *chain._vec_gains, chain._lim, o.u, o.u_raw, o.psi, o.saturated,
-                            o.vectoring_fault)
+        o = chain._out
+        self._chain_args = chain.workspace() + (chain._q_d, o.u)
         m = meas
-        self._meas_args = (m.x0, m.v0, m.R0, m.gyro, m.accel, m.R0i, m.w_rel)
+        self._meas_args = (m.x0, m.v0, m.R0, m.gyro, m.accel, m.R0i, m.w_rel, m.ta_gain)
 
     def run(self, k: int, m: int, noise: np.ndarray) -> None:
         plant, chain = self.plant, self.chain
@@ -301,17 +297,12 @@ class _CompiledPeriods:
                 winds[j] = plant.wind.velocity((plant.n + j * self.steps) * plant.dt)
         z_imu, z_att = self.sensors.draw(m)
         rec = self.rec
-        n_sat, ok = run_periods(m, plant.y, *self._plant_args, winds, *self._air,
+        chain.start_periods()
+        _, ok = run_periods(m, plant.y, *self._plant_args, winds, *self._air,
                                 z_imu, z_att, *self.sensors.kernel_args(), noise,
                                 *self._chain_args, *self._meas_args,
                                 rec.y[k : k + m], rec.u[k : k + m], rec.q_d[k : k + m], rec.sat[k : k + m])
         plant.n += m * self.steps
-        chain.k += m
-        chain.samples += m
-        chain._have_prev = True
-        if n_sat:
-            chain.saturation_count += n_sat
-            chain.alloc_saturated = True
         if not ok:
             raise ValueError("actuator command is not finite")
         rec.t[k : k + m] = (k + np.arange(m)) / chain.gains.rates.vectoring_hz

@@ -97,6 +97,8 @@ class SitlConfig:
     #: the MAVLink bridge process' options (its ports: ``tricopter mavlink --help``); None, or
     #: ``--no-mavlink`` among ``extra_stack_args``: no bridge
     mavlink: list[str] | None = field(default_factory=list)
+    #: the 3D view's options (``tricopter view --help``: --port, --host, --rate); None: no view
+    view: list[str] | None = None
     grace_s: float = 5.0
 
 
@@ -147,6 +149,13 @@ def run_sitl(cfg: SitlConfig) -> dict:
     bridge_ep = free_endpoint() if bridged(cfg) else None
     sim_cmd, stack_cmd, bridge_cmd = process_args(cfg, endpoint, sim_rep, stack_rep, bridge_ep, bridge_rep)
     children = [("plant", sim_cmd), ("stack", stack_cmd)] + ([("bridge", bridge_cmd)] if bridge_cmd else [])
+    if cfg.view is not None:
+        # the view reaches the plant on its endpoint and the stack on one of its own (zenoh peers do
+        # not forward between peers); it only subscribes to telemetry
+        view_ep = free_endpoint()
+        stack_cmd += ["--listen", view_ep]
+        children.append(("view", [sys.executable, "-m", "sim.harness.cli", "view", "--connect", endpoint,
+                                  "--connect", view_ep, "--vehicle", cfg.vehicle, *cfg.view]))
     env = dict(os.environ)
     procs: dict[str, subprocess.Popen] = {}
     tails: dict[str, ErrorTail] = {}
@@ -176,9 +185,10 @@ def run_sitl(cfg: SitlConfig) -> dict:
                         print(f"tricopter sitl: the {name} process exited with code {rc}: {errors[name]}",
                               file=sys.stderr)
             time.sleep(0.05)
-        if "bridge" in procs and procs["bridge"].poll() is None and not stopping["flag"]:
-            # its stack is done (once only: a second SIGTERM during its exit would kill it)
-            procs["bridge"].send_signal(signal.SIGTERM)
+        for name in ("bridge", "view"):
+            if name in procs and procs[name].poll() is None and not stopping["flag"]:
+                # its stack is done (once only: a second SIGTERM during its exit would kill it)
+                procs[name].send_signal(signal.SIGTERM)
     finally:
         deadline = time.perf_counter() + cfg.grace_s
         for p in procs.values():
@@ -209,6 +219,13 @@ def run_sitl(cfg: SitlConfig) -> dict:
         "psi0_max_pct": stack.get("psi0_max_pct"),
         "exchange_latency_p50_s": plant.get("exchange_latency_p50_s"),
         "exchange_latency_p99_s": plant.get("exchange_latency_p99_s"),
+        # real time: the 2 kHz deadlines end to end as the plant saw them, beside the stack's count of
+        # its vectoring task's releases that finished late (which sees neither exchange's leg)
+        "deadlines_2khz": None if not plant.get("deadlines") else {
+            **plant["deadlines"],
+            "task_release_misses": ((stack.get("tasks") or {}).get("vectoring") or {}).get(
+                "deadline_misses")},
+        "plant_cpu_share_pct": plant.get("cpu_share_pct"),
         "peak_rss_mb": {"plant": plant.get("peak_rss_mb"), "stack": stack.get("peak_rss_mb")},
         "stack_lost": plant.get("stack_lost"),
         "plant_lost": stack.get("plant_lost"),
