@@ -66,7 +66,9 @@ class PlantNodeConfig:
     blocking (keeps this process' CPU out of idle; see flightstack.bus.Poller); command_delay:
     lockstep only, each answer reaches the actuators this much after its sample (sim.delay; None:
     at the sample, the answer held for the whole period); realtime_spin_s: real time, how long a
-    wait for a command busy-waits before it blocks (``spin``: the whole wait).
+    wait for a command busy-waits before it blocks (``spin``: the whole wait); spawn: where the
+    vehicle stands at the start, (east, north) [m] in the inertial frame (its CM above that point at
+    Eq. (48)'s height).
     """
 
     seed: int = 0
@@ -86,6 +88,7 @@ class PlantNodeConfig:
     spin: bool = False
     command_delay: CommandDelay | None = None
     realtime_spin_s: float = REALTIME_SPIN_S
+    spawn: tuple[float, float] = (0.0, 0.0)
 
 
 class RealtimeDeadlines:
@@ -159,16 +162,22 @@ def _command_feed(bus):
 class PlantNode:
     """The plant on a bus: publishes sensors, applies actuator commands."""
 
-    def __init__(self, bus, cfg: PlantNodeConfig, params: VehicleParams | None = None) -> None:
+    def __init__(self, bus, cfg: PlantNodeConfig, params: VehicleParams | None = None,
+                 wind: object = "config") -> None:
+        """``wind``: the wind model to fly in ("config": the one ``cfg.wind`` names; one model shared
+        by several plants is one wind field, sim.world)."""
         self.bus = bus
         self.cfg = cfg
         self.params = params or VehicleParams()
         self.steps = round(1.0 / (cfg.vectoring_hz * cfg.dt))
         if abs(self.steps * cfg.dt * cfg.vectoring_hz - 1.0) > 1e-9:
             raise ValueError(f"dt {cfg.dt} s does not divide the vectoring period")
-        wind = None if cfg.ideal and cfg.wind == "default" else wind_from_spec(cfg.wind)
+        if isinstance(wind, str) and wind == "config":
+            wind = None if cfg.ideal and cfg.wind == "default" else wind_from_spec(cfg.wind)
         self.sensors = SensorSuite(seed=cfg.seed, params=self.params, ideal=cfg.ideal)
-        self.plant = Plant(self.params, initial_state(spin=cfg.spin0), dt=cfg.dt, ground=cfg.ground,
+        state = initial_state(spin=cfg.spin0)
+        state.x0[0:2] = cfg.spawn
+        self.plant = Plant(self.params, state, dt=cfg.dt, ground=cfg.ground,
                            wind=wind, actuators=cfg.actuators, sensors=self.sensors)
         self.k = 0
         # seed, truth and wind for the stack's flight log only (its logger alone subscribes), at exchange

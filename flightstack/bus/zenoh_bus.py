@@ -75,6 +75,7 @@ class ZenohBus(Bus):
     congestion control (telemetry topics) a large message is then more likely to be dropped;
     extra: more zenoh config insertions. Opening a peer never waits for its connect endpoints
     (zenoh keeps retrying in the background); a client fails at once if no router answers.
+    ``sibling(vehicle)``: another vehicle's bus on this one's session (the multi-vehicle world).
     """
 
     def __init__(self, vehicle: str = DEFAULT_VEHICLE, *, mode: str = "peer",
@@ -97,12 +98,27 @@ class ZenohBus(Bus):
         if low_latency:
             extra = {**LOW_LATENCY, **(extra or {})}
         self._session = zenoh.open(zenoh_config(mode, self.listen, connect, multicast_scouting, extra))
+        self._owner: ZenohBus | None = None  # a sibling's: the bus whose session it shares
         self._pubs: dict[str, Any] = {}
         self._subs: dict[str, _TopicSub] = {}
         self._raw_subs: list[Any] = []
         self._zlock = threading.Lock()
         log.info("zenoh %s %s: vehicle %r, listen %s, connect %s, multicast scouting %s", mode, self.zid,
                  vehicle, self.listen or "-", connect or "-", "on" if multicast_scouting else "off")
+
+    def sibling(self, vehicle: str) -> ZenohBus:
+        """A bus of another vehicle (keys ``tricopter/<vehicle>/...``) on this bus' zenoh session: one
+        process serving several vehicles (``tricopter world``) is one peer with one set of endpoints.
+        Closing it undeclares its own publishers and subscriptions only; the session closes with this
+        bus."""
+        bus = object.__new__(ZenohBus)
+        Bus.__init__(bus, vehicle)
+        bus.mode, bus.listen, bus.connect = self.mode, self.listen, self.connect
+        bus.direct_callbacks, bus.low_latency = self.direct_callbacks, self.low_latency
+        bus._session, bus._owner = self._session, self
+        bus._pubs, bus._subs, bus._raw_subs = {}, {}, []
+        bus._zlock = threading.Lock()
+        return bus
 
     # --- info ------------------------------------------------------------------------------
     @property
@@ -305,5 +321,7 @@ class ZenohBus(Bus):
                 z.undeclare()
             except Exception:  # noqa: BLE001 - undeclaring on a dying session is best effort
                 log.debug("undeclare failed", exc_info=True)
+        if self._owner is not None:
+            return  # a sibling: the session is its owner's
         self._session.close()
         log.info("zenoh %s closed", self.zid)

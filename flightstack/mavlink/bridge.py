@@ -3,8 +3,10 @@
 Endpoints as PX4 SITL: the vehicle sends to udp 127.0.0.1:14550 (ground stations) and :14540
 (offboard API, where MAVSDK listens) and listens on its own ports (18570 and 14580 by default; pass 0
 to get free ports, see :attr:`Bridge.ports`); it answers each peer at the address the peer writes from
-(every peer that wrote to a link also gets that link's telemetry). Frames at the boundary: local NED
-and body FRD (flightstack.frames converts to the stack's ENU / RFU).
+(every peer that wrote to a link also gets that link's telemetry). Several vehicles on one host follow
+PX4's multi-instance convention (:func:`instance_ports`): instance i has system id i + 1, sends to the
+ground stations' 14550 from 18570 + i and to the API's 14540 + i from 14580 + i. Frames at the
+boundary: local NED and body FRD (flightstack.frames converts to the stack's ENU / RFU).
 
 Services: HEARTBEAT (1 Hz, MAV_AUTOPILOT_PX4, MAV_TYPE_TRICOPTER, PX4 custom_mode), AUTOPILOT_VERSION,
 telemetry streams with default rates, SET_MESSAGE_INTERVAL / GET_MESSAGE_INTERVAL / REQUEST_MESSAGE,
@@ -76,13 +78,33 @@ from flightstack.mavlink.streams import DEFAULT_RATES_API, DEFAULT_RATES_GCS, he
 from flightstack.mavlink.vehicle import Severity, Telemetry, VehicleApi, VehicleUnavailableError
 from flightstack.msg.messages import NavState
 
-__all__ = ["Bridge", "BridgeConfig", "DEFAULT_RATES_GCS", "DEFAULT_RATES_API", "MAV"]
+__all__ = ["Bridge", "BridgeConfig", "DEFAULT_RATES_GCS", "DEFAULT_RATES_API", "MAV", "instance_ports",
+           "PX4_BASE_PORT"]
 
 MAV = mavlink2
 _MAV_TYPE_GCS = MAV.MAV_TYPE_GCS
 
 #: a message handler: (the link it came on, the peer's address, the message)
 Handler = Callable[[Link, tuple[str, int], object], None]
+
+
+#: the API link's remote port of instance 0 in PX4 SITL; the other ports keep their distance from it
+PX4_BASE_PORT = 14540
+
+
+def instance_ports(instance: int = 0, base_port: int = PX4_BASE_PORT) -> dict[str, int]:
+    """PX4's multi-instance UDP ports (``px4-rc.mavlink``) of vehicle ``instance`` (from 0): every instance
+    sends to the ground stations' port 14550 from its local port 18570 + i, and to the offboard API at
+    14540 + i from 14580 + i. ``base_port`` moves the whole table by base_port - 14540 (tests, or a host
+    where PX4 itself runs): the BridgeConfig fields gcs_port, gcs_listen, api_port, api_listen."""
+    if instance < 0:
+        raise ValueError(f"instance {instance}: counted from 0")
+    d = int(base_port) - PX4_BASE_PORT
+    ports = {"gcs_port": 14550 + d, "gcs_listen": 18570 + d + instance, "api_port": 14540 + d + instance,
+             "api_listen": 14580 + d + instance}
+    if not all(0 < p < 65536 for p in ports.values()):
+        raise ValueError(f"base port {base_port}, instance {instance}: ports {ports} out of range")
+    return ports
 
 
 @dataclass

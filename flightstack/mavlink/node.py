@@ -92,7 +92,8 @@ class BridgeNode:
             keeper.join(timeout=2.0)
             B.stop()
             V.close()
-        return {"process": "bridge", "wall_seconds": time.perf_counter() - wall0, "ports": self.ports,
+        return {"process": "bridge", "system_id": B.cfg.system_id,
+                "wall_seconds": time.perf_counter() - wall0, "ports": self.ports,
                 "polls": self.polls, "counters": B.stats(), "signing": B.signing.status(),
                 "logs": dict(B.logs.counters), "vehicle": dict(V.counters),
                 "bus": self.bus.stats.snapshot()}

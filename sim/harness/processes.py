@@ -2,7 +2,8 @@
 alone, which starts its MAVLink bridge as a child process unless told one runs elsewhere: the plant
 and the stack can run on two machines), ``mavlink`` (the MAVLink bridge alone, a zenoh node),
 ``sitl`` (plant, stack and bridge, over zenoh, the per-sample exchange over a shared-memory mailbox on
-one host) and ``status``."""
+one host; with ``--vehicles N`` the ``world`` process, every plant on one clock, N stacks and N
+bridges) and ``status``."""
 
 from __future__ import annotations
 
@@ -10,6 +11,7 @@ import argparse
 import json
 import logging
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -63,12 +65,27 @@ def add_parsers(sub) -> None:
     p.add_argument("--actuators", choices=("paper", "gimbal", "servo"), default=None,
                    help="actuator model (servo: PWM-mode XL430s, for the hardware bench)")
 
+    p = sub.add_parser("world", help="the plants of N vehicles in one process, one clock, one wind field "
+                                     "(tricopter sitl --vehicles N starts it)")
+    _zenoh_args(p)
+    _common(p)
+    p.add_argument("--vehicles", type=int, default=1,
+                   help="how many vehicles (keys tricopter/<vehicle>_<i>/...)")
+    p.add_argument("--spawn", type=_point, action="append", default=[], metavar="E,N",
+                   help="vehicle i's start, east and north [m] (repeat once per vehicle; default: a row "
+                        "along east, 2 m apart)")
+    p.add_argument("--speed", type=_speed, default=1.0, help="lockstep pacing, sim s per wall s, or max")
+    p.add_argument("--no-truth", action="store_true", help="do not publish the true states")
+
     p = sub.add_parser("stack", help="the flight-stack process alone")
     _zenoh_args(p)
     _common(p)
     p.add_argument("--hover", type=float, default=None, help="take off to this height [m] and hold")
     p.add_argument("--paper-laws", action="store_true", help="no integral action")
     p.add_argument("--log-dir", default="logs", help="ULog folder, one file per flight ('' to disable)")
+    p.add_argument("--home", type=_point, default=None, metavar="E,N",
+                   help="home at this ground point, east and north [m] of the global origin (PX4 takes home "
+                        "where the vehicle stands; default the origin)")
     _param_args(p)
     _mavlink_args(p)
     p.add_argument("--bridge-endpoint", default=None, metavar="EP",
@@ -98,8 +115,23 @@ def add_parsers(sub) -> None:
     p.add_argument("--log-dir", default="logs", help="ULog folder, one file per flight ('' to disable)")
     p.add_argument("--view", action="store_true", help="start the 3D view in the browser with the flight")
     p.add_argument("--view-port", type=int, default=None, help="the view's HTTP port (default 8080)")
+    p.add_argument("--vehicles", type=int, default=None, metavar="N",
+                   help="N vehicles: one world process (every plant, one clock, one wind field), N stacks "
+                        "and N bridges on one zenoh network; vehicle i is <vehicle>_<i> (N = 1: <vehicle>), "
+                        "MAVLink instance i (default: the single plant process)")
+    p.add_argument("--spawn", type=_point, action="append", default=[], metavar="E,N",
+                   help="with --vehicles: vehicle i's start, east and north [m], once per vehicle "
+                        "(default: a row along east, 2 m apart)")
     _param_args(p)
-    _mavlink_args(p)
+    _mavlink_args(p, instance=False)
+
+
+def _point(text: str) -> tuple[float, float]:
+    try:
+        e, n = (float(v) for v in text.split(","))
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"expected E,N in metres, got {text!r}") from None
+    return e, n
 
 
 def _param(text: str) -> tuple[str, float]:
@@ -118,32 +150,64 @@ def _param_args(p: argparse.ArgumentParser) -> None:
                         "TRI_VEC_DLY=6e-4); an unknown name or a value out of range is refused")
 
 
-def _mavlink_args(p: argparse.ArgumentParser, bridge: bool = False) -> None:
-    g = p.add_argument_group("MAVLink (PX4 SITL's ports by default)")
+def _mavlink_args(p: argparse.ArgumentParser, bridge: bool = False, instance: bool = True) -> None:
+    g = p.add_argument_group("MAVLink (PX4 SITL's ports by default; several vehicles: PX4's multi-instance "
+                             "table, docs/mavlink.md)")
     if not bridge:
         g.add_argument("--no-mavlink", action="store_true", help="no MAVLink bridge")
-    g.add_argument("--gcs-port", type=int, default=14550, help="UDP port ground stations listen on")
-    g.add_argument("--api-port", type=int, default=14540, help="UDP port of the offboard API (MAVSDK)")
-    g.add_argument("--gcs-listen", type=int, default=18570, help="local UDP port of the GCS link (0: free)")
-    g.add_argument("--api-listen", type=int, default=14580, help="local UDP port of the API link (0: free)")
-    g.add_argument("--system-id", type=int, default=1, help="MAVLink system id")
+    if instance:
+        g.add_argument("--instance", type=int, default=0,
+                       help="PX4's instance number i: system id i + 1, local ports 18570 + i and 14580 + i, "
+                            "the API at 14540 + i (given ports and system id are instance 0's, plus i)")
+    g.add_argument("--base-port", type=int, default=14540,
+                   help="move PX4's port table: instance 0's API port (default 14540; the others keep "
+                        "their distance: ground stations at base + 10, local ports base + 4030 + i and "
+                        "base + 40 + i)")
+    g.add_argument("--gcs-port", type=int, default=None, help="UDP port ground stations listen on (14550)")
+    g.add_argument("--api-port", type=int, default=None, help="UDP port of the offboard API, MAVSDK (14540)")
+    g.add_argument("--gcs-listen", type=int, default=None,
+                   help="local UDP port of the GCS link (18570; 0: free)")
+    g.add_argument("--api-listen", type=int, default=None,
+                   help="local UDP port of the API link (14580; 0: free)")
+    g.add_argument("--system-id", type=int, default=None, help="MAVLink system id (1)")
     g.add_argument("--state-dir", default="", metavar="DIR",
                    help="where the MAVLink signing key and its last timestamp persist, one file per system "
                         "id (mavlink-signing-key-<id>.bin); default '': in memory only")
 
 
+def _mavlink_ports(args) -> dict:
+    """The ports and system id of this process' instance: PX4's table (moved by --base-port) where not
+    given; the given local ports, API port and system id are instance 0's, instance i adds i (a port 0,
+    a free one, stays 0); the ground stations' port is every instance's."""
+    from flightstack.mavlink.bridge import instance_ports
+
+    i = int(getattr(args, "instance", 0) or 0)
+    table = instance_ports(0, args.base_port)
+    out = {"gcs_port": table["gcs_port"] if args.gcs_port is None else args.gcs_port}
+    for name in ("gcs_listen", "api_port", "api_listen"):
+        v = getattr(args, name)
+        v = table[name] if v is None else v
+        out[name] = v + i if v else v
+    out["system_id"] = (1 if args.system_id is None else args.system_id) + i
+    if not 1 <= out["system_id"] <= 255:
+        raise SystemExit(f"MAVLink system id {out['system_id']} (instance {i}): must be 1..255")
+    return out
+
+
 def _mavlink_cfg(args) -> dict | None:
     if getattr(args, "no_mavlink", False):
         return None
-    return {"gcs_port": args.gcs_port or None, "api_port": args.api_port or None,
-            "gcs_listen": args.gcs_listen, "api_listen": args.api_listen, "system_id": args.system_id,
+    p = _mavlink_ports(args)
+    return {"gcs_port": p["gcs_port"] or None, "api_port": p["api_port"] or None,
+            "gcs_listen": p["gcs_listen"], "api_listen": p["api_listen"], "system_id": p["system_id"],
             "state_dir": args.state_dir or None}
 
 
 def _mavlink_argv(args) -> list[str]:
-    """The bridge process' MAVLink options."""
-    return ["--gcs-port", str(args.gcs_port), "--api-port", str(args.api_port), "--gcs-listen",
-            str(args.gcs_listen), "--api-listen", str(args.api_listen), "--system-id", str(args.system_id),
+    """The bridge process' MAVLink options (this instance's, resolved)."""
+    p = _mavlink_ports(args)
+    return ["--gcs-port", str(p["gcs_port"]), "--api-port", str(p["api_port"]), "--gcs-listen",
+            str(p["gcs_listen"]), "--api-listen", str(p["api_listen"]), "--system-id", str(p["system_id"]),
             "--state-dir", args.state_dir]
 
 
@@ -297,6 +361,118 @@ def cmd_sim(args) -> int:
     return 1 if report["stack_lost"] else 0
 
 
+def vehicle_names(vehicle: str, n: int) -> list[str]:
+    """The key chunk of each of n vehicles: ``<vehicle>`` alone, ``<vehicle>_<i>`` (as PX4's model_i)
+    for several."""
+    return [vehicle] if n == 1 else [f"{vehicle}_{i}" for i in range(n)]
+
+
+def world_spawns(n: int, spawn: list) -> list[tuple[float, float]]:
+    """The given spawn points (one per vehicle), or the row (sim.world.row_spawns)."""
+    from sim.world import row_spawns
+
+    if not spawn:
+        return row_spawns(n)
+    if len(spawn) != n:
+        raise SystemExit(f"--spawn given {len(spawn)} times for {n} vehicles: once per vehicle")
+    return [tuple(map(float, p)) for p in spawn]
+
+
+def cmd_world(args) -> int:
+    """The plants of N vehicles in one process (sim.world), each on its own keys on one zenoh session,
+    each with its own start-up handshake and exchange with its stack."""
+    from flightstack.bus import ZenohBus
+    from flightstack.bus.shm import ExchangeBus
+    from flightstack.bus.startup import ExchangeError, ExchangeOffer, PeerStartup, StartupBeacon
+    from flightstack.jit import compile_counter, compile_stages
+    from sim.node import PlantNodeConfig, install_signal_handlers
+    from sim.warmup import plant_stages
+    from sim.world import World
+
+    _log_setup("world")
+    log = logging.getLogger("world")
+    n = args.vehicles
+    if n < 1:
+        raise SystemExit("--vehicles: at least 1")
+    if args.realtime:
+        raise SystemExit("tricopter world runs in lockstep: one clock for every vehicle (no --realtime)")
+    names = vehicle_names(args.vehicle, n)
+    spawns = world_spawns(n, args.spawn)
+    seeds = [args.seed + i for i in range(n)]
+    counter = compile_counter()
+    cfg = PlantNodeConfig(seed=args.seed, ideal=args.ideal, speed=args.speed, duration=args.duration,
+                          publish_truth=not args.no_truth, spin=bool(args.spin))
+    root = ZenohBus(names[0], listen=args.listen, connect=args.connect, router=args.router,
+                    low_latency=args.low_latency)
+    zbuses = [root, *(root.sibling(v) for v in names[1:])]
+    buses = [ExchangeBus(z) for z in zbuses]
+    beacons = [StartupBeacon(z, "plant") for z in zbuses]
+    watches = [PeerStartup(z, "stack") for z in zbuses]
+    offers: list = []
+    try:
+        def progress(k: int, m: int, stage: str) -> None:
+            for b in beacons:
+                b.stage(k, m, stage)
+
+        try:
+            warm = compile_stages(plant_stages(), who="sim", progress=progress)
+        except BaseException as exc:
+            for b in beacons:
+                b.failed(f"warm-up failed: {exc!r}"[:200])
+            time.sleep(0.6)
+            raise
+        offers = [ExchangeOffer(z, args.exchange) for z in zbuses]
+        world = World(buses, cfg, seeds, spawns)
+        counter.mark_ready()
+        install_signal_handlers(world.stop_event)
+        waited: list[float] = [0.0] * n
+        whys: list[str | None] = [None] * n
+
+        def start(i: int) -> None:  # each vehicle's handshake and exchange, all at once
+            waited[i], whys[i] = _wait_for_peer(watches[i], beacons[i], cfg.startup_timeout, world.stop_event,
+                                                "world")
+            if whys[i] is None:
+                try:
+                    mb = offers[i].negotiate(stop=world.stop_event)
+                except ExchangeError as exc:
+                    whys[i] = str(exc)
+                else:
+                    if mb is not None:
+                        buses[i].use(mb)
+
+        threads = [threading.Thread(target=start, args=(i,), daemon=True) for i in range(n)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        failed = {names[i]: w for i, w in enumerate(whys) if w is not None}
+        if not failed:
+            for node in world.nodes:
+                node.peer_ready = True
+            report = world.run()
+        else:
+            if not world.stop_event.is_set():
+                for v, w in failed.items():
+                    log.error("vehicle %r: %s", v, w)
+                world.stack_lost = [names[i] in failed for i in range(n)]
+            report = world.report(0.0)
+        jit = counter.report()
+        report["startup"] = {"warm_up": warm.as_dict(), "jit": jit,
+                             "vehicles": {names[i]: {"peer_wait_s": waited[i], "peer_failed": whys[i]}
+                                          for i in range(n)}}
+        for i, v in enumerate(names):
+            report["vehicles"][v]["exchange"] = _exchange_report(buses[i], offers[i].why)
+    finally:
+        for o in offers:
+            o.close()
+        for b in (*beacons, *watches):
+            b.close()
+        for b in reversed(buses):  # the siblings before the session's owner
+            b.close()
+    _write(report, args.report)
+    return 1 if report["stack_lost"] else 0
+
+
 #: wall seconds the stack waits for its MAVLink bridge's READY
 BRIDGE_START_S = 60.0
 
@@ -410,6 +586,10 @@ def _run_stack(args, cfg, counter, zbus, bus, bridge_watch) -> tuple[int, dict |
         if hal is not None:
             hal.close()
         return 2, None
+    if getattr(args, "home", None) is not None:  # where this vehicle stands (a multi-vehicle SITL's spawn)
+        import numpy as np
+
+        stack.mission_store.geo.set_home_enu(np.array([*args.home, 0.0]))
     if hal is not None:
         hal.attach(stack)
     counter.mark_ready()
@@ -476,8 +656,10 @@ def cmd_mavlink(args) -> int:
             return 2
         install_signal_handlers(node.stop_event)
         beacon.ready()
-        log.info("links %s (listening), ground stations at udp %s, vehicle %r", node.ports,
-                 {k: v for k, v in (("gcs", args.gcs_port), ("api", args.api_port)) if v}, args.vehicle)
+        ports = _mavlink_ports(args)
+        log.info("system %d: links %s (listening), ground stations at udp %s, vehicle %r", ports["system_id"],
+                 node.ports, {k: v for k, v in (("gcs", ports["gcs_port"]), ("api", ports["api_port"])) if v},
+                 args.vehicle)
         report = node.run()
         beacon.close()
     _write(report, args.report)
@@ -493,12 +675,16 @@ def cmd_sitl(args) -> int:
                      spin=bool(args.spin), exchange=args.exchange,
                      mavlink=None if args.no_mavlink else _mavlink_argv(args),
                      view=(["--port", str(args.view_port)] if args.view_port else []) if args.view else None,
+                     vehicles=args.vehicles, spawn=list(args.spawn),
                      extra_stack_args=["--log-dir", args.log_dir,
                                        *(["--no-mavlink"] if args.no_mavlink else []),
                                        *(f"--param={n}={v!r}" for n, v in args.param)])
+    if args.vehicles is not None and args.view:
+        raise SystemExit("--view shows one vehicle: not with --vehicles")
     report = run_sitl(cfg)
     if not args.report:
-        summary = {k: v for k, v in report.items() if k not in ("plant", "stack", "bridge")}
+        summary = {k: v for k, v in report.items()
+                   if k not in ("plant", "stack", "bridge", "world", "vehicles")}
         print(json.dumps(summary, indent=2))
     ok = all(rc == 0 for rc in report["exit_codes"].values())
     return 0 if ok else 1
@@ -565,8 +751,8 @@ def cmd_view(args) -> int:
     return main(args)
 
 
-COMMANDS = {"demo": cmd_demo, "sim": cmd_sim, "stack": cmd_stack, "mavlink": cmd_mavlink, "sitl": cmd_sitl,
-            "log": cmd_log, "devices": cmd_devices, "status": cmd_status, "view": cmd_view}
+COMMANDS = {"demo": cmd_demo, "sim": cmd_sim, "world": cmd_world, "stack": cmd_stack, "mavlink": cmd_mavlink,
+            "sitl": cmd_sitl, "log": cmd_log, "devices": cmd_devices, "status": cmd_status, "view": cmd_view}
 
 
 if __name__ == "__main__":  # pragma: no cover

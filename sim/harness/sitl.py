@@ -100,6 +100,11 @@ class SitlConfig:
     #: the 3D view's options (``tricopter view --help``: --port, --host, --rate); None: no view
     view: list[str] | None = None
     grace_s: float = 5.0
+    #: N vehicles: one world process (sim.world), N stacks, N bridges (MAVLink instance i, system id
+    #: i + 1); None: the single plant process
+    vehicles: int | None = None
+    #: with ``vehicles``: each vehicle's start (east, north) [m]; empty: a row along east, 2 m apart
+    spawn: list[tuple[float, float]] = field(default_factory=list)
 
 
 def bridged(cfg: SitlConfig) -> bool:
@@ -141,8 +146,93 @@ def process_args(cfg: SitlConfig, endpoint: str, sim_report: str, stack_report: 
     return sim, stack, bridge
 
 
+def fleet_args(cfg: SitlConfig, endpoint: str, folder: Path) -> list[tuple[str, list]]:
+    """The N-vehicle SITL's processes, (name, command line): ``world`` (every plant, listening on
+    ``endpoint``), then per vehicle i ``stack.<i>`` (connecting there; its bridge at an endpoint of its
+    own, home at its spawn point) and ``bridge.<i>`` (MAVLink instance i). Reports go to ``folder``."""
+    from sim.harness.processes import vehicle_names, world_spawns
+
+    n = int(cfg.vehicles)
+    if cfg.realtime:
+        raise ValueError("several vehicles run in lockstep (one clock): no --realtime")
+    names = vehicle_names(cfg.vehicle, n)
+    spawns = world_spawns(n, cfg.spawn)
+    exe = [sys.executable, "-m", "sim.harness.cli"]
+    common = ["--spin" if cfg.spin else "--no-spin", "--exchange", cfg.exchange]
+    if cfg.ideal:
+        common.append("--ideal")
+    if cfg.duration is not None:
+        common += ["--duration", str(cfg.duration)]
+    if cfg.low_latency:
+        common.append("--low-latency")
+    world = [*exe, "world", "--vehicles", str(n), "--vehicle", cfg.vehicle, "--seed", str(cfg.seed), *common,
+             "--listen", endpoint, "--report", str(folder / "world.json"),
+             "--speed", "max" if cfg.speed is None else str(cfg.speed), *cfg.extra_sim_args]
+    for e, nn in (cfg.spawn or []):
+        world += ["--spawn", f"{e},{nn}"]
+    out = [("world", world)]
+    for i, (name, (e, nn)) in enumerate(zip(names, spawns, strict=True)):
+        stack = [*exe, "stack", "--vehicle", name, "--seed", str(cfg.seed + i), *common,
+                 "--connect", endpoint, "--report", str(folder / f"stack.{i}.json"), "--home", f"{e},{nn}",
+                 *cfg.extra_stack_args]
+        if cfg.hover is not None:
+            stack += ["--hover", str(cfg.hover)]
+        if cfg.paper_laws:
+            stack.append("--paper-laws")
+        if bridged(cfg):
+            ep = free_endpoint()
+            stack += ["--bridge-endpoint", ep]
+            out.append((f"stack.{i}", stack))
+            out.append((f"bridge.{i}", [*exe, "mavlink", "--vehicle", name, "--connect", ep, *cfg.mavlink,
+                                        "--instance", str(i), "--report", str(folder / f"bridge.{i}.json"),
+                                        *(["--low-latency"] if cfg.low_latency else [])]))
+        else:
+            out.append((f"stack.{i}", stack))
+    return out
+
+
+class MemoryWatch:
+    """Each child's memory, sampled from /proc while it runs: its peak resident set (VmHWM) and its
+    latest proportional set size (Pss: shared pages, numba's and LLVM's libraries among them, divided
+    among the processes that map them, so the sum over processes is what they take together)."""
+
+    def __init__(self, every_s: float = 1.0) -> None:
+        self.every_s = every_s
+        self.hwm_mb: dict[str, float] = {}
+        self.pss_mb: dict[str, float] = {}
+        self._next = 0.0
+
+    @staticmethod
+    def _field(path: str, name: str) -> float | None:
+        try:
+            with open(path) as f:
+                for line in f:
+                    if line.startswith(name):
+                        return int(line.split()[1]) / 1024.0
+        except OSError:
+            return None
+        return None
+
+    def sample(self, procs: dict) -> None:
+        now = time.monotonic()
+        if now < self._next:
+            return
+        self._next = now + self.every_s
+        for name, p in procs.items():
+            if p.poll() is not None:
+                continue
+            hwm = self._field(f"/proc/{p.pid}/status", "VmHWM:")
+            pss = self._field(f"/proc/{p.pid}/smaps_rollup", "Pss:")
+            if hwm is not None:
+                self.hwm_mb[name] = max(hwm, self.hwm_mb.get(name, 0.0))
+            if pss is not None:
+                self.pss_mb[name] = pss
+
+
 def run_sitl(cfg: SitlConfig) -> dict:
     """Run the SITL to completion (duration, Ctrl-C, SIGTERM or a dead process); the merged report."""
+    if cfg.vehicles is not None:
+        return run_fleet(cfg)
     endpoint = cfg.endpoint or free_endpoint()
     tmp = Path(tempfile.mkdtemp(prefix="tricopter-sitl-"))
     sim_rep, stack_rep, bridge_rep = str(tmp / "sim.json"), str(tmp / "stack.json"), str(tmp / "bridge.json")
@@ -233,6 +323,113 @@ def run_sitl(cfg: SitlConfig) -> dict:
         "pids": {k: p.pid for k, p in procs.items()},
         "exchange": plant.get("exchange"),
     })
+    if cfg.report:
+        Path(cfg.report).write_text(json.dumps(report, indent=2) + "\n")
+    return report
+
+
+def _supervise(children: list[tuple[str, list]], cfg: SitlConfig, main: list[str],
+               memory: MemoryWatch | None = None) -> tuple[dict, dict, float]:
+    """Start the children, wait for every process named in ``main`` to exit (a child that dies is
+    reported with its last error), then stop the rest (bridges, view); (procs, errors, wall seconds)."""
+    env = dict(os.environ)
+    procs: dict[str, subprocess.Popen] = {}
+    tails: dict[str, ErrorTail] = {}
+    errors: dict[str, str] = {}
+    stopping = {"flag": False}
+
+    def stop(signum=None, frame=None) -> None:  # noqa: ARG001
+        stopping["flag"] = True
+        for p in procs.values():
+            if p.poll() is None:
+                p.send_signal(signal.SIGTERM)
+
+    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
+    wall0 = time.perf_counter()
+    try:
+        for name, cmd in children:
+            procs[name] = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE)
+            tails[name] = ErrorTail(procs[name].stderr)
+        exited: dict[str, int] = {}
+        while not all(m in exited for m in main):
+            for name, p in procs.items():
+                if name not in exited and (rc := p.poll()) is not None:
+                    exited[name] = rc
+                    if rc != 0 and not stopping["flag"]:
+                        tails[name].join()
+                        errors[name] = tails[name].last_error() or ""
+                        print(f"tricopter sitl: the {name} process exited with code {rc}: {errors[name]}",
+                              file=sys.stderr)
+            if memory is not None:
+                memory.sample(procs)
+            time.sleep(0.05)
+        for name, p in procs.items():
+            if name not in main and p.poll() is None and not stopping["flag"]:
+                p.send_signal(signal.SIGTERM)  # its stack is done (once: a second would kill its exit)
+    finally:
+        deadline = time.perf_counter() + cfg.grace_s
+        for p in procs.values():
+            while p.poll() is None and time.perf_counter() < deadline:
+                time.sleep(0.05)
+            if p.poll() is None:
+                p.kill()
+        for t in tails.values():
+            t.join()
+        for s, h in old.items():
+            signal.signal(s, h)
+    return procs, errors, time.perf_counter() - wall0
+
+
+def _read(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+def run_fleet(cfg: SitlConfig) -> dict:
+    """The N-vehicle SITL (``tricopter sitl --vehicles N``): the world, N stacks and N bridges; the merged
+    report: the common clock's real-time factor, each vehicle's plant, stack and bridge reports, its
+    MAVLink identity, and the memory each process took."""
+    from sim.harness.processes import vehicle_names
+
+    endpoint = cfg.endpoint or free_endpoint()
+    tmp = Path(tempfile.mkdtemp(prefix="tricopter-sitl-"))
+    children = fleet_args(cfg, endpoint, tmp)
+    n = int(cfg.vehicles)
+    names = vehicle_names(cfg.vehicle, n)
+    memory = MemoryWatch()
+    procs, errors, wall = _supervise(children, cfg, ["world", *(f"stack.{i}" for i in range(n))], memory)
+    world = _read(tmp / "world.json") or {}
+    vehicles = {}
+    for i, name in enumerate(names):
+        stack = _read(tmp / f"stack.{i}.json") or {}
+        bridge = _read(tmp / f"bridge.{i}.json") if f"bridge.{i}" in procs else None
+        vehicles[name] = {
+            "instance": i, "system_id": None if bridge is None else (bridge.get("system_id") or i + 1),
+            "plant": (world.get("vehicles") or {}).get(name), "stack": stack, "bridge": bridge,
+            "position_error_max_m": stack.get("position_error_max_m"),
+            "plant_lost": stack.get("plant_lost"),
+        }
+    per = [f"stack.{i}" for i in range(n)] + [f"bridge.{i}" for i in range(n) if f"bridge.{i}" in procs]
+    pss_total = sum(memory.pss_mb.values()) if memory.pss_mb else None
+    report: dict = {
+        "endpoint": endpoint, "vehicles_n": n, "wall_seconds": wall,
+        "exit_codes": {k: p.returncode for k, p in procs.items()}, "errors": errors,
+        "pids": {k: p.pid for k, p in procs.items()},
+        "real_time_factor": world.get("real_time_factor"),
+        "answer_wait_p50_s": world.get("answer_wait_p50_s"),
+        "answer_wait_p99_s": world.get("answer_wait_p99_s"),
+        "stack_lost": world.get("stack_lost"),
+        "memory_mb": {
+            "peak_rss": dict(memory.hwm_mb), "pss": dict(memory.pss_mb), "pss_total": pss_total,
+            # a vehicle's share: its stack and bridge, and 1/N of the world
+            "pss_per_vehicle": None if pss_total is None else pss_total / n,
+            "peak_rss_per_vehicle_stack_bridge": (sum(memory.hwm_mb.get(k, 0.0) for k in per) / n
+                                                  if memory.hwm_mb else None),
+        },
+        "world": world, "vehicles": vehicles,
+    }
     if cfg.report:
         Path(cfg.report).write_text(json.dumps(report, indent=2) + "\n")
     return report
