@@ -478,7 +478,7 @@ class HardwareActuators:
         self.stats.add("esc_cycle_s", t2 - t1)
         if fresh:
             self.stats.add("esc_write_latency_s", t2 - p.t_actuate)
-        self.counts["esc_cycles"] += 1
+        servo_cycles = None  # counted with the cycle itself, below (a report sees whole cycles)
         if servo_due:
             reads = self.servo.stats["reads"]
             if self.rate_source == "estimate" and rates is not None:
@@ -493,14 +493,14 @@ class HardwareActuators:
                     self._loop.start()
                 self._loop.poll()
                 t3 = time.monotonic()
-                self.counts["servo_cycles"] = self.servo.stats["loop_writes"]
+                servo_cycles = self.servo.stats["loop_writes"]
             else:
                 self.servo.cycle(tau[:, :2], omega)
                 t3 = time.monotonic()
                 self.stats.add("servo_cycle_s", t3 - t2)
                 if fresh:  # the SYNC WRITE leaves at the cycle's start (~0.05 ms to build and write)
                     self.stats.add("servo_write_latency_s", t2 - p.t_actuate)
-                self.counts["servo_cycles"] += 1
+                servo_cycles = self.counts["servo_cycles"] + 1
             if self.servo.enabled:
                 pw = self.servo.readings.pwm_command
                 self.counts["pwm_saturated"] += int(np.count_nonzero(np.abs(pw) >= self.servo.pwm_limit))
@@ -508,7 +508,11 @@ class HardwareActuators:
             if self.servo.stats["reads"] > reads:
                 self.counts["servo_reads"] += 1 if self._loop is None else self.servo.stats["reads"] - reads
                 self._readback(p)
-        self.counts["cycles"] += 1
+        with self._lock:  # the cycle's counts change together: ``report`` never sees half a cycle
+            self.counts["esc_cycles"] += 1
+            if servo_cycles is not None:
+                self.counts["servo_cycles"] = servo_cycles
+            self.counts["cycles"] += 1
         now = time.monotonic()
         self._t_first = now if self._t_first is None else self._t_first
         self._t_last = now
