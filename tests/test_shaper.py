@@ -290,3 +290,39 @@ def test_a_missions_return_item_flies_rtl_modes_return_with_its_parameters() -> 
     assert xs[k:, 2].max() <= home[2] + 3.0 + 0.02
     assert NavState.LAND in modes[k:] and not tel.armed  # landed and disarmed at home
     assert np.hypot(*(xs[-1, :2] - home[:2])) < 0.05
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_compiled_step_is_the_python_reference_bit_for_bit(seed: int) -> None:
+    """shape_step against the shaper as first written in Python (tests/shaper_reference.py), over
+    references that jump, move, rotate through large angles and repeat instants, with velocity-only
+    axes, at the parameters' limits and at loose ones: every output and every peak equal, bit for bit
+    (the flight logs and the recorded flows did not change with the port)."""
+    from tests.shaper_reference import ReferenceShaper
+
+    rng = np.random.default_rng(seed)
+    for limits in (limits_from_params(_store()),
+                   limits_from_params(_store()).min(derived_limits(VehicleModel(), 0.8))):
+        new, ref = SetpointShaper(limits, 3.0), ReferenceShaper(limits, 3.0)
+        x0 = rng.normal(size=3)
+        R0 = R0_from_h_deg(rng.uniform(-180.0, 180.0, 3))
+        new.reset(0.0, x0, R0)
+        ref.reset(0.0, x0, R0)
+        t = 0.0
+        target, R_t = x0.copy(), R0.copy()
+        for k in range(1500):
+            t += DT if k % 97 else 0.0  # now and then the same instant again
+            if k % 300 == 0:  # a jump of position and attitude while followed
+                target = x0 + rng.normal(scale=2.0, size=3)
+                R_t = R0_from_h_deg(rng.uniform(-180.0, 180.0, 3))
+            sp = hold_setpoint(t, target, R_t)
+            sp.v[:] = rng.normal(scale=0.3, size=3)
+            sp.a[:] = rng.normal(scale=0.3, size=3)
+            sp.j[:] = rng.normal(scale=0.3, size=3)
+            sp.w_d[:] = rng.normal(scale=0.2, size=3)
+            sp.dw_d[:] = rng.normal(scale=0.2, size=3)
+            vel_only = rng.random(3) < 0.2 if k % 5 == 0 else None
+            a, b = new.step(t, sp, vel_only), ref.step(t, sp, vel_only)
+            for name in ("x", "v", "a", "j", "R_d", "w_d", "dw_d"):
+                assert np.array_equal(getattr(a, name), getattr(b, name)), (k, name)
+        assert new.peak == ref.peak

@@ -37,11 +37,14 @@ import math
 from dataclasses import asdict, dataclass, fields
 
 import numpy as np
+from numba import njit
 
 from flightstack.frames import R0_to_ned_frd, euler_zyx_from_R
 from flightstack.geometry import exp_so3, log_so3
 from flightstack.params import INT32, REAL32, ParamDef
+from flightstack.pymath import hypot, pmax, pmin
 from flightstack.trajectory.pose import PoseSetpoint
+from flightstack.workspace import Layout
 
 __all__ = [
     "ShapeLimits",
@@ -231,65 +234,214 @@ def _h_deg(R0: np.ndarray) -> np.ndarray:
     return np.degrees(euler_zyx_from_R(R0_to_ned_frd(R0)))
 
 
-def _norm(v) -> float:
-    return math.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+# --- the compiled step ---------------------------------------------------------------------------
+# The shaper's packed state (flightstack.workspace): the shaped pose and its derivatives, the
+# reference's previous angular acceleration, and the scalars S_*
+SHAPER_LAYOUT = Layout(("x", 3), ("v", 3), ("a", 3), ("R", (3, 3)), ("w", 3), ("dw", 3), ("dwr_prev", 3),
+                       ("sc", 10))
+_SX, _SV, _SA, _SR, _SW, _SDW, _SDP, _SSC = (SHAPER_LAYOUT.offset(n) for n in SHAPER_LAYOUT.spans)
+# scalars: time of the last step, flags, and the peaks (``SetpointShaper.peak``)
+S_T, S_HAVE_PREV, S_HAVE_OUT, S_PK_VXY, S_PK_VZ, S_PK_A, S_PK_J, S_PK_W, S_PK_DW = range(9)
+_PEAKS = ("v_xy", "v_z", "a", "j", "w", "dw")
+#: the limits' order in the packed array the step takes (ShapeLimits' fields)
+_LIMITS = ("v_xy", "v_up", "v_dn", "a_xy", "a_up", "a_dn", "j", "w", "dw", "ddw")
+#: the step's output: the shaped x, v, a, j, R, w, dw
+OUT_LAYOUT = Layout(("x", 3), ("v", 3), ("a", 3), ("j", 3), ("R", (3, 3)), ("w", 3), ("dw", 3))
+_OX, _OV, _OA, _OJ, _OR, _OW, _ODW = (OUT_LAYOUT.offset(n) for n in OUT_LAYOUT.spans)
 
 
-def _sat3(v: list[float], lim: float) -> list[float]:
-    """v scaled to norm <= lim (direction kept). Plain floats: the step runs at the pose rate and
-    numpy's per-call overhead on 3-vectors would cost several times the arithmetic."""
-    n = _norm(v)
+@njit(cache=True)
+def _max_speed(jerk: float, accel: float, d: float) -> float:
+    """``max_speed_from_distance(jerk, accel, d)`` to rest, compiled (the same operations in order)."""
+    if d <= 0.0:
+        return 0.0
+    b = 4.0 * accel * accel / jerk
+    c = -2.0 * accel * d
+    return 0.5 * (-b + math.sqrt(b * b - 4.0 * c))
+
+
+@njit(cache=True, inline="always")
+def _norm3(a: float, b: float, c: float) -> float:
+    return math.sqrt(a * a + b * b + c * c)
+
+
+@njit(cache=True, inline="always")
+def _sat3_into(v: np.ndarray, lim: float) -> None:
+    """v scaled in place to norm <= lim (direction kept)."""
+    n = _norm3(v[0], v[1], v[2])
     if n > lim:
         k = lim / n
-        return [v[0] * k, v[1] * k, v[2] * k]
-    return v
+        v[0], v[1], v[2] = v[0] * k, v[1] * k, v[2] * k
 
 
+@njit(cache=True, inline="always")
 def _sat2(x: float, y: float, lim: float) -> tuple[float, float]:
-    n = math.hypot(x, y)
+    n = hypot(x, y)
     if n > lim:
         return x * lim / n, y * lim / n
     return x, y
 
 
+@njit(cache=True, inline="always")
 def _clip(v: float, lo: float, hi: float) -> float:
     return -lo if v < -lo else (hi if v > hi else v)
 
 
-def _mv(M, v) -> list[float]:
-    """M (3, 3) times v (3,) as floats (M a list of rows)."""
-    return [
-        M[0][0] * v[0] + M[0][1] * v[1] + M[0][2] * v[2],
-        M[1][0] * v[0] + M[1][1] * v[1] + M[1][2] * v[2],
-        M[2][0] * v[0] + M[2][1] * v[1] + M[2][2] * v[2],
-    ]
+@njit(cache=True, inline="always")
+def _mv_into(M: np.ndarray, v: np.ndarray, out: np.ndarray) -> None:
+    for i in range(3):
+        out[i] = M[i, 0] * v[0] + M[i, 1] * v[1] + M[i, 2] * v[2]
+
+
+@njit(cache=True)
+def shape_step(st, lim, K, t, xr, vr, ar, jr, R_r, w_r, dw_r, vel_only, out) -> bool:
+    """One step of the trackers (module doc) to time t towards the reference (xr, vr, ar, jr, R_r,
+    w_r, dw_r); ``st`` the packed state (SHAPER_LAYOUT), ``lim`` (10,) the limits in ``_LIMITS``
+    order, ``K`` (3,) [K_p, K_v, K_a], ``vel_only`` bit k: axis k commanded by velocity alone. The
+    shaped setpoint goes into ``out`` (OUT_LAYOUT). False (and nothing written) when no time passed
+    since a step that already gave a setpoint. The operations are those of the Python reference the
+    shaper was first written as, in the same order, so that it flies bit for bit the same
+    (flightstack.pymath for the builtins that differ)."""
+    sc = st[_SSC:_SSC + 10]
+    dt = pmin(pmax(t - sc[S_T], 0.0), 0.02)
+    if dt <= 0.0 and sc[S_HAVE_OUT] != 0.0:
+        return False
+    sc[S_T] = t
+    v_xy, v_up, v_dn, a_xy, a_up, a_dn, j_max, w_max, dw_max, ddw_max = (
+        lim[0], lim[1], lim[2], lim[3], lim[4], lim[5], lim[6], lim[7], lim[8], lim[9])
+    Kp, Kv, Ka = K[0], K[1], K[2]
+    x, v, a = st[_SX:_SX + 3], st[_SV:_SV + 3], st[_SA:_SA + 3]
+    e0, e1, e2 = xr[0] - x[0], xr[1] - x[1], xr[2] - x[2]
+    if vel_only & 1:
+        e0 = 0.0
+    if vel_only & 2:
+        e1 = 0.0
+    if vel_only & 4:
+        e2 = 0.0
+    # --- velocity demand: xy as a vector (direction kept), z with its climb / descent limits
+    dxy = hypot(e0, e1)
+    vcx, vcy = vr[0], vr[1]
+    if dxy > 1e-12:
+        k = pmin(Kp * dxy, _max_speed(j_max, a_xy, dxy)) / dxy
+        vcx, vcy = vcx + k * e0, vcy + k * e1
+    vcx, vcy = _sat2(vcx, vcy, v_xy)
+    vcz = vr[2]
+    if e2 != 0.0:
+        brake = _max_speed(j_max, a_dn if e2 > 0.0 else a_up, abs(e2))
+        vcz += math.copysign(pmin(Kp * abs(e2), brake), e2)
+    vcz = _clip(vcz, v_dn, v_up)
+    # --- acceleration demand, then jerk (its norm limited in 3-D)
+    acx, acy = _sat2(ar[0] + Kv * (vcx - v[0]), ar[1] + Kv * (vcy - v[1]), a_xy)
+    acz = _clip(ar[2] + Kv * (vcz - v[2]), a_dn, a_up)
+    j = out[_OJ:_OJ + 3]
+    j[0], j[1], j[2] = jr[0] + Ka * (acx - a[0]), jr[1] + Ka * (acy - a[1]), jr[2] + Ka * (acz - a[2])
+    _sat3_into(j, j_max)
+    h2, h3 = dt * dt / 2.0, dt * dt * dt / 6.0
+    for k in range(3):
+        xk = x[k] + v[k] * dt + a[k] * h2 + j[k] * h3
+        vk = v[k] + a[k] * dt + j[k] * h2
+        a[k] = a[k] + j[k] * dt
+        x[k], v[k] = xk, vk
+    # --- attitude on SO(3), in the shaped body frame
+    R = st[_SR:_SR + 9].reshape((3, 3))
+    Rt = R.T @ R_r
+    eR = log_so3(Rt)
+    th = _norm3(eR[0], eR[1], eR[2])
+    wc = np.empty(3)
+    _mv_into(Rt, w_r, wc)  # the reference's rate in the shaped frame
+    if th > 1e-12:
+        k = pmin(Kp * th, _max_speed(ddw_max, dw_max, th)) / th
+        for i in range(3):
+            wc[i] = wc[i] + k * eR[i]
+    _sat3_into(wc, w_max)
+    w, dw = st[_SW:_SW + 3], st[_SDW:_SDW + 3]
+    dwr = np.empty(3)
+    _mv_into(Rt, dw_r, dwr)
+    dwc = np.empty(3)
+    for i in range(3):
+        dwc[i] = dwr[i] + Kv * (wc[i] - w[i])
+    _sat3_into(dwc, dw_max)
+    # the reference's angular jerk (PoseSetpoint carries none): its dw_d's first difference
+    prev = st[_SDP:_SDP + 3]
+    ddw = np.empty(3)
+    for i in range(3):
+        ddwr = (dwr[i] - prev[i]) / dt if sc[S_HAVE_PREV] != 0.0 else 0.0
+        ddw[i] = ddwr + Ka * (dwc[i] - dw[i])
+    prev[:] = dwr
+    sc[S_HAVE_PREV] = 1.0
+    _sat3_into(ddw, ddw_max)
+    phi = np.empty(3)
+    for i in range(3):
+        phi[i] = w[i] * dt + dw[i] * h2 + ddw[i] * h3
+    R[:] = R @ exp_so3(phi)
+    for i in range(3):
+        wi = w[i] + dw[i] * dt + ddw[i] * h2
+        dw[i] = dw[i] + ddw[i] * dt
+        w[i] = wi
+    sc[S_PK_VXY] = pmax(sc[S_PK_VXY], hypot(v[0], v[1]))
+    sc[S_PK_VZ] = pmax(sc[S_PK_VZ], abs(v[2]))
+    sc[S_PK_A] = pmax(sc[S_PK_A], _norm3(a[0], a[1], a[2]))
+    sc[S_PK_J] = pmax(sc[S_PK_J], _norm3(j[0], j[1], j[2]))
+    sc[S_PK_W] = pmax(sc[S_PK_W], _norm3(w[0], w[1], w[2]))
+    sc[S_PK_DW] = pmax(sc[S_PK_DW], _norm3(dw[0], dw[1], dw[2]))
+    sc[S_HAVE_OUT] = 1.0
+    out[_OX:_OX + 3] = x
+    out[_OV:_OV + 3] = v
+    out[_OA:_OA + 3] = a
+    out[_OR:_OR + 9] = st[_SR:_SR + 9]
+    out[_OW:_OW + 3] = w
+    out[_ODW:_ODW + 3] = dw
+    return True
 
 
 class SetpointShaper:
     """The saturated third-order trackers of position and attitude (see module doc). I/O-free: call
-    ``reset`` with the pose to start from, then ``step(t, reference)`` at the pose rate."""
+    ``reset`` with the pose to start from, then ``step(t, reference)`` at the pose rate (one compiled
+    call, ``shape_step``, over the packed state)."""
 
     def __init__(self, limits: ShapeLimits, bandwidth: float = 3.0) -> None:
+        self._st = np.zeros(SHAPER_LAYOUT.size)
+        self._sc = SHAPER_LAYOUT.view(self._st, "sc")
+        self._lim = np.zeros(len(_LIMITS))
+        self._K = np.zeros(3)
+        self._out = np.zeros(OUT_LAYOUT.size)
+        self._out_views = OUT_LAYOUT.views(self._out)
+        self._views = SHAPER_LAYOUT.views(self._st)
+        self._views["R"][:] = np.eye(3)
         self.limits = limits
         self.set_bandwidth(bandwidth)
         self.t: float | None = None
-        self.x = np.zeros(3)
-        self.v = np.zeros(3)
-        self.a = np.zeros(3)
-        self.R = np.eye(3)
-        self.w = np.zeros(3)
-        self.dw = np.zeros(3)
         self.out: PoseSetpoint | None = None
-        self._dwr_prev: list[float] | None = None
-        # peaks since the last reset_peaks (report: how hard the shaped references pushed)
-        self.peak: dict[str, float] = {}
-        self.reset_peaks()
+
+    @property
+    def limits(self) -> ShapeLimits:
+        return self._limits
+
+    @limits.setter
+    def limits(self, limits: ShapeLimits) -> None:
+        self._limits = limits
+        self._lim[:] = [getattr(limits, name) for name in _LIMITS]
 
     def set_bandwidth(self, w: float) -> None:
         self.K_a, self.K_v, self.K_p = 3.0 * w, w, w / 3.0
+        self._K[:] = self.K_p, self.K_v, self.K_a
 
     def reset_peaks(self) -> None:
-        self.peak = {"v_xy": 0.0, "v_z": 0.0, "a": 0.0, "j": 0.0, "w": 0.0, "dw": 0.0}
+        self._sc[S_PK_VXY:S_PK_DW + 1] = 0.0
+
+    @property
+    def peak(self) -> dict[str, float]:
+        """The largest shaped speeds (v_xy, v_z), acceleration, jerk, body rate and angular
+        acceleration since the last ``reset_peaks`` (how hard the shaped references pushed)."""
+        return {name: float(self._sc[S_PK_VXY + k]) for k, name in enumerate(_PEAKS)}
+
+    # the shaped pose (copies: the state moves on at the next step)
+    x = property(lambda self: self._views["x"].copy())
+    v = property(lambda self: self._views["v"].copy())
+    a = property(lambda self: self._views["a"].copy())
+    R = property(lambda self: self._views["R"].copy())
+    w = property(lambda self: self._views["w"].copy())
+    dw = property(lambda self: self._views["dw"].copy())
 
     @property
     def started(self) -> bool:
@@ -298,24 +450,29 @@ class SetpointShaper:
     def reset(self, t: float, x: np.ndarray, R: np.ndarray, v: np.ndarray | None = None) -> None:
         """Start at the pose (x, R), at rest (or with velocity v), no acceleration or body rate."""
         self.t = float(t)
-        self.x = np.array(x, dtype=float)
-        self.v = np.zeros(3) if v is None else np.array(v, dtype=float)
-        self.a = np.zeros(3)
-        self.R = np.array(R, dtype=float)
-        self.w = np.zeros(3)
-        self.dw = np.zeros(3)
+        V = self._views
+        V["x"][:] = x
+        V["v"][:] = 0.0 if v is None else v
+        V["a"][:] = 0.0
+        V["R"][:] = R
+        V["w"][:] = 0.0
+        V["dw"][:] = 0.0
+        V["dwr_prev"][:] = 0.0
+        self._sc[S_T] = self.t
+        self._sc[S_HAVE_PREV] = 0.0
+        self._sc[S_HAVE_OUT] = 0.0
         self.out = None
-        self._dwr_prev = None
 
     def stopping_point(self) -> np.ndarray:
         """Where the shaped position comes to rest braking now at the acceleration limits (PX4's
         braking point for a hold): x + v |v| / (2 a) per axis group."""
         L = self.limits
-        x = self.x.copy()
-        vxy = float(np.hypot(self.v[0], self.v[1]))
+        x = self.x
+        v = self._views["v"]
+        vxy = float(np.hypot(v[0], v[1]))
         if vxy > 1e-9 and math.isfinite(L.a_xy):
-            x[:2] += self.v[:2] * (vxy / (2.0 * L.a_xy))
-        vz = float(self.v[2])
+            x[:2] += v[:2] * (vxy / (2.0 * L.a_xy))
+        vz = float(v[2])
         az = L.a_dn if vz > 0.0 else L.a_up
         if math.isfinite(az):
             x[2] += vz * abs(vz) / (2.0 * az)
@@ -328,85 +485,24 @@ class SetpointShaper:
         position follows the shaper's own)."""
         if self.t is None:
             self.reset(t, ref.x, ref.R_d)
-        dt = min(max(float(t) - self.t, 0.0), 0.02)
-        if dt <= 0.0 and self.out is not None:
+        mask = 0 if vel_only is None else int(bool(vel_only[0])) | int(bool(vel_only[1])) << 1 | int(
+            bool(vel_only[2])) << 2
+        f = _as_f8
+        if not shape_step(self._st, self._lim, self._K, float(t), f(ref.x), f(ref.v), f(ref.a), f(ref.j),
+                          np.ascontiguousarray(ref.R_d, dtype=float), f(ref.w_d), f(ref.dw_d), mask,
+                          self._out):
             return self.out
         self.t = float(t)
-        L = self.limits
-        Kp, Kv, Ka = self.K_p, self.K_v, self.K_a
-        x, v, a = self.x.tolist(), self.v.tolist(), self.a.tolist()
-        xr, vr, ar, jr = ref.x.tolist(), ref.v.tolist(), ref.a.tolist(), ref.j.tolist()
-        e = [xr[0] - x[0], xr[1] - x[1], xr[2] - x[2]]
-        if vel_only is not None:
-            e = [0.0 if vel_only[k] else e[k] for k in range(3)]
-        # --- velocity demand: xy as a vector (direction kept), z with its climb / descent limits
-        dxy = math.hypot(e[0], e[1])
-        vcx, vcy = vr[0], vr[1]
-        if dxy > 1e-12:
-            k = min(Kp * dxy, max_speed_from_distance(L.j, L.a_xy, dxy)) / dxy
-            vcx, vcy = vcx + k * e[0], vcy + k * e[1]
-        vcx, vcy = _sat2(vcx, vcy, L.v_xy)
-        vcz = vr[2]
-        if e[2] != 0.0:
-            brake = max_speed_from_distance(L.j, L.a_dn if e[2] > 0.0 else L.a_up, abs(e[2]))
-            vcz += math.copysign(min(Kp * abs(e[2]), brake), e[2])
-        vcz = _clip(vcz, L.v_dn, L.v_up)
-        # --- acceleration demand, then jerk (its norm limited in 3-D)
-        acx, acy = _sat2(ar[0] + Kv * (vcx - v[0]), ar[1] + Kv * (vcy - v[1]), L.a_xy)
-        acz = _clip(ar[2] + Kv * (vcz - v[2]), L.a_dn, L.a_up)
-        j = _sat3([jr[0] + Ka * (acx - a[0]), jr[1] + Ka * (acy - a[1]), jr[2] + Ka * (acz - a[2])], L.j)
-        h2, h3 = dt * dt / 2.0, dt * dt * dt / 6.0
-        x = [x[k] + v[k] * dt + a[k] * h2 + j[k] * h3 for k in range(3)]
-        v = [v[k] + a[k] * dt + j[k] * h2 for k in range(3)]
-        a = [a[k] + j[k] * dt for k in range(3)]
-        # --- attitude on SO(3), in the shaped body frame
-        R_r = np.asarray(ref.R_d, dtype=float)
-        Rt_np = self.R.T @ R_r
-        Rt = Rt_np.tolist()
-        eR = log_so3(Rt_np).tolist()
-        th = _norm(eR)
-        wc = _mv(Rt, ref.w_d.tolist())  # the reference's rate in the shaped frame
-        if th > 1e-12:
-            k = min(Kp * th, max_speed_from_distance(L.ddw, L.dw, th)) / th
-            wc = [wc[i] + k * eR[i] for i in range(3)]
-        wc = _sat3(wc, L.w)
-        w, dw = self.w.tolist(), self.dw.tolist()
-        dwr = _mv(Rt, ref.dw_d.tolist())
-        dwc = _sat3([dwr[i] + Kv * (wc[i] - w[i]) for i in range(3)], L.dw)
-        # the reference's angular jerk (PoseSetpoint carries none): its dw_d's first difference
-        prev = self._dwr_prev
-        self._dwr_prev = dwr
-        ddwr = [(dwr[i] - prev[i]) / dt for i in range(3)] if prev is not None else [0.0, 0.0, 0.0]
-        ddw = _sat3([ddwr[i] + Ka * (dwc[i] - dw[i]) for i in range(3)], L.ddw)
-        phi = np.array([w[i] * dt + dw[i] * h2 + ddw[i] * h3 for i in range(3)])
-        self.R = self.R @ exp_so3(phi)
-        w = [w[i] + dw[i] * dt + ddw[i] * h2 for i in range(3)]
-        dw = [dw[i] + ddw[i] * dt for i in range(3)]
-        self.x, self.v, self.a = np.array(x), np.array(v), np.array(a)
-        self.w, self.dw = np.array(w), np.array(dw)
-        pk = self.peak
-        pk["v_xy"] = max(pk["v_xy"], math.hypot(v[0], v[1]))
-        pk["v_z"] = max(pk["v_z"], abs(v[2]))
-        pk["a"] = max(pk["a"], _norm(a))
-        pk["j"] = max(pk["j"], _norm(j))
-        pk["w"] = max(pk["w"], _norm(w))
-        pk["dw"] = max(pk["dw"], _norm(dw))
+        o = self._out_views
         z3 = np.zeros(3)
-        self.out = PoseSetpoint(
-            t=float(t),
-            x=self.x.copy(),
-            v=self.v.copy(),
-            a=self.a.copy(),
-            j=np.array(j),
-            R_d=self.R.copy(),
-            w_d=self.w.copy(),
-            dw_d=self.dw.copy(),
-            h=self._h,
-            h_dot=z3,
-            h_ddot=z3.copy(),
-        )
+        self.out = PoseSetpoint(t=float(t), x=o["x"].copy(), v=o["v"].copy(), a=o["a"].copy(),
+                                j=o["j"].copy(), R_d=o["R"].copy(), w_d=o["w"].copy(), dw_d=o["dw"].copy(),
+                                h=_h_deg(o["R"]), h_dot=z3, h_ddot=z3.copy())
         return self.out
 
-    @property
-    def _h(self) -> np.ndarray:
-        return _h_deg(self.R)
+
+def _as_f8(a) -> np.ndarray:
+    """A reference's 3-vector as the contiguous float64 array the compiled step takes."""
+    if type(a) is np.ndarray and a.dtype == np.float64 and a.flags.c_contiguous:
+        return a
+    return np.ascontiguousarray(a, dtype=float)
