@@ -6,7 +6,9 @@
         | params get NAME | params set NAME VALUE | params list [--filter TEXT] | watch [--duration S]
         | signing setup FILE | signing disable | logs list | logs download ID --out FILE | logs erase
 
---connect defaults to udpin:0.0.0.0:14550 (where PX4 SITL and ``tricopter sitl`` send). goto takes
+--connect defaults to udpin:0.0.0.0:14550 (where PX4 SITL and ``tricopter sitl`` send). ``--sysid K``
+addresses vehicle K where several send to the same port (``tricopter sitl --vehicles N``: instance i is
+system i + 1); without it, the first vehicle heard. goto takes
 NED metres (x north, y east, z down) unless --enu; angles in degrees (ZYX of FRD in NED). A ``.plan``
 file (QGroundControl's) uploads and downloads the mission, the geofence and the rally points. Exit status
 0 on success, 1 on a refused or timed-out operation (the reason on stderr), 2 on a usage error.
@@ -39,6 +41,9 @@ def build_parser() -> argparse.ArgumentParser:
     )
     ap.add_argument("--connect", default="udpin:0.0.0.0:14550", help="pymavlink URL (default %(default)s)")
     ap.add_argument("--timeout", type=float, default=10.0, help="seconds to wait for the vehicle's heartbeat")
+    ap.add_argument("--sysid", type=int, default=None, metavar="K",
+                    help="the vehicle's MAVLink system id, where several send to one port (default: the "
+                         "first vehicle heard)")
     ap.add_argument("--no-progress", action="store_true", help="no progress bars")
     ap.add_argument("--key", default=None, metavar="FILE",
                     help="MAVLink 2 signing key file (64 hex digits): sign with it, take only what is signed")
@@ -234,8 +239,8 @@ def main(argv: list[str] | None = None) -> int:
         print(f"tricopter-gcs: --key: {exc}", file=sys.stderr)
         return 2
     try:
-        v = Vehicle(a.connect, progress=not a.no_progress, key=key)
-    except OSError as exc:
+        v = Vehicle(a.connect, progress=not a.no_progress, key=key, sysid=a.sysid)
+    except (OSError, ValueError) as exc:
         print(f"tricopter-gcs: cannot open {a.connect}: {exc}", file=sys.stderr)
         return 1
     try:

@@ -6,6 +6,11 @@ STATUSTEXTs (``texts``, chunked texts reassembled), and hands each message to th
 registered for its type (``expect``): a request registers before it sends, so no answer is lost. A
 heartbeat thread sends HEARTBEAT (MAV_TYPE_GCS) at 1 Hz, so the vehicle sees a ground station
 (COM_DL_LOSS_T). ``wait_heartbeat`` finds the vehicle and targets its system and component.
+
+Several vehicles on one port (PX4's multi-vehicle SITL sends every instance's telemetry to 14550):
+``sysid`` picks one. The link then takes only that system's messages (the others' heartbeats,
+acknowledgements and mission requests never reach a waiter) and addresses its requests to it; the
+other vehicles hear them too on a shared port and drop them, as they target another system.
 """
 
 from __future__ import annotations
@@ -51,7 +56,8 @@ class Link:
     "udpout:127.0.0.1:18570" (send to the vehicle's port). system_id / component_id: ours (255, 190).
     progress: progress bars for transfers; retries: how often a failed request or transfer is repeated.
     key: a 32-byte MAVLink 2 signing key: every message sent is signed with it (pymavlink's signing),
-    and only messages signed with it are taken (:mod:`gcs.signing`).
+    and only messages signed with it are taken (:mod:`gcs.signing`). sysid: the vehicle's system id
+    (None: the first vehicle heard; see the module doc).
     """
 
     def __init__(
@@ -63,7 +69,11 @@ class Link:
         progress: bool = False,
         retries: int = 3,
         key: bytes | None = None,
+        sysid: int | None = None,
     ) -> None:
+        if sysid is not None and not 1 <= int(sysid) <= 255:
+            raise ValueError(f"system id {sysid}: a vehicle's is 1..255")
+        self.sysid = None if sysid is None else int(sysid)
         self.url = connect
         self.conn = mavutil.mavlink_connection(
             connect,
@@ -150,6 +160,8 @@ class Link:
             t = m.get_type()
             if t == "BAD_DATA":
                 continue
+            if self.sysid is not None and m.get_srcSystem() != self.sysid:
+                continue  # another vehicle on the same port
             if t == "STATUSTEXT" and self._statustext(m) is None:
                 continue  # a chunk of a longer text: dispatched once complete
             with self._lock:
@@ -221,8 +233,9 @@ class Link:
             try:
                 hb = self.wait_message("HEARTBEAT", timeout, is_vehicle)
             except GcsTimeoutError:
+                which = "vehicle" if self.sysid is None else f"heartbeat from system {self.sysid}"
                 raise GcsTimeoutError(
-                    f"no vehicle heartbeat on {self.url} within {timeout:g} s (is the vehicle "
+                    f"no {which} heartbeat on {self.url} within {timeout:g} s (is the vehicle "
                     f"running and sending to this port?)"
                 ) from None
         self.target_system = hb.get_srcSystem()

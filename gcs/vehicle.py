@@ -76,9 +76,11 @@ class Vehicle(Offboard, Missions, Parameters, Signing, Logs, Telemetry):
         progress: bool = False,
         retries: int = 3,
         key: bytes | None = None,
+        sysid: int | None = None,
     ) -> None:
         """connect: a pymavlink URL: "udpin:0.0.0.0:14550" (listen where PX4 SITL sends; default) or
         "udpout:127.0.0.1:18570" (send to the vehicle's port). system_id / component_id: ours.
         heartbeat: send ours at 1 Hz. progress: progress bars for transfers. retries: how often a
-        failed request or transfer is repeated. key: a 32-byte MAVLink 2 signing key (gcs.signing)."""
-        super().__init__(connect, system_id, component_id, heartbeat, progress, retries, key)
+        failed request or transfer is repeated. key: a 32-byte MAVLink 2 signing key (gcs.signing).
+        sysid: the vehicle to address when several send to one port (None: the first heard)."""
+        super().__init__(connect, system_id, component_id, heartbeat, progress, retries, key, sysid)
