@@ -15,6 +15,7 @@ from flightstack.control.pose import (
     POSE_FAULT_ANTIPODAL,
     POSE_FAULT_NONE,
     POSE_FAULT_NONFINITE,
+    PS,
     PoseController,
     attitude_error,
     body_terms,
@@ -363,3 +364,90 @@ def test_py_func_agrees_with_compiled():
             PG.K_x, PG.K_v, PG.K_R, PG.K_Omega, PG.zeta, rng.normal(size=6))
     for a, b in zip(pose_law(*args), pose_law.py_func(*args), strict=True):
         np.testing.assert_allclose(a, b, rtol=1e-12, atol=1e-12)
+
+
+# --- the compiled pose group ---------------------------------------------------------------------------
+
+
+def _flown_chain(seed: int):
+    """A control chain in flight: the in-process stack after 3 s of its hover (armed, aligned, the
+    integral primed), and the measurement it flew on."""
+    from flightstack.bus import InProcessBus
+    from flightstack.runtime import FlightStack, StackConfig
+    from sim.node import PlantNode, PlantNodeConfig
+
+    bus = InProcessBus()
+    node = PlantNode(bus, PlantNodeConfig(seed=seed))
+    stack = FlightStack(bus, StackConfig(hover=1.0, log_dir=None))
+    for _ in range(6000):
+        node.period(stack.on_bundle(node.bundle()))
+    assert stack.chain.pose_started and not stack.chain.aligning
+    return stack.chain, stack.meas
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_compiled_pose_group_is_the_python_composition_bit_for_bit(seed: int) -> None:
+    """pose_step (one compiled call: the [x0, v0] filter, Eq. (37) with the integral action, the
+    allocation, its saturation flag, the shaper's target) against the pose group as first written in
+    Python (tests/pose_group_reference.py), from a chain in flight, over measurements and setpoints
+    that jump, rotate, saturate the allocation, go non-finite or antipodal (Eq. (41): the wrench held),
+    on the ground and in the air: every output and every state equal, bit for bit."""
+    from flightstack.control.chain import ControlChain, Measurement
+    from flightstack.control.step import CHAIN_LAYOUT
+    from flightstack.geometry import exp_so3
+    from flightstack.navigator.modes import hold_setpoint
+    from tests.pose_group_reference import ReferencePoseGroup
+
+    flown, meas = _flown_chain(seed)
+    new, old = (ControlChain(flown.P, flown.gains) for _ in range(2))
+    for ch in (new, old):
+        ch._cw[:] = flown._cw
+        ch._pose_k = flown._pose_k
+    ref = ReferencePoseGroup(old)
+    rng = np.random.default_rng(seed)
+    x_t, R_t = meas.x0.copy(), meas.R0.copy()
+    # the parts of the chain's workspace the reference keeps elsewhere (the pose controller's own state)
+    # or never writes (the compiled call's scratch: its filter input, the allocation's latest output)
+    pose_part = np.concatenate([np.arange(*CHAIN_LAYOUT.spans[n][:2])
+                                for n in ("pose", "xv", "q_a", "spin_a")])
+    held = saturated = 0
+    for k in range(600):
+        m = Measurement(meas.x0 + rng.normal(scale=0.005, size=3), meas.v0 + rng.normal(scale=0.01, size=3),
+                        meas.R0 @ exp_so3(rng.normal(scale=0.001, size=3)),
+                        meas.gyro + rng.normal(scale=0.002, size=3),
+                        meas.accel + rng.normal(scale=0.02, size=3), meas.R0i.copy(), meas.w_rel.copy())
+        if k % 50 == 0:  # a jump of position and attitude
+            x_t = meas.x0 + rng.normal(scale=0.05, size=3) * (100.0 if k % 200 == 0 else 1.0)
+            R_t = meas.R0 @ exp_so3(rng.normal(scale=0.05, size=3))
+        sp = hold_setpoint(k * 0.002, x_t, R_t)
+        sp.v[:], sp.a[:] = rng.normal(scale=0.3, size=3), rng.normal(scale=0.5, size=3)
+        sp.w_d[:], sp.dw_d[:] = rng.normal(scale=0.2, size=3), rng.normal(scale=0.5, size=3)
+        if k % 97 == 13:
+            sp.x[0] = np.nan  # refused: the last valid wrench held
+        if k % 131 == 7:
+            sp = hold_setpoint(k * 0.002, x_t, meas.R0 @ np.diag([1.0, -1.0, -1.0]))  # antipodal
+        for ch in (new, old):
+            ch.hold_integral = 100 <= k < 180
+            # the TAs of this measurement never move, so the vectoring group saturates: every third
+            # period the integral action may integrate again
+            ch.alloc_saturated = ch.alloc_saturated and k % 3 != 0
+        new.pose_group(m, sp)
+        ref.run(old, m, sp)
+        held += bool(new.pose._sc[PS.HELD])
+        saturated += new.alloc_saturated
+        f_new, f_old = new.wrench, ref.wrench
+        assert np.array_equal(f_new[0], f_old[0]) and np.array_equal(f_new[1], f_old[1]), k
+        ig = new.pose.integral
+        assert np.array_equal(ig.z_hat, ref.z_hat) and np.array_equal(ig.d_hat, ref.d_hat), k
+        assert ig.primed == ref.primed
+        assert new.alloc_saturated == old.alloc_saturated, k
+        for name in ("q_prev",):
+            assert np.array_equal(getattr(new, name), getattr(old, name)), (k, name)
+        for name in ("q_e", "spin_e", "left", "w_t"):
+            assert np.array_equal(getattr(new.shaper, name), getattr(old.shaper, name)), (k, name)
+        for _ in range(new.pose_every):  # the vectoring periods between: the same kernel on both
+            new.vectoring_group(m)
+            old.vectoring_group(m)
+        assert np.array_equal(np.delete(new._cw, pose_part), np.delete(old._cw, pose_part)), k
+    # the refusals and the saturations were met
+    assert held >= 7 and 20 <= saturated <= 500, (held, saturated)

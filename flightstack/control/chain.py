@@ -16,12 +16,12 @@ from dataclasses import dataclass, field, replace
 import numpy as np
 
 from flightstack.butterworth import Butterworth2
-from flightstack.control.allocation import allocate, allocation_matrix, allocation_saturated
+from flightstack.control.allocation import allocate, allocation_matrix
 from flightstack.control.filters import QdShaper
 from flightstack.control.gains import Gains
 from flightstack.control.pose import PoseController
 from flightstack.control.prediction import DelayPredictor
-from flightstack.control.step import CHAIN_LAYOUT, C, _spin_signs, acting_into, vectoring_step
+from flightstack.control.step import CHAIN_LAYOUT, C, acting_into, pose_step, vectoring_step
 from flightstack.model import XL430, ActuatorLimits, VehicleParams
 from flightstack.trajectory.pose import PoseSetpoint
 from flightstack.workspace import ScalarField
@@ -163,7 +163,7 @@ class ControlChain:
         self.dt = 1.0 / gains.rates.vectoring_hz
         self._sc[C.DT] = self.dt
         self.pose_every = round(gains.rates.vectoring_hz / gains.rates.pose_hz)
-        self.pose = PoseController(params_hat, gains)
+        self.pose = PoseController(params_hat, gains, buf=ws["pose"])
         sg = gains.shaper
         self.shaper = QdShaper(self.dt, sg.f_n, sg.f_spin, sg.spin_slew, hold_steps=self.pose_every,
                                buf=ws["shaper"])
@@ -173,8 +173,10 @@ class ControlChain:
         self._sig_f = Butterworth2(fs, fc, 9, buf=ws["sig_bw"])
         self._sig_x = ws["sig_x"]
         # [x0, v0] for the pose law, through the same Butterworth at the pose rate (``pose_group``)
-        self._xv_f = Butterworth2(gains.rates.pose_hz, fc, 6)
-        self._xv_started = False
+        self._xv_f = Butterworth2(gains.rates.pose_hz, fc, 6, buf=ws["xv_bw"])
+        self._sc[C.POSE_DT] = self.pose_every * self.dt
+        self._sc[C.HOLD_STEPS] = self.shaper.hold_steps
+        self._sc[C.F_MAX] = gains.allocation.f_max
         self._gyro_prev = ws["gyro_prev"]
         self._q_d = ws["q_d"]
         self._W_d = ws["W_d"]
@@ -183,12 +185,10 @@ class ControlChain:
         self._out = ChainOutput(ws["u"], ws["u_raw"], self._q_d, ws["psi"],
                                 np.zeros((3, 3), dtype=np.bool_), 0.0, np.zeros(3, dtype=np.int64), 0)
         self._acting = np.zeros((3, 3))
-        self.psi0 = 0.0
-        self.pose_fault = 0
-        self.hold_integral = False
-        self.wrench = (np.zeros(3), np.zeros(3))
         self._pose_k = -1
-        self.q_prev = np.tile(E3, (3, 1))
+        self.q_prev = ws["q_prev"]
+        self.q_prev[:] = E3
+        self._q_a, self._spin_a = ws["q_a"], ws["spin_a"]
         self.gE3 = ws["gE3"]
         self.gE3[:] = params_hat.g * E3
         sc = self._sc
@@ -213,6 +213,24 @@ class ControlChain:
     samples = ScalarField(C.SAMPLES, int)
     saturation_count = ScalarField(C.SATURATION_COUNT, int)
     alloc_saturated = ScalarField(C.ALLOC_SATURATED, bool)
+    #: on the ground: the integral action may only unwind
+    hold_integral = ScalarField(C.HOLD_INTEGRAL, bool)
+    _xv_started = ScalarField(C.XV_STARTED, bool)
+
+    @property
+    def psi0(self) -> float:
+        """Psi_0 (Eq. 35) of the last pose update."""
+        return self.pose.psi0
+
+    @property
+    def pose_fault(self) -> int:
+        """The last pose update's fault (flightstack.control.pose.POSE_FAULT_*)."""
+        return self.pose.fault
+
+    @property
+    def wrench(self) -> tuple[np.ndarray, np.ndarray]:
+        """(^I f_0_d (3,) [N], ^0 n_0_d (3,) [N m]): the last pose update's wrench (copies)."""
+        return self.pose.wrench
 
     def workspace(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(workspace, command history, saturation flags, faults): what ``vectoring_step`` takes, for a
@@ -238,6 +256,7 @@ class ControlChain:
             gains = replace(gains, integral=replace(gains.integral, enabled=False))
         self.gains = gains
         self.pose.gains = gains
+        self._sc[C.F_MAX] = gains.allocation.f_max
         vg = gains.vectoring
         self._set_vectoring_gains(vg.k_q, vg.k_omega, vg.gamma)
         if vg.delay_comp != self.predictor.tau:
@@ -313,6 +332,7 @@ class ControlChain:
 
     def pose_group(self, m: Measurement, sp: PoseSetpoint) -> None:
         """The pose rate group: Eq. (37) and the allocation, Eqs. (39)-(40); sets the shaper's target.
+        One compiled call over the chain's workspace (flightstack.control.step.pose_step).
 
         Uses the filtered body rate of the last vectoring period. ``hold_integral`` (e.g. on the
         ground) lets the integral action only unwind.
@@ -322,30 +342,15 @@ class ControlChain:
         law's velocity gain, (zeta + K_x / K_v) M ~ 13 N s/m, turned the measurement's white noise
         (5 mm/s in the scenarios) into ~0.2 deg of q_d jitter at every 500 Hz update, the broadband
         TA motion under the nutation line of Eq. (19) (docs/measured.md)."""
-        P = self.P
-        w0_now = self._sig_f._y[0:3]
-        xv = np.concatenate((m.x0, m.v0))
-        if self._xv_started:
-            xv = self._xv_f.step(xv)
-        else:
-            self._xv_f.reset(xv)
-            self._xv_started = True
-        cmd = self.pose.update(xv[0:3], xv[3:6], m.R0, w0_now.copy(), sp.x, sp.v, sp.a, sp.R_d, sp.w_d,
-                               sp.dw_d, m.R0i, m.w_rel, self._q_d, self._W_d,
-                               self.pose_every * self.dt, self.alloc_saturated or self.hold_integral)
-        self.psi0 = cmd.psi0
-        self.pose_fault = cmd.fault
-        self.wrench = (cmd.f0_d, cmd.n0_d)
-        A = allocation_matrix(m.R0, m.R0i, _spin_signs(m.R0i, m.w_rel, w0_now), P.r, P.p, P.b_m)
-        F_d, q_d, spin_d = allocate(cmd.f0_d, cmd.n0_d, A, m.R0, self.q_prev, P.b_T)
-        self.alloc_saturated = bool(allocation_saturated(F_d, self.gains.allocation.f_max))
-        if self.alignment is not None:  # the allocation is the alignment's goal (the shaper's target
-            # comes from GimbalAlignment at the vectoring rate)
-            if np.all(np.isfinite(q_d)) and np.all(np.isfinite(spin_d)):
-                self._align_goal[:] = q_d / np.linalg.norm(q_d, axis=1)[:, None]
-                self._align_spin[:] = spin_d
-                self.q_prev[:] = q_d
-        elif self.shaper.set_target(q_d, spin_d):
+        aligning = self.alignment is not None
+        finite = pose_step(self._cw, m.x0, m.v0, m.R0, m.R0i, m.w_rel, sp.x, sp.v, sp.a, sp.R_d, sp.w_d,
+                           sp.dw_d, aligning)
+        if aligning and finite:
+            # the allocation is the alignment's goal (the shaper's target comes from GimbalAlignment
+            # at the vectoring rate)
+            q_d = self._q_a
+            self._align_goal[:] = q_d / np.linalg.norm(q_d, axis=1)[:, None]
+            self._align_spin[:] = self._spin_a
             self.q_prev[:] = q_d
         self._pose_k = self.k
 

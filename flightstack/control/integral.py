@@ -34,8 +34,10 @@ import numpy as np
 from numba import njit
 
 from flightstack.params import INT32, REAL32, ParamDef, params_dataclass
+from flightstack.workspace import Layout
 
-__all__ = ["PARAMS", "IntegralGains", "IntegralState", "integral_update", "integral_accel"]
+__all__ = ["PARAMS", "IntegralGains", "IntegralState", "INTEGRAL_LAYOUT", "pack_gains", "integral_step",
+           "integral_update", "integral_accel"]
 
 PARAMS: list[ParamDef] = [
     # It integrates the part of z (38) that the closed loop z_dot = -zeta z does not predict, so steady
@@ -83,13 +85,62 @@ class IntegralState:
         """The reset state."""
         return cls(np.zeros(6), np.zeros(6), False)
 
+    def packed(self) -> np.ndarray:
+        """This state as ``integral_step``'s packed array (a copy)."""
+        iw = np.zeros(INTEGRAL_LAYOUT.size)
+        iw[_Z:_Z + 6], iw[_D:_D + 6], iw[_PRIMED] = self.z_hat, self.d_hat, float(self.primed)
+        return iw
+
+    @classmethod
+    def from_packed(cls, iw: np.ndarray) -> IntegralState:
+        """The state held in a packed array (copied)."""
+        return cls(iw[_Z:_Z + 6].copy(), iw[_D:_D + 6].copy(), bool(iw[_PRIMED]))
+
+
+# the observer's packed state (``integral_step``): z_hat (6,), d_hat (6,), primed (0 or 1)
+INTEGRAL_LAYOUT = Layout(("z_hat", 6), ("d_hat", 6), ("primed", 1))
+_Z, _D, _PRIMED = (INTEGRAL_LAYOUT.offset(n) for n in INTEGRAL_LAYOUT.spans)
+#: the gains ``integral_step`` takes, packed by ``pack_gains``: the pose law's (38) and the observer's
+(G_KX, G_KV, G_KR, G_KW, G_ZETA, G_EN, G_LX, G_LR, G_AMAX, G_ALMAX) = range(10)
+N_GAINS = 10
+
+
+def pack_gains(pose, gains: IntegralGains, out: np.ndarray | None = None) -> np.ndarray:
+    """(10,) [K_x, K_v, K_R, K_Omega, zeta, enabled, lambda_x, lambda_R, a_max, alpha_max] of the pose
+    law's ``PoseGains`` and these gains, for ``integral_step``."""
+    out = np.empty(N_GAINS) if out is None else out
+    out[:] = (pose.K_x, pose.K_v, pose.K_R, pose.K_Omega, pose.zeta, 1.0 if gains.enabled else 0.0,
+              gains.lambda_x, gains.lambda_R, gains.a_max, gains.alpha_max)
+    return out
+
 
 @njit(cache=True)
-def _observer(z_hat, d_hat, e_x, e_v, e_R, e_w, psi0, dt, K_x, K_v, K_R, K_Omega, zeta, lam_x, lam_R,
-              a_max, alpha_max, saturated):
-    zn = np.empty(6)
-    dn = np.empty(6)
+def integral_step(iw, e_x, e_v, e_R, e_w, psi0, dt, g, saturated) -> None:
+    """One pose step of dt [s] of the observer over its packed state iw (``INTEGRAL_LAYOUT``), in place.
+
+    e_x (3,) [m], e_v (3,) [m/s], e_R (3,), e_w (3,) [rad/s], psi0: this step's errors (from
+    ``pose_law``); g: ``pack_gains``. Disabled gains give the reset state (so re-enabling starts
+    clean); the first step after a reset only primes z_hat = z."""
+    K_x, K_v, K_R, K_Omega, zeta = g[G_KX], g[G_KV], g[G_KR], g[G_KW], g[G_ZETA]
+    if g[G_EN] == 0.0:
+        for j in range(13):
+            iw[j] = 0.0
+        return
+    if iw[_PRIMED] == 0.0:
+        z = np.empty(6)
+        finite = True
+        for j in range(3):
+            z[j] = K_v * e_v[j] + K_x * e_x[j]  # Eq. (38)
+            z[3 + j] = K_Omega * e_w[j] + (K_R + psi0) * e_R[j]
+        for j in range(6):
+            finite = finite and np.isfinite(z[j])
+        for j in range(6):
+            iw[_Z + j] = z[j] if finite else 0.0
+        iw[_PRIMED] = 1.0
+        return
+    lam_x, lam_R, a_max, alpha_max = g[G_LX], g[G_LR], g[G_AMAX], g[G_ALMAX]
     for j in range(6):
+        z_hat, d_hat = iw[_Z + j], iw[_D + j]
         if j < 3:
             z = K_v * e_v[j] + K_x * e_x[j]  # Eq. (38)
             K, lam, lim = K_v, lam_x, a_max
@@ -98,17 +149,17 @@ def _observer(z_hat, d_hat, e_x, e_v, e_R, e_w, psi0, dt, K_x, K_v, K_R, K_Omega
             K, lam, lim = K_Omega, lam_R, alpha_max
         l1 = max(0.0, 2.0 * lam - zeta)
         l2 = lam * lam / K
-        eps = z - z_hat[j]
+        eps = z - z_hat
         # observer; a_I = d_hat (clamped), so K (d_hat - a_I) = 0
-        zn[j] = z_hat[j] + dt * (-zeta * z_hat[j] + l1 * eps)
-        c = d_hat[j] + dt * l2 * eps
-        if saturated and abs(c) > abs(d_hat[j]):
-            c = d_hat[j]  # conditional integration: only unwind while saturated
-        if not (np.isfinite(c) and np.isfinite(zn[j])):
-            c = d_hat[j]
-            zn[j] = z if np.isfinite(z) else z_hat[j]
-        dn[j] = min(lim, max(-lim, c))
-    return zn, dn
+        zn = z_hat + dt * (-zeta * z_hat + l1 * eps)
+        c = d_hat + dt * l2 * eps
+        if saturated and abs(c) > abs(d_hat):
+            c = d_hat  # conditional integration: only unwind while saturated
+        if not (np.isfinite(c) and np.isfinite(zn)):
+            c = d_hat
+            zn = z if np.isfinite(z) else z_hat
+        iw[_Z + j] = zn
+        iw[_D + j] = min(lim, max(-lim, c))
 
 
 def integral_update(
@@ -123,24 +174,16 @@ def integral_update(
     gains: IntegralGains,
     saturated: bool = False,
 ) -> IntegralState:
-    """New state after one pose step of dt [s].
+    """New state after one pose step of dt [s] (``integral_step`` on a copy of ``state``).
 
     e_x (3,) [m], e_v (3,) [m/s], e_R (3,), e_w (3,) [rad/s], psi0: this step's errors (from
     ``pose_law``); pose: ``PoseGains`` (K_x, K_v, K_R, K_Omega, zeta). Disabled gains return the
     reset state (so re-enabling starts clean).
     """
-    if not gains.enabled:
-        return IntegralState.zero()
+    iw = state.packed()
     e_x, e_v, e_R, e_w = (np.asarray(a, dtype=float) for a in (e_x, e_v, e_R, e_w))
-    if not state.primed:
-        z = np.concatenate([pose.K_v * e_v + pose.K_x * e_x, pose.K_Omega * e_w + (pose.K_R + psi0) * e_R])
-        return IntegralState(z if np.all(np.isfinite(z)) else np.zeros(6), state.d_hat.copy(), True)
-    zn, dn = _observer(
-        state.z_hat, state.d_hat, e_x, e_v, e_R, e_w, float(psi0), float(dt),
-        pose.K_x, pose.K_v, pose.K_R, pose.K_Omega, pose.zeta,
-        gains.lambda_x, gains.lambda_R, gains.a_max, gains.alpha_max, bool(saturated),
-    )
-    return IntegralState(zn, dn, True)
+    integral_step(iw, e_x, e_v, e_R, e_w, float(psi0), float(dt), pack_gains(pose, gains), bool(saturated))
+    return IntegralState.from_packed(iw)
 
 
 def integral_accel(state: IntegralState, gains: IntegralGains) -> np.ndarray:

@@ -23,13 +23,28 @@ Xi_i = -R0 S(rho_i) (A10c) and Theta_i ^iR_I = -S(rho_i) R0^T (A16a).
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+import enum
+from dataclasses import dataclass
 
 import numpy as np
 from numba import njit
 
+from flightstack.control.integral import (
+    G_EN,
+    G_KR,
+    G_KV,
+    G_KW,
+    G_KX,
+    G_ZETA,
+    INTEGRAL_LAYOUT,
+    N_GAINS,
+    IntegralState,
+    integral_step,
+    pack_gains,
+)
 from flightstack.model import VehicleParams
 from flightstack.tuple3 import add, cross, dot, mtv, mtv3, mv, mv3, row, scl, sub, vec
+from flightstack.workspace import Layout
 
 __all__ = [
     "pack_params",
@@ -39,6 +54,9 @@ __all__ = [
     "pose_law",
     "PoseController",
     "PoseCommand",
+    "POSE_LAYOUT",
+    "PS",
+    "pose_update",
     "POSE_FAULT_NONE",
     "POSE_FAULT_ANTIPODAL",
     "POSE_FAULT_NONFINITE",
@@ -308,33 +326,125 @@ class PoseCommand:
     held: bool
 
 
-@dataclass
-class PoseController:
-    """Stateful wrapper of ``pose_law``: hat parameters, gains, integral state, last valid wrench.
+# the pose controller's packed state (``pose_update``): scalars, the hat parameters (``pack_params``),
+# the gains (flightstack.control.integral.pack_gains), the integral state, the last valid wrench, this
+# call's wrench and errors
+class PS(enum.IntEnum):
+    """Indices of the pose controller's scalars (an IntEnum: numba compiles them in)."""
 
-    ``gains`` is a ``flightstack.control.gains.Gains``. A refused command (Eq. (41)) returns the
-    last valid wrench (or the hover wrench before the first) with ``held = True``.
+    PSI0 = 0
+    FAULT = 1
+    HELD = 2  # this call's wrench is the last valid one (its own command refused)
+    HAVE_LAST = 3
+
+
+POSE_LAYOUT = Layout(("sc", 4), ("P", N_PARAMS), ("gains", N_GAINS), ("integral", INTEGRAL_LAYOUT.size),
+                     ("last", 6), ("f0", 3), ("n0", 3), ("e_x", 3), ("e_v", 3), ("e_R", 3), ("e_w", 3))
+_I_D, _I_N = INTEGRAL_LAYOUT.offset("d_hat"), INTEGRAL_LAYOUT.size
+(_PW_SC, _PW_P, _PW_G, _PW_I, _PW_LAST, _PW_F0, _PW_N0, _PW_EX, _PW_EV, _PW_ER, _PW_EW) = (
+    POSE_LAYOUT.offset(n) for n in POSE_LAYOUT.spans)
+
+
+@njit(cache=True)
+def pose_update(pw, x0, v0, R0, w0, x_d, v_d, a_d, R_d, w_d, dw_d, R0i, w_rel, q_d, W_d, dt,
+                saturated) -> int:
+    """One pose step at period dt [s] over the controller's packed state pw (``POSE_LAYOUT``): Eq. (37)
+    with the integral action's correction, then the observer's step (``saturated`` lets it only
+    unwind). A refused command (Eq. (41)) keeps the last valid wrench (the hover wrench before the
+    first) and the integral state. The wrench and the errors go into pw; returns the fault."""
+    sc = pw[_PW_SC:_PW_SC + 4]
+    g = pw[_PW_G:_PW_G + N_GAINS]
+    iw = pw[_PW_I:_PW_I + _I_N]
+    a_I = np.zeros(6)
+    if g[G_EN] != 0.0:
+        for k in range(6):
+            a_I[k] = iw[_I_D + k]
+    f0, n0, psi0, e_x, e_v, eR, ew, fault = pose_law(
+        x0, v0, R0, w0, x_d, v_d, a_d, R_d, w_d, dw_d, R0i, w_rel, q_d, W_d, pw[_PW_P:_PW_P + N_PARAMS],
+        g[G_KX], g[G_KV], g[G_KR], g[G_KW], g[G_ZETA], a_I)
+    last = pw[_PW_LAST:_PW_LAST + 6]
+    if fault == POSE_FAULT_NONE:
+        for k in range(3):
+            last[k] = f0[k]
+            last[3 + k] = n0[k]
+        sc[PS.HAVE_LAST] = 1.0
+        integral_step(iw, e_x, e_v, eR, ew, psi0, dt, g, saturated)
+        sc[PS.HELD] = 0.0
+    else:
+        sc[PS.HELD] = 1.0
+        if sc[PS.HAVE_LAST] != 0.0:
+            for k in range(3):
+                f0[k] = last[k]
+                n0[k] = last[3 + k]
+    for k in range(3):
+        pw[_PW_F0 + k] = f0[k]
+        pw[_PW_N0 + k] = n0[k]
+        pw[_PW_EX + k] = e_x[k]
+        pw[_PW_EV + k] = e_v[k]
+        pw[_PW_ER + k] = eR[k]
+        pw[_PW_EW + k] = ew[k]
+    sc[PS.PSI0] = psi0
+    sc[PS.FAULT] = fault
+    return fault
+
+
+class PoseController:
+    """The pose law with its state: hat parameters, gains, integral state, last valid wrench, all in one
+    packed workspace that ``pose_update`` steps (``buf``: a view of POSE_LAYOUT.size values in a
+    larger module's workspace, such as the control chain's).
+
+    ``gains`` is a ``flightstack.control.gains.Gains`` (setting it packs the new gains: PX4's
+    ``parameters_updated()``). A refused command (Eq. (41)) returns the last valid wrench (or the
+    hover wrench before the first) with ``held = True``.
     """
 
-    params_hat: VehicleParams
-    gains: object
-    integral: object = None
-    _P: np.ndarray = field(init=False, repr=False)
-    _last: tuple | None = field(default=None, init=False, repr=False)
+    def __init__(self, params_hat: VehicleParams, gains, buf: np.ndarray | None = None) -> None:
+        self.params_hat = params_hat
+        self._pw = np.zeros(POSE_LAYOUT.size) if buf is None else buf
+        if self._pw.shape != (POSE_LAYOUT.size,) or self._pw.dtype != np.float64:
+            raise ValueError(f"buf: expected a float64 array of {POSE_LAYOUT.size} values")
+        ws = POSE_LAYOUT.views(self._pw)
+        self._sc, self._g, self._iw = ws["sc"], ws["gains"], ws["integral"]
+        self._f0, self._n0 = ws["f0"], ws["n0"]
+        self._err = (ws["e_x"], ws["e_v"], ws["e_R"], ws["e_w"])
+        ws["P"][:] = pack_params(params_hat, spin_average=True)
+        self.gains = gains
 
-    def __post_init__(self) -> None:
-        from flightstack.control.integral import IntegralState
+    @property
+    def gains(self):
+        return self._gains
 
-        self._P = pack_params(self.params_hat, spin_average=True)
-        if self.integral is None:
-            self.integral = IntegralState.zero()
+    @gains.setter
+    def gains(self, gains) -> None:
+        self._gains = gains
+        pack_gains(gains.pose, gains.integral, self._g)
+
+    @property
+    def integral(self) -> IntegralState:
+        """The disturbance estimate's state (a copy)."""
+        return IntegralState.from_packed(self._iw)
+
+    @integral.setter
+    def integral(self, state: IntegralState) -> None:
+        self._iw[:] = state.packed()
 
     def reset(self) -> None:
         """Forget the integral state and the last valid command."""
-        from flightstack.control.integral import IntegralState
+        self._iw[:] = 0.0
+        self._sc[PS.HAVE_LAST] = 0.0
 
-        self.integral = IntegralState.zero()
-        self._last = None
+    @property
+    def wrench(self) -> tuple[np.ndarray, np.ndarray]:
+        """(^I f_0 (3,) [N], ^0 n_0 (3,) [N m]) of the last update (copies)."""
+        return self._f0.copy(), self._n0.copy()
+
+    @property
+    def psi0(self) -> float:
+        return float(self._sc[PS.PSI0])
+
+    @property
+    def fault(self) -> int:
+        return int(self._sc[PS.FAULT])
 
     def update(
         self,
@@ -342,22 +452,8 @@ class PoseController:
         dt: float, saturated: bool = False,
     ) -> PoseCommand:
         """One pose step at period dt [s]; ``saturated`` freezes the integrator (anti-windup)."""
-        from flightstack.control.integral import integral_accel, integral_update
-
-        G = self.gains
-        a_I = integral_accel(self.integral, G.integral)
-        f0, n0, psi0, e_x, e_v, e_R, e_w, fault = pose_law(
-            x0, v0, R0, w0, x_d, v_d, a_d, R_d, w_d, dw_d, R0i, w_rel, q_d, W_d,
-            self._P, G.pose.K_x, G.pose.K_v, G.pose.K_R, G.pose.K_Omega, G.pose.zeta, a_I,
-        )
-        held = False
-        if fault == POSE_FAULT_NONE:
-            self._last = (f0, n0)
-            self.integral = integral_update(
-                self.integral, e_x, e_v, e_R, e_w, psi0, dt, G.pose, G.integral, saturated
-            )
-        else:
-            held = True
-            if self._last is not None:
-                f0, n0 = self._last[0].copy(), self._last[1].copy()
-        return PoseCommand(f0, n0, float(psi0), e_x, e_v, e_R, e_w, int(fault), held)
+        fault = pose_update(self._pw, x0, v0, R0, w0, x_d, v_d, a_d, R_d, w_d, dw_d, R0i, w_rel, q_d, W_d,
+                            float(dt), bool(saturated))
+        e_x, e_v, e_R, e_w = (e.copy() for e in self._err)
+        return PoseCommand(self._f0.copy(), self._n0.copy(), self.psi0, e_x, e_v, e_R, e_w, int(fault),
+                           bool(self._sc[PS.HELD]))

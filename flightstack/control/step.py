@@ -16,14 +16,17 @@ import enum
 import numpy as np
 from numba import njit
 
-from flightstack.butterworth import Butterworth2, _bw_step
-from flightstack.control.filters import SHAPER_LAYOUT, _shaper_step
+from flightstack.butterworth import Butterworth2, _bw_reset, _bw_step
+from flightstack.control.allocation import allocate, allocation_matrix, allocation_saturated
+from flightstack.control.filters import SHAPER_LAYOUT, _set_target, _shaper_step
+from flightstack.control.pose import POSE_LAYOUT, pose_update
 from flightstack.control.prediction import PREDICTOR_LAYOUT, acting_command, predict_ta_states
 from flightstack.control.vectoring import vectoring_law
 from flightstack.model import saturate
 from flightstack.workspace import Layout
 
-__all__ = ["C", "CHAIN_LAYOUT", "vectoring_step", "acting_into", "_vectoring_group", "_spin_signs"]
+__all__ = ["C", "CHAIN_LAYOUT", "pose_step", "vectoring_step", "acting_into", "_vectoring_group",
+           "_spin_signs"]
 
 
 class C(enum.IntEnum):
@@ -42,18 +45,28 @@ class C(enum.IntEnum):
     K_Q = 10
     K_W = 11
     GAMMA = 12
+    XV_STARTED = 13  # the pose group's [x0, v0] filter started (its first sample after a reset)
+    F_MAX = 14  # [N] a TA's thrust above which the allocation counts as saturated (anti-windup)
+    HOLD_STEPS = 15  # vectoring periods the shaper's first-order hold spans (one pose period)
+    HOLD_INTEGRAL = 16  # the integral action may only unwind (on the ground)
+    POSE_DT = 17  # [s] the pose period
 
 
-N_SC = 13
+N_SC = 18
 
 CHAIN_LAYOUT = Layout(
     ("sc", N_SC), ("gyro_prev", 3), ("gE3", 3), ("sig_x", 9), ("sig_bw", Butterworth2.state_size(9)),
     ("shaper", SHAPER_LAYOUT.size), ("predictor", PREDICTOR_LAYOUT.size), ("q_d", (3, 3)), ("W_d", (3, 3)),
     ("dW_d", (3, 3)), ("J", (3, 3)), ("p", 3), ("r", (3, 3)), ("lim", 3), ("u", (3, 3)), ("u_raw", (3, 3)),
     ("psi", 3),
+    # the pose group's: the pose controller's own workspace, the [x0, v0] Butterworth at the pose rate,
+    # the allocation's previous pointing (kept for a TA with no thrust) and its latest output
+    ("pose", POSE_LAYOUT.size), ("xv_bw", Butterworth2.state_size(6)), ("xv", 6), ("q_prev", (3, 3)),
+    ("q_a", (3, 3)), ("spin_a", 3),
 )
-(_SC, _GP, _GE3, _SX, _BW, _SH, _PR, _QD, _WD, _DWD, _J, _P, _R, _LIM, _U, _URAW, _PSI) = (
-    CHAIN_LAYOUT.offset(n) for n in CHAIN_LAYOUT.spans)
+(_SC, _GP, _GE3, _SX, _BW, _SH, _PR, _QD, _WD, _DWD, _J, _P, _R, _LIM, _U, _URAW, _PSI, _PO, _XB, _XV, _QP,
+ _QA, _SA) = (CHAIN_LAYOUT.offset(n) for n in CHAIN_LAYOUT.spans)
+_PO_N, _PO_F0, _PO_N0 = POSE_LAYOUT.size, POSE_LAYOUT.offset("f0"), POSE_LAYOUT.offset("n0")
 _SHL, _PRL = SHAPER_LAYOUT, PREDICTOR_LAYOUT
 # the parts of the shaper's and the predictor's workspaces, inside the chain's
 (_SH_Q, _SH_W, _SH_SPIN, _SH_SRATE, _SH_QT, _SH_WT, _SH_ST, _SH_QE, _SH_SE, _SH_LEFT, _SH_PAR) = (
@@ -131,6 +144,61 @@ def vectoring_step(cw: np.ndarray, u_hist: np.ndarray, sat: np.ndarray, fault: n
         sc[C.SATURATION_COUNT] += 1.0
         sc[C.ALLOC_SATURATED] = 1.0
     return n
+
+
+@njit(cache=True)
+def pose_step(cw: np.ndarray, x0: np.ndarray, v0: np.ndarray, R0: np.ndarray, R0i: np.ndarray,
+              w_rel: np.ndarray, x_d: np.ndarray, v_d: np.ndarray, a_d: np.ndarray, R_d: np.ndarray,
+              w_d: np.ndarray, dw_d: np.ndarray, aligning: bool) -> bool:
+    """One pose period (``ControlChain.pose_group``) over the chain's workspace: [x0, v0] through the
+    pose-rate Butterworth, Eq. (37) with the integral action (flightstack.control.pose), the allocation
+    of Eqs. (39)-(40) on the filtered body rate of the last vectoring period, its saturation flag, and
+    the shaper's new target over the next pose period. While ``aligning`` the allocation is only left
+    in ``q_a``, ``spin_a`` (the alignment's goal, set in Python). Returns False when the allocation
+    gave a non-finite pointing or spin (the shaper keeps its previous target)."""
+    sc = cw[_SC:_SC + N_SC]
+    w0 = cw[_BW + 18:_BW + 21].copy()  # the vectoring group's filtered w0 (the Butterworth's y[0:3])
+    xb = cw[_XB:_XB + 23]
+    xv = cw[_XV:_XV + 6]
+    for a in range(3):
+        xv[a] = x0[a]
+        xv[3 + a] = v0[a]
+    if sc[C.XV_STARTED] != 0.0:
+        _bw_step(xv, xb[0:6], xb[6:12], xb[18:23], xb[12:18])
+    else:
+        _bw_reset(xv, xb[0:6], xb[6:12], xb[18:23], xb[12:18])
+        sc[C.XV_STARTED] = 1.0
+    pw = cw[_PO:_PO + _PO_N]
+    pose_update(pw, xb[12:15], xb[15:18], R0, w0, x_d, v_d, a_d, R_d, w_d, dw_d, R0i, w_rel,
+                cw[_QD:_QD + 9].reshape((3, 3)), cw[_WD:_WD + 9].reshape((3, 3)), sc[C.POSE_DT],
+                sc[C.ALLOC_SATURATED] != 0.0 or sc[C.HOLD_INTEGRAL] != 0.0)
+    A = allocation_matrix(R0, R0i, _spin_signs(R0i, w_rel, w0), cw[_R:_R + 9].reshape((3, 3)), cw[_P:_P + 3],
+                          sc[C.B_M])
+    q_prev = cw[_QP:_QP + 9].reshape((3, 3))
+    F_d, q_d, spin_d = allocate(pw[_PO_F0:_PO_F0 + 3], pw[_PO_N0:_PO_N0 + 3], A, R0, q_prev, sc[C.B_T])
+    sc[C.ALLOC_SATURATED] = 1.0 if allocation_saturated(F_d, sc[C.F_MAX]) else 0.0
+    q_a = cw[_QA:_QA + 9].reshape((3, 3))
+    spin_a = cw[_SA:_SA + 3]
+    finite = True
+    for i in range(3):
+        spin_a[i] = spin_d[i]
+        finite = finite and np.isfinite(spin_d[i])
+        for a in range(3):
+            q_a[i, a] = q_d[i, a]
+            finite = finite and np.isfinite(q_d[i, a])
+    if aligning:
+        return finite
+    # the shaper's target: reached over the coming pose period by its first-order hold, with no
+    # feed-forward rate (QdShaper.set_target)
+    ok = _set_target(q_d, spin_d, cw[_SH_QE:_SH_QE + 9].reshape((3, 3)), cw[_SH_SE:_SH_SE + 3])
+    cw[_SH_LEFT] = sc[C.HOLD_STEPS]
+    for k in range(9):
+        cw[_SH_WT + k] = 0.0
+    if ok:
+        for i in range(3):
+            for a in range(3):
+                q_prev[i, a] = q_d[i, a]
+    return ok
 
 
 @njit(cache=True)
