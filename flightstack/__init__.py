@@ -4,4 +4,9 @@ Layers (docs/architecture.md): pure computation (``geometry``, ``model``, ``cont
 modules that own one computation each, and the edges (bus, MAVLink bridge, HAL, logger).
 """
 
+from flightstack import kernel_cache
+
 __version__ = "0.1.0"
+
+# before any kernel is declared: the compiled kernels' cache for this version of the sources
+kernel_cache.select()

@@ -116,7 +116,7 @@ def _cache_location() -> str:
     env = os.environ.get("NUMBA_CACHE_DIR")
     if env:
         return os.path.abspath(env)
-    return str(Path(__file__).resolve().parent.parent)  # the kernels' __pycache__ folders live here
+    return str(Path(__file__).resolve().parent.parent)  # numba's default: __pycache__ beside the sources
 
 
 class CacheLock:

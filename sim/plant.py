@@ -40,8 +40,8 @@ _F64 = np.dtype(np.float64)
 #     then the DefaultGust the kernel evaluates (gust: DefaultGust.as_array(), gust_on: 1 when it does)
 # m33 (4, 3, 3): the held command hold, the ground anchors, u_applied, the feet
 # m43 (3, 4, 3): drag's cda, the extra forces and moments of ``step`` (f_wind, n_wind)
-# (numba caches the offsets as constants: clear sim/__pycache__'s *.nbi/*.nbc if N_PARAMS or
-# N_STATS change.)
+# (numba compiles the offsets in as constants; a changed source gets a cache of its own,
+# flightstack.kernel_cache)
 _WS_PARTS = (("mp", N_PARAMS), ("lim", 3), ("act", 4), ("arm", 4), ("rho", 1), ("gp", 5), ("dt", 1),
              ("mode", 1), ("air", 1), ("ground", 1), ("acc", 15), ("stats", N_STATS), ("wind", 3),
              ("gust", GUST_LEN), ("gust_on", 1))

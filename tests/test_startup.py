@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -246,8 +247,8 @@ def test_a_cached_kernel_numba_cannot_load_is_dropped_and_compiled_again(tmp_pat
     pkg.mkdir()
     (pkg / "__init__.py").write_text("")
     (pkg / "k.py").write_text(KERNEL_PKG)
-    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(Path(__file__).parents[1])])}
-    env.pop("NUMBA_CACHE_DIR", None)
+    env = {**os.environ, "PYTHONPATH": os.pathsep.join([str(tmp_path), str(Path(__file__).parents[1])]),
+           "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
 
     def run() -> subprocess.CompletedProcess:
         return subprocess.run([sys.executable, "-c", WARM], cwd=tmp_path, env=env, capture_output=True,
@@ -255,13 +256,14 @@ def test_a_cached_kernel_numba_cannot_load_is_dropped_and_compiled_again(tmp_pat
 
     first = run()
     assert first.returncode == 0 and "RESULT 4.0" in first.stdout, first.stderr[-2000:]
-    data = sorted((pkg / "__pycache__").glob("k.f-*.nbc"))
-    assert data, list((pkg / "__pycache__").iterdir())
+    # in the cache folder of this version of the sources (flightstack.kernel_cache)
+    data = sorted((tmp_path / "cache").rglob("k.f-*.nbc"))
+    assert data, list((tmp_path / "cache").rglob("*"))
     for d in data:
         d.write_bytes(b"damaged\n")
     # numba alone fails on it
-    bare = subprocess.run([sys.executable, "-c", "import kpkg.k as k; k.f(1.0)"], cwd=tmp_path, env=env,
-                          capture_output=True, text=True, timeout=300)
+    bare = subprocess.run([sys.executable, "-c", "import flightstack, kpkg.k as k; k.f(1.0)"], cwd=tmp_path,
+                          env=env, capture_output=True, text=True, timeout=300)
     assert bare.returncode != 0
     second = run()
     assert second.returncode == 0 and "RESULT 4.0" in second.stdout, second.stderr[-2000:]
@@ -269,3 +271,37 @@ def test_a_cached_kernel_numba_cannot_load_is_dropped_and_compiled_again(tmp_pat
     third = run()  # the new entry loads: nothing to compile, nothing dropped
     assert third.returncode == 0 and third.stdout.split()[-1] == "0", third.stdout + third.stderr
     assert "could not be loaded" not in third.stderr
+
+
+def test_the_kernel_cache_is_one_folder_per_version_of_the_sources(tmp_path) -> None:
+    """numba checks a cached kernel against its own file only; a kernel that compiled in another module's
+    constants must not load after that module changed. The cache folder is named after every source of
+    flightstack and sim (flightstack.kernel_cache): a changed source gives another folder, the same
+    sources the same one, and a child process keeps its parent's folder (no folder inside it)."""
+    from flightstack import kernel_cache
+
+    env = {**os.environ, "NUMBA_CACHE_DIR": str(tmp_path / "cache")}
+    code = "import os, flightstack, numba; print(os.environ['NUMBA_CACHE_DIR'], numba.config.CACHE_DIR)"
+
+    def folder(e) -> list[str]:
+        out = subprocess.run([sys.executable, "-c", code], env=e, capture_output=True, text=True, timeout=120,
+                             cwd=Path(__file__).parents[1])
+        assert out.returncode == 0, out.stderr
+        return out.stdout.split()
+
+    digest = kernel_cache.source_hash()
+    first = folder(env)
+    assert first == [str(tmp_path / "cache" / digest)] * 2
+    assert folder({**env, "NUMBA_CACHE_DIR": first[0]}) == first  # a child: the same folder
+    # another version of the sources (one file changed, in a copy of the tree): another folder
+    tree = tmp_path / "tree"
+    for pkg in ("flightstack", "sim"):
+        shutil.copytree(Path(__file__).parents[1] / pkg, tree / pkg,
+                        ignore=shutil.ignore_patterns("__pycache__"))
+    (tree / "flightstack" / "control" / "step.py").write_text(
+        (tree / "flightstack" / "control" / "step.py").read_text() + "\n# changed\n")
+    other = subprocess.run([sys.executable, "-c", code], env={**env, "PYTHONPATH": str(tree)}, cwd=tree,
+                           capture_output=True, text=True, timeout=120)
+    assert other.returncode == 0, other.stderr
+    changed = other.stdout.split()[0]
+    assert Path(changed).parent == tmp_path / "cache" and Path(changed).name != digest

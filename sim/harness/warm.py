@@ -1,4 +1,4 @@
-"""Compile every numba kernel once (``cache=True`` stores them under __pycache__, or NUMBA_CACHE_DIR):
+"""Compile every numba kernel once (``cache=True`` stores them in the folder flightstack.kernel_cache chose):
 the plant's and the flight stack's warm-up stages (``sim.warmup``, ``flightstack.runtime.warmup``, the
 lists each process runs before it says it is ready) and the in-process scenario loop. The test session
 calls it before its workers start, so no test pays or races for the compilation."""
