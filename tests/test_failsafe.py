@@ -65,6 +65,30 @@ def test_gcs_link_lost_on_the_ground_only_announces() -> None:
     assert failsafe_texts(c) == ["Failsafe: GCS link lost for 10 s"] and c.take_request() is None
 
 
+@pytest.mark.parametrize("act", [1, 2])
+def test_a_link_loss_or_a_breach_during_a_landing_lets_it_land(act: int) -> None:
+    """A landing (LAND, or the failsafe descent) goes on when a failsafe asks for less: a GCS link lost
+    during a landing once switched it to HOLD, and the vehicle hovered. It is announced all the same."""
+    c = flying(COM_DL_LOSS_T=3.0, NAV_DLL_ACT=act, GF_MAX_VER_DIST=3.0, GF_ACTION=act + 1)
+    c.gcs_heartbeat(0.5)
+    c.update(1.0, UP, STILL, home=HOME)
+    c.set_mode(1.0, NavState.LAND)
+    for k in range(40):
+        c.update(1.02 + 0.1 * k, UP, STILL, home=HOME)
+    c.update(5.1, UP + np.array([0.0, 0.0, 2.5]), STILL, home=HOME)  # above GF_MAX_VER_DIST
+    assert c.failsafe & Failsafe.GCS_LINK_LOST and c.failsafe & Failsafe.GEOFENCE
+    assert failsafe_texts(c) == ["Failsafe: GCS link lost for 3 s, landing continues",
+                                 "Failsafe: geofence breached, landing continues (3.50 m above home > "
+                                 "GF_MAX_VER_DIST 3 m)"]
+    assert c.nav == NavState.LAND and c.take_request() is None
+    # in HOLD the same loss holds (or returns): only a landing is let be
+    h = flying(COM_DL_LOSS_T=3.0, NAV_DLL_ACT=act)
+    h.gcs_heartbeat(0.5)
+    h.update(1.0, UP, STILL)
+    h.update(4.6, UP, STILL)
+    assert h.nav == (NavState.HOLD if act == 1 else NavState.RTL)
+
+
 @pytest.mark.parametrize(("act", "mode", "what"), [
     (-1, NavState.OFFBOARD, "no action"), (0, NavState.LAND, "landing"),
     (1, NavState.HOLD, "holding position"), (2, NavState.RTL, "returning")])

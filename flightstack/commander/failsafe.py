@@ -148,6 +148,16 @@ class Event:
 
 _SUFFIX = {Action.NONE: "", Action.HOLD: ", holding position", Action.RTL: ", returning",
            Action.LAND: ", landing"}
+_LANDING = (NavState.LAND, NavState.EMERGENCY)
+
+
+def _during_landing(act: Action, c: Conditions) -> tuple[Action, str]:
+    """(the action, its announcement's suffix): a landing (LAND, or the failsafe descent) goes on when a
+    failsafe asks for less (hold, return), as ArduCopter keeps landing on a GCS failsafe: a link loss
+    during a landing once held the vehicle in the air instead."""
+    if act in (Action.HOLD, Action.RTL) and c.nav in _LANDING:
+        return Action.NONE, ", landing continues"
+    return act, _SUFFIX[act]
 
 
 class Rule:
@@ -177,7 +187,8 @@ class GcsLinkLost(Rule):
         if lost and not self.active:
             self.active = True
             act = DLL_ACTIONS[int(P.NAV_DLL_ACT)] if c.armed and c.in_air else Action.NONE
-            return Event(f"Failsafe: GCS link lost for {loss_t:g} s{_SUFFIX[act]}", act)
+            act, suffix = _during_landing(act, c)
+            return Event(f"Failsafe: GCS link lost for {loss_t:g} s{suffix}", act)
         if not lost and self.active:
             self.active = False
             return Event("GCS link regained")
@@ -309,9 +320,9 @@ class Geofence(Rule):
             return None
         self.active = True
         code = int(P.GF_ACTION)
-        act = GF_ACTIONS.get(code, Action.NONE)
+        act, suffix = _during_landing(GF_ACTIONS.get(code, Action.NONE), c)
         extra = " (flight termination not offered)" if code == 4 else ""
-        return Event(f"Failsafe: geofence breached{_SUFFIX[act]}{extra} ({why})", act)
+        return Event(f"Failsafe: geofence breached{suffix}{extra} ({why})", act)
 
 
 class PlantLost(Rule):

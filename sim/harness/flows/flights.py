@@ -302,7 +302,7 @@ def gcs_full_pose(folder: Path, seed: int) -> Flight:
         fl.need(False, "tricopter-gcs flight", repr(exc))
     finally:
         if w is not None:
-            w.conn.close()
+            w.close()
         log = _finish(fl, sitl)
     if log is None or not out:
         return fl

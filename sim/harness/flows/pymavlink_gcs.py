@@ -5,6 +5,7 @@ time_boot_ms): "held 1 s" is 1 s of flight at any ``--speed``."""
 from __future__ import annotations
 
 import math
+import threading
 import time
 
 from pymavlink import mavutil
@@ -197,13 +198,26 @@ class Watcher:
         self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=254,
                                                source_component=190)
         self.vt, self.rel_alt, self.armed = -1.0, math.nan, False
-        self._hb = -1.0
+        # the heartbeat from a thread of its own, as a ground station keeps it while the script under
+        # test runs its commands (one process each): pumping it only between them left the GCS link
+        # silent for COM_DL_LOSS_T while a command's process started under load
+        self._stop = threading.Event()
+        self._hb = threading.Thread(target=self._heartbeat, name="watcher-heartbeat", daemon=True)
+        self._hb.start()
+
+    def _heartbeat(self) -> None:
+        M = mavutil.mavlink
+        while not self._stop.is_set():
+            if self.conn.last_address is not None:  # udpin: the vehicle's address, once it sent
+                self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            self._stop.wait(1.0)
+
+    def close(self) -> None:
+        self._stop.set()
+        self._hb.join(2.0)
+        self.conn.close()
 
     def pump(self) -> None:
-        if time.monotonic() - self._hb >= 1.0:
-            self._hb = time.monotonic()
-            M = mavutil.mavlink
-            self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
         m = self.conn.recv_match(blocking=True, timeout=0.05)
         while m is not None:
             t = m.get_type()
