@@ -208,8 +208,8 @@ class Watcher:
     def _heartbeat(self) -> None:
         M = mavutil.mavlink
         while not self._stop.is_set():
-            if self.conn.last_address is not None:  # udpin: the vehicle's address, once it sent
-                self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
+            # udpin: sent to every address heard from (none yet: nothing sent)
+            self.conn.mav.heartbeat_send(M.MAV_TYPE_GCS, M.MAV_AUTOPILOT_INVALID, 0, 0, 0)
             self._stop.wait(1.0)
 
     def close(self) -> None:
