@@ -232,6 +232,11 @@ class ControlChain:
         """(^I f_0_d (3,) [N], ^0 n_0_d (3,) [N m]): the last pose update's wrench (copies)."""
         return self.pose.wrench
 
+    @property
+    def output(self) -> ChainOutput:
+        """The last vectoring period's output (reused: its arrays are overwritten by the next period)."""
+        return self._out
+
     def workspace(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """(workspace, command history, saturation flags, faults): what ``vectoring_step`` takes, for a
         compiled loop that runs the vectoring group itself (flightstack.runtime.fastpath,

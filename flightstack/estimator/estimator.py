@@ -790,6 +790,12 @@ class Estimator:
         self.pack(self._now if t is None else t)
         return self.snapshot()
 
+    @property
+    def workspace(self) -> np.ndarray:
+        """The packed state (flightstack.estimator.packed.LAYOUT and the history): what ``sample_step``
+        takes, for a compiled call that composes the estimator's step (flightstack.runtime.fastpath)."""
+        return self._ws
+
     def snapshot(self) -> EstimatorState:
         """The estimate as last packed (by ``state`` or by the compiled step, ``sample``): a fresh copy."""
         v = self._state.copy()

@@ -242,15 +242,14 @@ class FlightStack:
         """The 2 kHz group: estimator, vectoring group, command (module doc; ``fast_step``)."""
         b = self.bundle
         E, ch = self.estimator, self.chain
-        o = ch._out
         fly = self.commander.armed and self._chain_ready
         imu, enc = b.imu, b.encoders
         self._est = None
         self._have_estimate = True
         if b.mocap is None and not (fly and (ch.aligning or not ch.pose_started)):
-            status = fast_step(E._ws, ch._cw, ch.predictor.history, o.saturated, o.vectoring_fault, self._mws,
-                               b.t, imu.gyro, imu.accel, enc.R0i, enc.angles, b.w_rel,
-                               (FLY if fly else 0) | self._mode_bundle, self.u, self.stage_ring.rows)
+            status = fast_step(E.workspace, *ch.workspace(), self._mws, b.t, imu.gyro, imu.accel, enc.R0i,
+                               enc.angles, b.w_rel, (FLY if fly else 0) | self._mode_bundle, self.u,
+                               self.stage_ring.rows)
             if status:
                 E.finish_sample(status, b.t, imu.gyro, imu.accel, enc.R0i, enc.angles)
             compiled = not status & (SLOW_IMU | SLOW_ENCODERS)
@@ -271,7 +270,7 @@ class FlightStack:
         """The vectoring group through the chain's Python method (the same kernel): the first period
         after arming runs the pose group first, and the arming alignment leads the shaper."""
         b, E, ch = self.bundle, self.estimator, self.chain
-        measure(E._ws, self._mws, b.imu.gyro, b.imu.accel, b.w_rel, self._mode_bundle != 0)
+        measure(E.workspace, self._mws, b.imu.gyro, b.imu.accel, b.w_rel, self._mode_bundle != 0)
         if not fly:
             self.u[:] = 0.0
             E.on_command(b.t, self.u)
@@ -384,7 +383,7 @@ class FlightStack:
             L.log_setpoint(t, sp.x, sp.v, sp.a, sp.R_d, sp.w_d)
             f0, n0 = self.chain.wrench
             L.log_wrench(t, f0, n0, est.R0)
-            o = self.chain._out
+            o = self.chain.output
             L.log_ta_states(t, o.q_d, o.psi, o.u, q=est.R0i[:, :, 2], u_raw=o.u_raw, w_rel=self.meas.w_rel,
                             saturated=o.saturated, faults=o.vectoring_fault)
         L.log_actuator_outputs(t, self.u)

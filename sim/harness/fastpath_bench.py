@@ -55,8 +55,8 @@ def main(argv: list[str] | None = None) -> int:
 
     def compiled(k0: int, n: int) -> float:
         E, ch = stack.estimator, stack.chain
-        o = ch._out
-        args = (E._ws.copy(), ch._cw.copy(), ch.predictor.history.copy(), o.saturated.copy(),
+        o = ch.output
+        args = (E.workspace.copy(), ch.workspace()[0].copy(), ch.predictor.history.copy(), o.saturated.copy(),
                 o.vectoring_fault.copy(), stack._mws.copy())
         u, ring = np.zeros((3, 3)), stack.stage_ring.rows.copy()
         t0 = time.perf_counter()
@@ -78,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
             E.on_imu(t, imu.gyro, imu.accel)
             E.on_encoders(t, enc.R0i, enc.angles)
             E.state(t)
-            measure(E._ws, mws, imu.gyro, imu.accel, b.w_rel, False)
+            measure(E.workspace, mws, imu.gyro, imu.accel, b.w_rel, False)
             ch.vectoring_group(m)
             E.on_command(t, ch.u_acting)
         return (time.perf_counter() - t0) / n

@@ -210,7 +210,7 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
         rec.x0_d[k : k + m] = sp_now.x
         rec.R0_d[k : k + m] = sp_now.R_d
         if flog is not None and k % 8 == 0:  # 250 Hz
-            _log_period(flog, t, meas, sp_now, chain, chain._out)
+            _log_period(flog, t, meas, sp_now, chain, chain.output)
         k += m
         if progress is not None and k % 2000 == 0:
             progress.update(1.0)
@@ -284,7 +284,7 @@ class _CompiledPeriods:
                             plant._zero43, plant._zero43)
         self._air = (plant._cda, plant._arm, plant._rho, plant.wind is not None, plant._feet, plant._gp,
                      plant._anchors, plant.ground, plant.acc, plant.u_applied, plant.stats)
-        o = chain._out
+        o = chain.output
         self._chain_args = chain.workspace() + (chain._q_d, o.u)
         m = meas
         self._meas_args = (m.x0, m.v0, m.R0, m.gyro, m.accel, m.R0i, m.w_rel, m.ta_gain)
