@@ -16,7 +16,6 @@ from __future__ import annotations
 import json
 import math
 import os
-import random
 import signal
 import socket
 import subprocess
@@ -50,23 +49,9 @@ def _ports(base: int, i: int) -> dict[str, int]:
 
 def _free_base() -> int:
     """A base port whose whole table for N instances is free on loopback now."""
-    rng = random.Random()
-    for _ in range(200):
-        base = rng.randrange(20000, 60000 - 4100)
-        ports = {p for i in range(N) for p in _ports(base, i).values()}
-        socks = []
-        try:
-            for p in ports:
-                s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-                socks.append(s)
-                s.bind(("127.0.0.1", p))
-            return base
-        except OSError:
-            continue
-        finally:
-            for s in socks:
-                s.close()
-    raise RuntimeError("no free block of UDP ports")
+    from sim.harness.fleet_bench import free_base_port
+
+    return free_base_port(N)
 
 
 def _mission(i: int) -> list[gcs.MissionItem]:
