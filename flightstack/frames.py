@@ -36,6 +36,9 @@ from collections.abc import Sequence
 from typing import Any, TypeAlias
 
 import numpy as np
+from numba import njit
+
+from flightstack.pymath import hypot, pmax, pmin
 
 __all__ = [
     "P",
@@ -51,6 +54,7 @@ __all__ = [
     "R0_from_quat_ned_frd",
     "R_from_euler_zyx",
     "euler_zyx_from_R",
+    "h_deg_into",
     "R0_from_h_deg",
     "h_deg_from_R0",
     "euler_zyx_rate_matrix",
@@ -271,6 +275,27 @@ def euler_zyx_from_R(R_ned_frd: np.ndarray) -> tuple[float, float, float]:
     return yaw, pitch, roll
 
 
+@njit(cache=True)
+def h_deg_into(R0: np.ndarray, out: np.ndarray) -> None:
+    """Appendix A.6's h = [yaw, pitch, roll] [deg] of the paper's ^I R_0 into out (3,), compiled:
+    ``euler_zyx_from_R(R0_to_ned_frd(R0))`` in degrees, bit for bit (the indices and signs of
+    P R0 P written out; CPython's hypot and min/max, flightstack.pymath)."""
+    s = R0[2, 1]  # -R_ned_frd[2, 0]
+    pitch = math.asin(pmin(1.0, pmax(-1.0, s)))
+    r21 = R0[2, 0] * -1.0  # R_ned_frd[2, 1]
+    r22 = R0[2, 2]
+    if hypot(r21, r22) < 1e-9:
+        roll = 0.0
+        yaw = math.atan2(-R0[1, 0], R0[0, 0])
+    else:
+        roll = math.atan2(r21, r22)
+        yaw = math.atan2(R0[0, 1], R0[1, 1])
+    k = 180.0 / math.pi
+    out[0] = yaw * k
+    out[1] = pitch * k
+    out[2] = roll * k
+
+
 def R0_from_h_deg(h: np.ndarray) -> np.ndarray:
     """The paper's R0 = ^I R_0 from Appendix A.6's h = [yaw, pitch, roll] [deg] (ZYX, FRD in NED).
 
@@ -290,8 +315,14 @@ def R0_from_h_deg(h: np.ndarray) -> np.ndarray:
 
 
 def h_deg_from_R0(R0: np.ndarray) -> np.ndarray:
-    """A.6-style h = [yaw, pitch, roll] [deg] (3,) of the paper's R0 (3, 3); principal values (wrapped)."""
-    return np.degrees(np.array(euler_zyx_from_R(R0_to_ned_frd(R0))))
+    """A.6-style h = [yaw, pitch, roll] [deg] (3,) of the paper's R0 (3, 3); principal values (wrapped):
+    ``euler_zyx_from_R(R0_to_ned_frd(R0))`` in degrees, through the compiled ``h_deg_into``."""
+    R = _as_mat3(R0, "R0")
+    if R.shape != (3, 3):
+        raise ValueError(f"R0 must have shape (3, 3), got {R.shape}")
+    out = np.empty(3)
+    h_deg_into(np.ascontiguousarray(R, dtype=float), out)
+    return out
 
 
 # ------------------------------------------------------------------------------- Euler rate maps

@@ -239,3 +239,20 @@ def test_scalar_setpoint_path_matches_the_general_maps():
         Rp = fr.R0_from_h_deg(h + hd * dt + 0.5 * hdd * dt * dt)
         Rm = fr.R0_from_h_deg(h - hd * dt + 0.5 * hdd * dt * dt)
         np.testing.assert_allclose(R0.T @ (Rp - Rm) / (2 * dt), S(w0), atol=1e-7)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_the_compiled_h_is_the_python_composition_bit_for_bit(seed: int) -> None:
+    """h_deg_from_R0 (compiled: h_deg_into, which the setpoint shaper calls at the pose rate) against
+    euler_zyx_from_R(R0_to_ned_frd(R0)) in degrees, over random rotations and at the gimbal lock."""
+    rng = np.random.default_rng(seed)
+    locked = 0
+    for k in range(20000):
+        if k % 3:
+            R0 = fr.R0_from_h_deg(rng.uniform(-400.0, 400.0, 3))
+        else:  # right angles: pitch +-90 (gimbal lock), level, upside down
+            R0 = fr.R0_from_h_deg(rng.choice([-180.0, -90.0, 0.0, 90.0, 180.0], 3))
+        ref = np.degrees(np.array(fr.euler_zyx_from_R(fr.R0_to_ned_frd(R0))))
+        assert np.array_equal(fr.h_deg_from_R0(R0), ref), R0
+        locked += abs(abs(ref[1]) - 90.0) < 1e-6
+    assert locked > 1000

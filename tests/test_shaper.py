@@ -10,7 +10,7 @@ import pytest
 
 from flightstack.commander import Commander, CommanderParams
 from flightstack.control.gains import load_gains
-from flightstack.frames import R0_from_h_deg
+from flightstack.frames import R0_from_h_deg, h_deg_from_R0
 from flightstack.geometry import rotation_angle
 from flightstack.mavlink.vehicle import OffboardSetpoint
 from flightstack.mission import MissionStore
@@ -325,4 +325,6 @@ def test_the_compiled_step_is_the_python_reference_bit_for_bit(seed: int) -> Non
             a, b = new.step(t, sp, vel_only), ref.step(t, sp, vel_only)
             for name in ("x", "v", "a", "j", "R_d", "w_d", "dw_d"):
                 assert np.array_equal(getattr(a, name), getattr(b, name)), (k, name)
+            # A.6's angles of the shaped attitude, for the logs (computed in the compiled step)
+            assert np.array_equal(a.h, h_deg_from_R0(a.R_d)), k
         assert new.peak == ref.peak

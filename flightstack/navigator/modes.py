@@ -7,7 +7,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightstack.frames import R0_to_ned_frd, euler_zyx_from_R
+from flightstack.frames import h_deg_from_R0
 from flightstack.trajectory.pose import PoseSetpoint, PoseTrajectory, PoseWaypoint
 
 __all__ = ["hold_setpoint", "transition", "SetpointSource", "TrajectorySource", "HoldSource"]
@@ -20,11 +20,6 @@ def hold_setpoint(t: float, x: np.ndarray, R_d: np.ndarray) -> PoseSetpoint:
                         w_d=z3.copy(), dw_d=z3.copy(), h=np.zeros(3), h_dot=np.zeros(3), h_ddot=np.zeros(3))
 
 
-def _h_deg(R0: np.ndarray) -> np.ndarray:
-    y, p, r = euler_zyx_from_R(R0_to_ned_frd(R0))
-    return np.degrees([y, p, r])
-
-
 def transition(t0: float, x0: np.ndarray, R0: np.ndarray, x1: np.ndarray, speed: float,
                min_time: float = 1.0, R1: np.ndarray | None = None,
                rate_deg_s: float = 30.0) -> PoseTrajectory:
@@ -32,8 +27,8 @@ def transition(t0: float, x0: np.ndarray, R0: np.ndarray, x1: np.ndarray, speed:
     lasting distance / speed and angle / rate_deg_s, at least ``min_time`` [s] (the rest-to-rest
     minimum-snap peak rate is 1.875 times the mean)."""
     dist = float(np.linalg.norm(np.asarray(x1) - np.asarray(x0)))
-    h0 = _h_deg(R0)
-    h1 = h0 if R1 is None else _h_deg(R1)
+    h0 = h_deg_from_R0(R0)
+    h1 = h0 if R1 is None else h_deg_from_R0(R1)
     # keep the yaw continuous: take the shortest turn (the numbers decide the direction)
     h1 = h1.copy()
     h1[0] = h0[0] + ((h1[0] - h0[0] + 180.0) % 360.0 - 180.0)

@@ -39,7 +39,7 @@ from dataclasses import asdict, dataclass, fields
 import numpy as np
 from numba import njit
 
-from flightstack.frames import R0_to_ned_frd, euler_zyx_from_R
+from flightstack.frames import h_deg_into
 from flightstack.geometry import exp_so3, log_so3
 from flightstack.params import INT32, REAL32, ParamDef
 from flightstack.pymath import hypot, pmax, pmin
@@ -229,11 +229,6 @@ def max_speed_from_distance(jerk: float, accel: float, d: float, v_final: float 
     return 0.5 * (-b + math.sqrt(b * b - 4.0 * c))
 
 
-def _h_deg(R0: np.ndarray) -> np.ndarray:
-    """[yaw, pitch, roll] [deg] of ^I R_0 (ZYX of FRD in NED; for logs and plots)."""
-    return np.degrees(euler_zyx_from_R(R0_to_ned_frd(R0)))
-
-
 # --- the compiled step ---------------------------------------------------------------------------
 # The shaper's packed state (flightstack.workspace): the shaped pose and its derivatives, the
 # reference's previous angular acceleration, and the scalars S_*
@@ -246,8 +241,8 @@ _PEAKS = ("v_xy", "v_z", "a", "j", "w", "dw")
 #: the limits' order in the packed array the step takes (ShapeLimits' fields)
 _LIMITS = ("v_xy", "v_up", "v_dn", "a_xy", "a_up", "a_dn", "j", "w", "dw", "ddw")
 #: the step's output: the shaped x, v, a, j, R, w, dw
-OUT_LAYOUT = Layout(("x", 3), ("v", 3), ("a", 3), ("j", 3), ("R", (3, 3)), ("w", 3), ("dw", 3))
-_OX, _OV, _OA, _OJ, _OR, _OW, _ODW = (OUT_LAYOUT.offset(n) for n in OUT_LAYOUT.spans)
+OUT_LAYOUT = Layout(("x", 3), ("v", 3), ("a", 3), ("j", 3), ("R", (3, 3)), ("w", 3), ("dw", 3), ("h", 3))
+_OX, _OV, _OA, _OJ, _OR, _OW, _ODW, _OH = (OUT_LAYOUT.offset(n) for n in OUT_LAYOUT.spans)
 
 
 @njit(cache=True)
@@ -389,6 +384,7 @@ def shape_step(st, lim, K, t, xr, vr, ar, jr, R_r, w_r, dw_r, vel_only, out) -> 
     out[_OV:_OV + 3] = v
     out[_OA:_OA + 3] = a
     out[_OR:_OR + 9] = st[_SR:_SR + 9]
+    h_deg_into(R, out[_OH:_OH + 3])  # A.6's angles of the shaped attitude, for logs and plots
     out[_OW:_OW + 3] = w
     out[_ODW:_ODW + 3] = dw
     return True
@@ -497,7 +493,7 @@ class SetpointShaper:
         z3 = np.zeros(3)
         self.out = PoseSetpoint(t=float(t), x=o["x"].copy(), v=o["v"].copy(), a=o["a"].copy(),
                                 j=o["j"].copy(), R_d=o["R"].copy(), w_d=o["w"].copy(), dw_d=o["dw"].copy(),
-                                h=_h_deg(o["R"]), h_dot=z3, h_ddot=z3.copy())
+                                h=o["h"].copy(), h_dot=z3, h_ddot=z3.copy())
         return self.out
 
 
