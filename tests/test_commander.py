@@ -112,3 +112,20 @@ def test_takeoff_that_never_leaves_the_ground_lands_and_disarms(climbs: bool) ->
     else:
         assert "Takeoff failed: still on the ground, landing" in c.text and "Mode LAND" in c.text
         assert not c.armed and "Disarmed" in c.text
+
+
+def test_the_commander_decides_whether_offboard_may_start() -> None:
+    """Entering OFFBOARD needs a live setpoint stream (PX4's offboard signal): the commander decides from
+    the arrivals it stamps (a queued one counts), against COM_OF_LOSS_T; the MAVLink side only forwards
+    the request."""
+    c = Commander()
+    loss_t = float(c.params.COM_OF_LOSS_T)
+    ok, why = c.offboard_available(1.0)
+    assert not ok and "no setpoint stream" in why  # nothing ever arrived
+    c.offboard_setpoint_arrived(1.0)  # queued until the next update
+    assert c.offboard_available(1.0 + 0.5 * loss_t) == (True, "")
+    c.update(1.1, np.zeros(3), np.zeros(3))
+    assert c.offboard_t == 1.0
+    assert c.offboard_available(1.0 + loss_t)[0]
+    ok, why = c.offboard_available(1.0 + loss_t + 0.01)  # the stream went quiet
+    assert not ok and "no setpoint stream" in why

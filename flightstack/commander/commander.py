@@ -204,6 +204,17 @@ class Commander:
         with self._arrivals_lock:
             self._arrivals["offboard"] = t
 
+    def offboard_available(self, t: float) -> tuple[bool, str]:
+        """Entering OFFBOARD needs a live setpoint stream (PX4's offboard signal requirement): an offboard
+        setpoint stamped within COM_OF_LOSS_T of ``t`` [s, stack clock], taken or still queued."""
+        with self._arrivals_lock:
+            queued = self._arrivals["offboard"]
+        last = queued if queued is not None else self.offboard_t
+        if last is None or t - last > float(self.params.COM_OF_LOSS_T):
+            return False, ("Offboard denied: no setpoint stream (send SET_POSITION_TARGET_LOCAL_NED or "
+                           "SET_ATTITUDE_TARGET first)")
+        return True, ""
+
     def _take_arrivals(self) -> None:
         with self._arrivals_lock:
             gcs, off = self._arrivals["gcs"], self._arrivals["offboard"]

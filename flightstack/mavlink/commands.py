@@ -326,15 +326,11 @@ class Commands:
         return False, f"Mode change denied: {name} not available on this vehicle"
 
     def _enter_offboard(self) -> tuple[bool, str]:
+        """Forward the latest paired setpoint, then the request: the commander decides whether the stream
+        is live (``Commander.offboard_available``)."""
         now = self.vehicle.now()
         with self._lock:
-            last = self._offboard.last
-            sp = self._offboard.paired(now) if last is not None else None
-        loss_t = float(self.vehicle.params["COM_OF_LOSS_T"])
-        if last is None or now - last > loss_t:
-            return False, (
-                "Offboard denied: no setpoint stream (send SET_POSITION_TARGET_LOCAL_NED or "
-                "SET_ATTITUDE_TARGET first)"
-            )
-        self.vehicle.offboard_setpoint(sp)
+            sp = self._offboard.paired(now) if self._offboard.last is not None else None
+        if sp is not None:
+            self.vehicle.offboard_setpoint(sp)
         return self.vehicle.set_offboard(True)

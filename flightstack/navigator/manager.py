@@ -324,6 +324,9 @@ class Navigator:
         with self.lock:
             if not enabled:
                 return self.hold()
+            ok, why = self.commander.offboard_available(self.t)  # the commander decides
+            if not ok:
+                return False, why
             if self.offboard is None:
                 return False, "Offboard denied: no setpoint"
             self.commander.set_mode(self.t, NavState.OFFBOARD)
