@@ -129,3 +129,16 @@ def test_the_commander_decides_whether_offboard_may_start() -> None:
     assert c.offboard_available(1.0 + loss_t)[0]
     ok, why = c.offboard_available(1.0 + loss_t + 0.01)  # the stream went quiet
     assert not ok and "no setpoint stream" in why
+
+
+def test_a_takeoff_above_the_geofence_height_is_denied_by_the_commander() -> None:
+    import dataclasses
+
+    from flightstack.commander import CommanderParams
+
+    c = Commander(dataclasses.replace(CommanderParams(), GF_MAX_VER_DIST=5.0))
+    assert c.takeoff_allowed(5.0) == (True, "")
+    ok, why = c.takeoff_allowed(5.5)
+    assert not ok and why == "Takeoff denied: 5.5 m above home > GF_MAX_VER_DIST 5 m"
+    off = Commander(dataclasses.replace(CommanderParams(), GF_MAX_VER_DIST=0.0))  # 0: no height limit
+    assert off.takeoff_allowed(500.0)[0]

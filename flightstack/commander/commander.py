@@ -185,6 +185,14 @@ class Commander:
     def takeoff(self, t: float) -> None:
         self.set_mode(t, NavState.TAKEOFF)
 
+    def takeoff_allowed(self, alt_m: float) -> tuple[bool, str]:
+        """A takeoff to ``alt_m`` [m above home] stays inside the geofence's height (GF_MAX_VER_DIST; 0:
+        off), as PX4 refuses a takeoff above it."""
+        gf = float(self.params.GF_MAX_VER_DIST)
+        if gf > 0.0 and alt_m > gf:
+            return False, f"Takeoff denied: {alt_m:.1f} m above home > GF_MAX_VER_DIST {gf:g} m"
+        return True, ""
+
     def say(self, msg: str) -> None:
         self.text.append(msg)
 

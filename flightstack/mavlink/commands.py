@@ -199,16 +199,7 @@ class Commands:
                         f"Takeoff denied: param7 {p[6]:g} m AMSL is not above home "
                         f"({home_amsl:.1f} m AMSL); NaN uses MIS_TAKEOFF_ALT",
                     )
-            gf = float(V.params["GF_MAX_VER_DIST"])
-            if gf > 0 and alt > gf:
-                return self._ack(
-                    link,
-                    addr,
-                    m,
-                    R.MAV_RESULT_DENIED,
-                    f"Takeoff denied: {alt:.1f} m above home > GF_MAX_VER_DIST {gf:g} m",
-                )
-            ok, why = V.takeoff(alt)
+            ok, why = V.takeoff(alt)  # the commander checks it against the geofence
         elif cmd == R.MAV_CMD_NAV_LAND:
             if (_f(p[4]) and p[4] != 0.0) or (_f(p[5]) and p[5] != 0.0):
                 return self._ack(

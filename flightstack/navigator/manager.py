@@ -202,6 +202,9 @@ class Navigator:
                 return False, "Takeoff denied: not armed"
             if not math.isfinite(alt_m) or alt_m <= 0.0:
                 return False, f"Takeoff denied: altitude {alt_m}"
+            ok, why = self.commander.takeoff_allowed(alt_m)  # the commander decides
+            if not ok:
+                return False, why
             home = self.mission_store.geo.home_enu
             x1 = np.array([self.x[0], self.x[1], home[2] + alt_m])
             self.commander.takeoff(self.t)
