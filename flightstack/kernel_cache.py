@@ -59,7 +59,8 @@ def _prune(base: Path, current: Path) -> None:
 
 
 def select() -> str:
-    """Choose this process' cache folder (module doc) and point numba at it; returns it."""
+    """Choose this process' cache folder (module doc) and point numba at it; returns it ("" when no
+    folder can be made: numba's own default then)."""
     digest = source_hash()
     env = os.environ.get("NUMBA_CACHE_DIR")
     if env and Path(env).name == digest:  # chosen by the parent process
@@ -70,7 +71,10 @@ def select() -> str:
         base = _default_base()
         path = base / digest
         if not path.exists():
-            path.mkdir(parents=True, exist_ok=True)
+            try:
+                path.mkdir(parents=True, exist_ok=True)
+            except OSError:  # nowhere to write: numba's own default (__pycache__ beside the sources)
+                return ""
             _prune(base, path)
     os.environ["NUMBA_CACHE_DIR"] = str(path)
     numba = sys.modules.get("numba")
