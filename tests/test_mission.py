@@ -354,3 +354,18 @@ def test_acceptance_radius_from_param2_else_nav_acc_rad_and_the_hold_time() -> N
     assert prog.update(w[1].t, np.array([0.0, 2.0 - 2.9, 2.0])) == [0]
     assert prog.update(w[2].t, np.array([0.0, 4.0 - 0.3, 2.0])) == []
     assert prog.update(w[2].t + 0.1, np.array([0.0, 4.0 - 0.2, 2.0])) == [1]
+
+
+def test_a_gentle_mission_is_feasible_from_any_start_time() -> None:
+    """The check samples the run on an even grid with every waypoint's time in it. Started at 0.7015 s,
+    a grid point fell 1e-15 s beside the knot at 4.7015 s and np.gradient turned the spin's rounding
+    into 2432 rad/s^2: MAVSDK's start_mission was denied as infeasible. Every start time must pass."""
+    from flightstack.mission import MissionStore
+    from flightstack.mission.plan import StartPose
+
+    rows = [(0, 0.0, 0.0, 0.0965, 0.0), (1, 4.0, 0.0, 1.0, 0.0), (2, 8.0, 1.0, 1.0, -90.0)]
+    store = MissionStore()
+    assert store.replace([pose_item(k, t, (0.0, n, up), (yaw, 0.0, 0.0)) for k, t, n, up, yaw in rows]).ok
+    start = StartPose(np.array([0.0, 0.0, 0.0965]), np.eye(3))
+    for t0 in [0.7015] + [0.5 + 0.000137 * k for k in range(300)] + [123.4567, 1e4 + 0.7015]:
+        store.start(start, t0, 0)  # raises MissionError when refused

@@ -149,11 +149,23 @@ def warm() -> None:
 
 
 def _sample_times(plan: MissionPlan, dt: float) -> np.ndarray:
+    """An even grid over the run with every waypoint's time in it. A grid point closer than a quarter
+    step to a waypoint gives way to it: a grid point 1e-15 s from a knot (a start time of 0.7015 s
+    put 4.701499999999999 beside 4.7015) made np.gradient divide the spin's rounding by that gap and
+    refuse a gentle mission for a spin acceleration of 2432 rad/s^2."""
     t0, t1 = plan.trajectory.t_start, plan.trajectory.t_end
     dt = max(dt, (t1 - t0) / MAX_SAMPLES)
     n = max(2, int(math.ceil((t1 - t0) / dt)) + 1)
-    t = np.unique(np.concatenate([np.linspace(t0, t1, n), [wp.t for wp in plan.waypoints]]))
-    return t
+    grid = np.linspace(t0, t1, n)
+    knots = np.unique(np.array([wp.t for wp in plan.waypoints], dtype=float))
+    if knots.size:
+        gap = 0.25 * (t1 - t0) / (n - 1) if n > 1 else 0.0
+        j = np.clip(np.searchsorted(knots, grid), 1, knots.size) - 1
+        near = np.minimum(np.abs(grid - knots[j]), np.abs(grid - knots[np.minimum(j + 1, knots.size - 1)]))
+        grid = grid[near >= gap]
+        # knots closer than the gap to each other: the first of them
+        knots = knots[np.concatenate([[True], np.diff(knots) >= gap])] if knots.size > 1 else knots
+    return np.unique(np.concatenate([grid, knots]))
 
 
 def check_plan(
