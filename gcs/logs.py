@@ -46,25 +46,28 @@ class Logs(Link):
     """A link that lists, downloads and erases the vehicle's logs (see the module doc)."""
 
     def log_list(self, timeout: float = 3.0) -> list[LogEntry]:
-        """Every log on the vehicle, oldest first."""
+        """Every log on the vehicle, oldest first. Entries lost on a lossy link are asked for again, as
+        QGC does: each try requests only the range still missing, and keeps what arrived before."""
+        entries: dict[int, LogEntry] = {}
+        total = None
         for _ in range(self.retries + 1):
-            entries: dict[int, LogEntry] = {}
-            total = None
+            missing = [k for k in range(total) if k not in entries] if total is not None else []
+            start, end = (missing[0], missing[-1]) if missing else (0, 0xFFFF)
             with self.expect(["LOG_ENTRY"]) as w:
-                self.send("log_request_list", self.target_system, self.target_component, 0, 0xFFFF)
-                end = time.monotonic() + timeout
-                while time.monotonic() < end:
+                self.send("log_request_list", self.target_system, self.target_component, start, end)
+                t_end = time.monotonic() + timeout
+                while time.monotonic() < t_end:
                     m = w.get(0.3 if total is None else GAP_S * 2)
                     if m is None:
                         if total is not None:
-                            break  # the entries stopped: ask again for the whole list
+                            break  # the entries stopped: ask again for the ones still missing
                         continue
                     total = int(m.num_logs)
                     if total == 0:
                         return []
                     entries[int(m.id)] = LogEntry(int(m.id), int(m.time_utc), int(m.size))
-                    if len(entries) >= total:
-                        return [entries[k] for k in sorted(entries)]
+                    if all(k in entries for k in range(total)):
+                        return [entries[k] for k in range(total)]
         raise GcsTimeoutError(f"no complete log list within {self.retries + 1} tries")
 
     def log_download(self, log_id: int, path: str | os.PathLike, size: int | None = None,
