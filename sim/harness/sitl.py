@@ -246,59 +246,12 @@ def run_sitl(cfg: SitlConfig) -> dict:
         stack_cmd += ["--listen", view_ep]
         children.append(("view", [sys.executable, "-m", "sim.harness.cli", "view", "--connect", endpoint,
                                   "--connect", view_ep, "--vehicle", cfg.vehicle, *cfg.view]))
-    env = dict(os.environ)
-    procs: dict[str, subprocess.Popen] = {}
-    tails: dict[str, ErrorTail] = {}
-    errors: dict[str, str] = {}
-    stopping = {"flag": False}
-
-    def stop(signum=None, frame=None) -> None:  # noqa: ARG001
-        stopping["flag"] = True
-        for p in procs.values():
-            if p.poll() is None:
-                p.send_signal(signal.SIGTERM)
-
-    old = {s: signal.signal(s, stop) for s in (signal.SIGINT, signal.SIGTERM)}
-    wall0 = time.perf_counter()
-    try:
-        for name, cmd in children:
-            procs[name] = subprocess.Popen(cmd, env=env, stderr=subprocess.PIPE)
-            tails[name] = ErrorTail(procs[name].stderr)
-        exited: dict[str, int] = {}
-        while "plant" not in exited or "stack" not in exited:  # the bridge serves until stopped
-            for name, p in procs.items():
-                if name not in exited and (rc := p.poll()) is not None:
-                    exited[name] = rc
-                    if rc != 0 and not stopping["flag"]:
-                        tails[name].join()
-                        errors[name] = tails[name].last_error() or ""
-                        print(f"tricopter sitl: the {name} process exited with code {rc}: {errors[name]}",
-                              file=sys.stderr)
-            time.sleep(0.05)
-        for name in ("bridge", "view"):
-            if name in procs and procs[name].poll() is None and not stopping["flag"]:
-                # its stack is done (once only: a second SIGTERM during its exit would kill it)
-                procs[name].send_signal(signal.SIGTERM)
-    finally:
-        deadline = time.perf_counter() + cfg.grace_s
-        for p in procs.values():
-            while p.poll() is None and time.perf_counter() < deadline:
-                time.sleep(0.05)
-            if p.poll() is None:
-                p.kill()
-        for t in tails.values():
-            t.join()
-        for s, h in old.items():
-            signal.signal(s, h)
-    wall = time.perf_counter() - wall0
+    procs, errors, wall = _supervise(children, cfg, ["plant", "stack"])  # the bridge serves until stopped
     report: dict = {"endpoint": endpoint, "bridge_endpoint": bridge_ep, "wall_seconds": wall,
                     "exit_codes": {k: p.returncode for k, p in procs.items()}, "errors": errors}
     reports = [("plant", sim_rep), ("stack", stack_rep)] + ([("bridge", bridge_rep)] if bridge_cmd else [])
     for name, path in reports:
-        try:
-            report[name] = json.loads(Path(path).read_text())
-        except (OSError, ValueError):
-            report[name] = None
+        report[name] = _read(Path(path))
     plant, stack = report.get("plant") or {}, report.get("stack") or {}
     report.update({
         "real_time_factor": plant.get("real_time_factor"),
