@@ -30,6 +30,7 @@ from flightstack.bus import ZenohBus
 from flightstack.mavlink.signing import key_path, now_timestamp
 from flightstack.msg.topics import GCS_HEARTBEAT, MAVLINK_STATUS
 from sim.harness.mavlink_testing import SitlProcesses
+from tests.procs import stop
 
 # one SITL for the module, and its tests build on each other (the key the first one sets): one worker
 pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("mavlink_signing")]
@@ -362,9 +363,4 @@ def test_mavproxy_signing_setup_arms_signed_and_removes_the_key(sitl, tmp_path) 
     finally:
         watch.close()
         mp.stdin.close()
-        mp.terminate()
-        try:
-            mp.wait(10)
-        except subprocess.TimeoutExpired:
-            mp.kill()
-            mp.wait(5)
+        stop(mp, 10.0)

@@ -15,8 +15,6 @@ from __future__ import annotations
 
 import json
 import math
-import os
-import signal
 import socket
 import subprocess
 import sys
@@ -97,13 +95,9 @@ def _fly(i: int, base: int, out: dict, errors: dict) -> None:
 
 
 def _stop(p: subprocess.Popen) -> None:
-    if p.poll() is None:
-        p.send_signal(signal.SIGTERM)
-        try:
-            p.wait(40)
-        except subprocess.TimeoutExpired:
-            os.killpg(p.pid, signal.SIGKILL)
-            p.wait(10)
+    from tests.procs import stop
+
+    stop(p, 40.0, group=True)
 
 
 @pytest.mark.timeout(240)

@@ -13,9 +13,7 @@ from __future__ import annotations
 
 import json
 import math
-import os
 import shutil
-import signal
 import subprocess
 import sys
 import threading
@@ -30,6 +28,7 @@ from gcs.missions import MissionItem
 from gcs.planfile import Plan, load_plan, save_plan
 from sim.harness.flows.sitl import run_client
 from sim.harness.mavlink_testing import free_udp_port
+from tests.procs import stop
 
 # one SITL for the module: its tests on one worker (one SITL start, not one per worker)
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(600), pytest.mark.xdist_group("plan_sitl")]
@@ -57,13 +56,7 @@ def sitl(tmp_path_factory):
     try:
         yield {"gcs": gcs_port, "api": api_port, "folder": folder, "log": folder / "sitl.log"}
     finally:
-        if proc.poll() is None:
-            proc.send_signal(signal.SIGTERM)
-            try:
-                proc.wait(60)
-            except subprocess.TimeoutExpired:
-                os.killpg(proc.pid, signal.SIGKILL)
-                proc.wait(10)
+        stop(proc, 60.0, group=True)
         log.close()
 
 
@@ -196,12 +189,7 @@ def test_mavproxy_s_fence_and_rally_modules_load_and_save(sitl, tmp_path) -> Non
         assert say("rally save rally_back.txt", "Saved", "rally items"), "".join(out)[-2000:]
     finally:
         mp.stdin.close()
-        mp.terminate()
-        try:
-            mp.wait(10)
-        except subprocess.TimeoutExpired:
-            mp.kill()
-            mp.wait(5)
+        stop(mp, 10.0)
     back = parse_wpl((tmp_path / "fence_back.txt").read_text())
     with gcs.Vehicle(f"udpin:127.0.0.1:{sitl['api']}", progress=False) as v:
         v.wait_heartbeat(60)

@@ -12,6 +12,7 @@ from flightstack.bus import InProcessBus
 from flightstack.msg import messages as msg
 from flightstack.msg.topics import TOPICS, TRUTH, TRUTH_RATE_HZ
 from sim.node import PlantNode, PlantNodeConfig
+from tests.procs import stop
 
 
 def test_the_plant_publishes_its_true_state_on_truth_at_its_rate_as_telemetry() -> None:
@@ -74,7 +75,6 @@ def test_the_view_draws_the_climbing_vehicle_in_headless_chromium(tmp_path) -> N
     """``tricopter sitl --view`` at speed 1 (the climb of ``--hover`` lasts about 4 s), the page loaded in
     Debian's chromium (WebGL on SwiftShader), two screenshots a second apart once the truth flows."""
     import shutil
-    import signal
     import subprocess
     import sys
     import time
@@ -135,13 +135,7 @@ def test_the_view_draws_the_climbing_vehicle_in_headless_chromium(tmp_path) -> N
         assert f["coloured_a"] >= COLOURED_MIN and f["coloured_b"] >= COLOURED_MIN, (f, tmp_path)
         assert f["moved"] > MOVED_MIN, (f, tmp_path)
     finally:
-        if sitl.poll() is None:
-            sitl.send_signal(signal.SIGTERM)
-        try:
-            sitl.wait(30)
-        except subprocess.TimeoutExpired:
-            os.killpg(sitl.pid, signal.SIGKILL)
-            sitl.wait()
+        stop(sitl, 30.0, group=True)
 
 
 def test_a_flight_log_replays_as_view_samples_that_follow_the_flight(tmp_path) -> None:
