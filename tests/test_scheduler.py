@@ -668,7 +668,10 @@ def test_freeze_gc_moves_the_heap_out_of_the_collectors_walks() -> None:
         walked = len(gc.get_objects())
         g = freeze_gc((12345, 7, 9))
         assert g["threshold"] == [12345, 7, 9] and g["enabled"] == gc.isenabled()
-        assert g["frozen"] == gc.get_freeze_count() > 1000
+        # what it froze, less what other threads of this process freed since (a frozen object that
+        # is freed leaves the count: the suite's worker has threads of earlier tests)
+        now = gc.get_freeze_count()
+        assert now > 1000 and 0 <= g["frozen"] - now < 1000, (g["frozen"], now)
         assert len(gc.get_objects()) < walked // 10
         cycle: list = []
         cycle.append(cycle)
