@@ -243,17 +243,24 @@ class VehicleStateEstimate(Message):
 
 
 # --- controllers ----------------------------------------------------------------------------------
-@message(id=20, version=1)
+@message(id=20, version=2)
 class PoseSetpoint(Message):
-    """A full-pose setpoint with its derivatives (the navigator's or offboard output)."""
+    """A full-pose setpoint with its derivatives: what the trajectories, the navigator's modes and its
+    shaper produce, and what the pose group (Eq. 37) tracks (the paper's subscript-d quantities).
+    For ``PoseTrajectory.evaluate_many`` every field gains a leading axis M (never published so)."""
 
     t: float = scalar("f8", "s", "-", "time the setpoint is for")
     x: np.ndarray = array("f8", (3,), "m", "ENU", "desired position of body 0's CM")
     v: np.ndarray = array("f8", (3,), "m/s", "ENU", "desired velocity")
     a: np.ndarray = array("f8", (3,), "m/s^2", "ENU", "desired acceleration")
+    j: np.ndarray = array("f8", (3,), "m/s^3", "ENU", "desired jerk")
     R_d: np.ndarray = array("f8", (3, 3), "1", "ENU<-body0_d", "desired attitude ^I R_{0_d}")
     w_d: np.ndarray = array("f8", (3,), "rad/s", "body0_d", "desired body rate")
     dw_d: np.ndarray = array("f8", (3,), "rad/s^2", "body0_d", "desired body angular acceleration")
+    h: np.ndarray = array("f8", (3,), "deg", "NED<-FRD_d",
+                          "A.6's [yaw, pitch, roll] of R_d, unwrapped (for logs and plots)")
+    h_dot: np.ndarray = array("f8", (3,), "deg/s", "NED<-FRD_d", "d/dt h (zero where none)")
+    h_ddot: np.ndarray = array("f8", (3,), "deg/s^2", "NED<-FRD_d", "d^2/dt^2 h (zero where none)")
     source: SetpointSource = scalar("u1", "enum", "-", "producer of the setpoint", enum=SetpointSource)
 
 

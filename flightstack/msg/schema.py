@@ -56,12 +56,13 @@ FRAMES: dict[str, str] = {
     "ENU<-body0_d": "rotation ^I R_{0_d}: desired body-0 coordinates to inertial",
     "body0<-TA_i": "rotation ^0 R_i of row i: TA-i coordinates to body 0",
     "ENU<-TA_i": "rotation ^I R_i of row i: TA-i coordinates to inertial",
+    "NED<-FRD_d": "A.6's ZYX Euler angles [yaw, pitch, roll] of the desired body FRD in local NED",
     "-": "not a spatial quantity (time, index, counter, flag, text)",
 }
 
 #: Unit vocabulary of the schema (SI; "1" is dimensionless).
 UNITS: frozenset[str] = frozenset({
-    "s", "m", "m/s", "m/s^2", "rad", "rad/s", "rad/s^2", "N", "N m",
+    "s", "m", "m/s", "m/s^2", "m/s^3", "rad", "rad/s", "rad/s^2", "deg", "deg/s", "deg/s^2", "N", "N m",
     "1", "count", "bool", "enum", "bitfield", "text",
 })
 

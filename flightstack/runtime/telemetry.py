@@ -58,9 +58,10 @@ class TelemetryPublisher:
         sp = navigator.last
         if not c.armed or sp is None:
             return
+        # the navigator's setpoint, stamped with its producer (a copy: the navigator keeps its own)
         bus.publish(POSE_SETPOINT, msg.PoseSetpoint(
-            t=float(sp.t), x=sp.x, v=sp.v, a=sp.a, R_d=sp.R_d, w_d=sp.w_d, dw_d=sp.dw_d,
-            source=_SOURCE.get(c.nav, msg.SetpointSource.NONE)))
+            t=float(sp.t), x=sp.x, v=sp.v, a=sp.a, j=sp.j, R_d=sp.R_d, w_d=sp.w_d, dw_d=sp.dw_d, h=sp.h,
+            h_dot=sp.h_dot, h_ddot=sp.h_ddot, source=_SOURCE.get(c.nav, msg.SetpointSource.NONE)))
         f0, n0 = chain.wrench
         bus.publish(WRENCH_SETPOINT, msg.WrenchSetpoint(t=t, f0=f0, n0=n0, psi0=chain.psi0))
         q_d, W_d, dW_d, spin_d = chain.ta_setpoints()

@@ -23,6 +23,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from flightstack import frames
+from flightstack.msg.messages import PoseSetpoint
 from flightstack.trajectory.minsnap import MinSnapSpline, solve_min_snap, validate_knots
 
 __all__ = ["PoseWaypoint", "PoseSetpoint", "PoseTrajectory", "figure_r_waypoints", "AXIS_NAMES"]
@@ -81,32 +82,6 @@ class PoseWaypoint:
             object.__setattr__(self, name, _vec3_or_none(val, name))
         for name in ("v", "a", "j", "h_dot", "h_ddot", "h_dddot"):
             object.__setattr__(self, name, _vec3_or_none(getattr(self, name), name))
-
-
-@dataclass(frozen=True, slots=True)
-class PoseSetpoint:
-    """Desired pose of body 0 at time t [s] (the paper's subscript-d quantities).
-
-    x, v, a, j (3,): position [m], velocity [m/s], acceleration [m/s^2], jerk [m/s^3], inertial ENU.
-    R_d (3, 3): ^I R_0^{0_d}, desired body-0 (RFU) to inertial (ENU) rotation.
-    w_d (3,): ^0 omega_{0_d}, desired body rate [rad/s] in the desired body-0 RFU frame.
-    dw_d (3,): its time derivative [rad/s^2] (same frame).
-    h, h_dot, h_ddot (3,): the interpolated A.6 angles [yaw, pitch, roll] [deg], [deg/s], [deg/s^2]
-    (unwrapped; for logging and plots).
-    For :meth:`PoseTrajectory.evaluate_many` every field gains a leading axis M.
-    """
-
-    t: float | np.ndarray
-    x: np.ndarray
-    v: np.ndarray
-    a: np.ndarray
-    j: np.ndarray
-    R_d: np.ndarray
-    w_d: np.ndarray
-    dw_d: np.ndarray
-    h: np.ndarray
-    h_dot: np.ndarray
-    h_ddot: np.ndarray
 
 
 _POS_DERIVS = ("v", "a", "j")
