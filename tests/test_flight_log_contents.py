@@ -129,12 +129,12 @@ def test_stack_log_records_changes_in_flight_the_mission_and_the_plants_truth(tm
         node.period(stack.on_bundle(node.bundle()))
         if k == 6000:
             assert stack.param_store.set("TRI_KR", 45.0)[0]
-            t_set = stack.now()
+            t_set = stack.clock.now()
         if k == 12000:
             chk = stack.mission_store.replace(_mission())
             assert chk.ok, chk.text
-            assert stack.mission_start(0)[0]
-            t_mission = stack.now()
+            assert stack.supervision.mission_start(0)[0]
+            t_mission = stack.clock.now()
     path = Path(stack.close()["log_file"])
     ulog = ULog(str(path))
     assert not ulog.file_corruption

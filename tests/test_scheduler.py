@@ -680,3 +680,19 @@ def test_freeze_gc_moves_the_heap_out_of_the_collectors_walks() -> None:
     finally:
         gc.unfreeze()
         gc.set_threshold(*old)
+
+
+def test_check_dataflow_refuses_an_unwritten_input_and_a_second_writer() -> None:
+    from flightstack.scheduler import check_dataflow
+
+    def noop(t):
+        return None
+
+    a = Task("a", noop, 10.0, inputs=("imu",), outputs=("estimate",))
+    b = Task("b", noop, 5.0, inputs=("estimate", "setpoint"), outputs=("command",))
+    with pytest.raises(ValueError, match="b reads setpoint"):
+        check_dataflow([a, b], external=("imu",))
+    assert check_dataflow([a, b], external=("imu", "setpoint")) == {"estimate": ["a"], "command": ["b"]}
+    c = Task("c", noop, 1.0, outputs=("estimate",))
+    with pytest.raises(ValueError, match="estimate by a, c"):
+        check_dataflow([a, b, c], external=("imu", "setpoint"))

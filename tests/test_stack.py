@@ -81,7 +81,7 @@ def test_arming_with_the_gimbals_tipped_by_the_wind_stays_inside_the_xl430_envel
         _fly(stack, node, 5.0)
         tilt = _tilt_deg(node)
         assert np.all(tilt > 20.0), tilt  # the case this test is about: the wind has tipped them
-        assert stack.arm(False)[0] and stack.takeoff(1.5)[0]
+        assert stack.supervision.arm(False)[0] and stack.supervision.takeoff(1.5)[0]
         assert not stack.navigator.actuators_ready
         sat = [0]
 
@@ -121,3 +121,21 @@ def test_estimate_and_setpoint_stages_are_published_at_50_hz_while_flying(seed: 
     w = got[WRENCH_SETPOINT][-1]
     # hovering: the wrench carries the weight (mass_total g, up to the stack's parameter errors)
     assert 0.8 < w.f0[2] / (stack.vehicle_params.mass_total * 9.81) < 1.2
+
+
+def test_the_rate_groups_declared_data_flow_is_complete_and_documented() -> None:
+    """Each input of a rate group is written by one task or arrives from outside them, and
+    docs/architecture.md's table is the one the declarations give."""
+    from pathlib import Path
+
+    from flightstack.runtime.stack import dataflow_table
+
+    stack = FlightStack(InProcessBus(), StackConfig(log_dir=None))
+    writers = stack.dataflow
+    for task in stack.scheduler_tasks:
+        for name in task.inputs:
+            assert name in writers or name in FlightStack.EXTERNAL, (task.name, name)
+    assert writers["actuator_command"] == ["vectoring"] and writers["pose_setpoint"] == ["commander"]
+    doc = (Path(__file__).resolve().parents[1] / "docs" / "architecture.md").read_text()
+    block = doc.split("<!-- dataflow:begin -->\n")[1].split("\n<!-- dataflow:end -->")[0]
+    assert block == dataflow_table()

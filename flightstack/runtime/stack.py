@@ -1,6 +1,17 @@
 """The flight stack as a process: estimator -> pose controller + allocation -> vectoring x3 ->
 actuator command, with the commander and the navigator, on the bus, in rate groups.
 
+This module is the composition root. It builds the modules, each a rate-group task with declared
+inputs and outputs (checked at start-up, ``scheduler.check_dataflow``; docs/architecture.md lists
+them), runs the loop and writes the report:
+
+- estimation (flightstack.runtime.estimation): the estimator and the chain's measurement;
+- control (flightstack.runtime.controller): the control chain, its gains and the output to the HAL;
+- the 2 kHz task (flightstack.runtime.sample): both modules' kernels in one compiled call;
+- supervision (flightstack.runtime.supervision): commander, navigator, mission store, and the
+  in-process VehicleApi the bridge's requests reach;
+- telemetry (flightstack.runtime.telemetry): the estimate and status publishers and the logger feed.
+
 Every exchange with the plant is one SensorBundle in and one ActuatorCommand out. The bundle is
 the 'sensors' event of the scheduler; at the bundle's time run, in this order: the estimator
 (2 kHz), the vectoring group (2 kHz), the output (the command is published the moment the
@@ -24,27 +35,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from flightstack.commander import Commander, CommanderParams, LandState, params_from_store
-from flightstack.control.chain import ControlChain, Measurement
+from flightstack.commander import CommanderParams
 from flightstack.control.gains import Gains, load_gains
-from flightstack.estimator import Estimator, fault_names
-from flightstack.estimator.packed import SLOW_ENCODERS, SLOW_IMU
-from flightstack.mavlink.vehicle import OffboardSetpoint, Result, Telemetry
-from flightstack.mission import MissionStore
-from flightstack.mission.feasibility import VehicleModel
 from flightstack.model import PAPER_ERRORS, VehicleParams
 from flightstack.msg import messages as msg
-from flightstack.msg.topics import (
-    ACTUATOR_COMMAND,
-    SCHEDULER_STATUS,
-    SENSORS,
-)
-from flightstack.navigator.manager import Navigator
-from flightstack.paramtable import build_param_store, gains_from_store
+from flightstack.msg.topics import ACTUATOR_COMMAND, SENSORS
+from flightstack.paramtable import build_param_store
+from flightstack.runtime.controller import ControlModule
+from flightstack.runtime.estimation import EstimationModule
 from flightstack.runtime.fastpath import (
-    FLY,
-    MEASUREMENT_LAYOUT,
-    STAGES,
     TA_ATT2,
     TA_N,
     TA_N_HOLD,
@@ -52,21 +51,26 @@ from flightstack.runtime.fastpath import (
     TA_PSI0_MAX,
     TA_TRACK_MAX,
     TRUTH_ACC_SIZE,
-    W_REL_BUNDLE,
-    StageRing,
     accumulate_truth,
-    fast_step,
-    measure,
 )
+from flightstack.runtime.sample import SampleTask
+from flightstack.runtime.supervision import Supervision
 from flightstack.runtime.telemetry import RATE_HZ as TELEMETRY_HZ
-from flightstack.runtime.telemetry import TelemetryPublisher
-from flightstack.scheduler import LockstepClock, MonotonicClock, Scheduler, Task, freeze_gc, spread_phases
+from flightstack.runtime.telemetry import TelemetryModule
+from flightstack.scheduler import (
+    LockstepClock,
+    MonotonicClock,
+    Scheduler,
+    Task,
+    check_dataflow,
+    freeze_gc,
+    spread_phases,
+)
 from flightstack.scheduler.gil import GilProbe
-from flightstack.scheduler.stats import LogHistogram
 
 log = logging.getLogger("flightstack.runtime")
 
-__all__ = ["StackConfig", "FlightStack", "BusActuators"]
+__all__ = ["StackConfig", "FlightStack", "BusActuators", "dataflow_table"]
 
 
 @dataclass
@@ -107,7 +111,12 @@ class BusActuators:
 
 
 class FlightStack:
-    """The flight-stack process' modules and their rate groups (see module doc)."""
+    """The flight-stack process' composition root: it builds the modules, wires their declared data
+    flow into rate groups (see module doc), runs the loop and writes the report."""
+
+    #: what reaches the rate groups from outside them: the plant's or the HAL's sample, the HAL's
+    #: actuator faults, the stack's sensor timeout, the bridge's queued requests
+    EXTERNAL = ("sensors", "hal_faults", "plant_lost", "user_commands")
 
     def __init__(self, bus, cfg: StackConfig, params_hat: VehicleParams | None = None,
                  gains: Gains | None = None, hal=None) -> None:
@@ -120,14 +129,16 @@ class FlightStack:
         if params_hat is None:
             params_hat = truth_table if cfg.ideal else truth_table.with_errors(PAPER_ERRORS)
         self.vehicle_params = params_hat
-        self.gains = gains or load_gains()
-        self.chain = ControlChain(self.vehicle_params, self.gains, paper_laws=cfg.paper_laws)
-        self.estimator = Estimator(self.vehicle_params)
+        self.clock = MonotonicClock() if cfg.realtime else LockstepClock()
+        # --- the modules
+        self.control = ControlModule(self.vehicle_params, gains or load_gains(), self.hal,
+                                     paper_laws=cfg.paper_laws)
+        self.estimation = EstimationModule(self.vehicle_params, cfg.w_rel_source)
         # the parameters ground stations see and set (gains, rates, failsafe timeouts, mission limits)
-        self.param_store = build_param_store(self.gains, CommanderParams())
-        self.commander = Commander(params_from_store(self.param_store))
-        self.mission_store = MissionStore(VehicleModel(params=self.vehicle_params), params=self.param_store)
-        self.navigator = Navigator(self.commander, self.param_store, self.mission_store)
+        self.param_store = build_param_store(self.control.gains, CommanderParams())
+        self.supervision = Supervision(self.param_store, self.vehicle_params, self.estimation, self.control,
+                                       self.clock.now, hover=cfg.hover, arm_delay=cfg.arm_delay)
+        self.sample = SampleTask(self.estimation, self.control, self.supervision)
         self.param_store.on_change(self._on_param_change)
         # start-up values (PX4's 'param set' before the modules start): applied before the logger opens,
         # so the log records them as the flight's start values
@@ -135,265 +146,149 @@ class FlightStack:
             ok, why = self.param_store.set(name, value)
             if not ok:
                 raise ValueError(f"--param {name}={value:g}: {why}")
-        self.params = self.param_store  # VehicleApi: the store the MAVLink parameter protocol serves
-        self.clock = MonotonicClock() if cfg.realtime else LockstepClock()
-        f = self.gains.rates.vectoring_hz
-        div = self.chain.pose_every
+        logger, log_feed = self._open_logger() if cfg.log_dir else (None, None)
+        self.telemetry = TelemetryModule(bus, self.sample, self.supervision, logger, log_feed,
+                                         status=self.scheduler_status)
+        self.scheduler = Scheduler(self.clock, self._tasks(), on_error=self._task_error)
+        self.dataflow = check_dataflow(self.scheduler_tasks, self.EXTERNAL)
+        self.exchanges = 0
+        self.repeats = 0
+        self.stop_event = threading.Event()
+        self.errors: dict[str, int] = {}
+        self.gc_config: dict | None = None  # run(): the garbage collector's settings for the loop
+        self.gil_probe = None  # run(), in real time: how long other threads hold the GIL (scheduler.gil)
+        self.skipped_bundles = 0  # real time, busy-waiting: samples older than a newer queued one
+        # truth-only error sums for the report (flightstack.runtime.fastpath.accumulate_truth)
+        self._truth_acc = np.zeros(TRUTH_ACC_SIZE)
+        self.vehicle_service = None
+        if cfg.bridge:
+            from flightstack.runtime.vehicle_service import VehicleService
+
+            self.vehicle_service = VehicleService(
+                bus, self.supervision, log_dir=cfg.log_dir,
+                current_log=lambda: getattr(self.telemetry.logger, "path", None))
+            self.supervision.vehicle_service = self.vehicle_service
+
+    def _tasks(self) -> list[Task]:
+        """The rate groups: each module's task with its declared inputs and outputs."""
+        f = self.control.gains.rates.vectoring_hz
+        div = self.control.chain.pose_every
         # the slow groups on distinct samples where their rates allow (none shares a period with the
         # pose group or another slow group), the costly ones placed first
         d_cmd, d_tel, d_st, d_log = round(f / 50), round(f / 10), round(f), round(f / 250)
         _, ph_st, ph_tel, ph_cmd, ph_log = spread_phases([div, d_st, d_tel, d_cmd, d_log])
         d_pub = round(f / TELEMETRY_HZ)
-        self.scheduler = Scheduler(self.clock, [
+        S, C, V, T = self.sample, ControlModule, Supervision, TelemetryModule
+        self.scheduler_tasks = [
             # the estimator, the vectoring group and the output in one compiled call
-            # (flightstack.runtime.fastpath); the command leaves the moment the vectoring group has
+            # (flightstack.runtime.sample); the command leaves the moment the vectoring group has
             # run, and the slower groups run after it, while the plant integrates (PX4: the
             # allocator's outputs go out at once)
-            Task("vectoring", self._task_sample, f, trigger=SENSORS, priority=30),
+            Task("vectoring", S.run, f, trigger=SENSORS, priority=30, inputs=S.INPUTS, outputs=S.OUTPUTS),
             # the pose group (Eq. (37), allocation) from this sample sets the shaper's target for the
             # vectoring periods that follow (as PX4's rate loop takes the latest attitude setpoint)
-            Task("pose", self._task_pose, f / div, trigger=SENSORS, divider=div, priority=15),
-            Task("commander", self._task_commander, 50.0, trigger=SENSORS, divider=d_cmd, phase=ph_cmd,
-                 priority=10),
+            Task("pose", self._task_pose, f / div, trigger=SENSORS, divider=div, priority=15,
+                 inputs=C.POSE_INPUTS, outputs=C.POSE_OUTPUTS),
+            Task("commander", self.supervision.update, 50.0, trigger=SENSORS, divider=d_cmd, phase=ph_cmd,
+                 priority=10, inputs=V.INPUTS, outputs=V.OUTPUTS),
             # (at the commander's rate, on a sample of its own where the dividers allow; publishing
             # changes nothing the flight depends on)
-            Task("telemetry", self._task_telemetry, TELEMETRY_HZ, trigger=SENSORS, divider=d_pub,
-                 phase=ph_tel % d_pub, priority=5),
-            Task("status", self._task_status, 1.0, trigger=SENSORS, divider=d_st, phase=ph_st, priority=0),
-            Task("logger", self._task_logger, 250.0, trigger=SENSORS, divider=d_log, phase=ph_log,
-                 priority=1),
-        ], on_error=self._task_error)
-        self.publishers = TelemetryPublisher(bus)
-        self.logger = None
-        self.log_feed = None
-        if cfg.log_dir:
-            from flightstack.logger import actuator_limit_params, open_flight_logger
-            from flightstack.logger.feed import StackLogFeed, store_params
+            Task("telemetry", self.telemetry.publish, TELEMETRY_HZ, trigger=SENSORS, divider=d_pub,
+                 phase=ph_tel % d_pub, priority=5, inputs=T.INPUTS, outputs=T.OUTPUTS["telemetry"]),
+            Task("status", self.telemetry.publish_status, 1.0, trigger=SENSORS, divider=d_st, phase=ph_st,
+                 priority=0, outputs=T.OUTPUTS["status"]),
+            Task("logger", self.telemetry.log, 250.0, trigger=SENSORS, divider=d_log, phase=ph_log,
+                 priority=1, inputs=T.INPUTS, outputs=T.OUTPUTS["logger"]),
+        ]
+        return self.scheduler_tasks
 
-            lim = self.chain.limits
-            # every parameter of the store with its default, changes, missions, the plant's SimInfo
-            values, defaults = store_params(self.param_store)
-            limits = actuator_limit_params(lim.u_gimbal_max, lim.u_spin_min, lim.u_spin_max)
-            self.logger = open_flight_logger(
-                cfg.log_dir, params={**values, **limits}, param_defaults={**defaults, **limits},
-                info={"sys_name": "holonomic-tricopter", "ver_sw": "0.1.0",
-                      "clock": "realtime" if cfg.realtime else "lockstep"})
-            self.log_feed = StackLogFeed(self.logger, params=self.param_store,
-                                         mission_store=self.mission_store, navigator=self.navigator,
-                                         bus=bus, hat=self.vehicle_params, now=self.clock.now)
-        self._logged_text = 0
-        self._bridge_text = 0
-        # what the chain flies on, as views of the fast path's measurement workspace
-        self._mws = np.zeros(MEASUREMENT_LAYOUT.size)
-        self.meas = Measurement(**MEASUREMENT_LAYOUT.views(self._mws))
-        self.meas.R0[:] = np.eye(3)
-        self.meas.R0i[:] = np.eye(3)
-        self.meas.ta_gain[:] = 1.0
-        # the stage times of the 2 kHz call (estimator, vectoring, output), drained by the status task
-        self.stage_hist = {name: LogHistogram() for name in STAGES}
-        self.stage_ring = StageRing(self.stage_hist)
-        self._mode_bundle = W_REL_BUNDLE if cfg.w_rel_source == "bundle" else 0
-        self.u = np.zeros((3, 3))
-        self.bundle: msg.SensorBundle | None = None
-        self._est = None  # the estimate's snapshot of this sample, taken when first asked for
-        self._have_estimate = False
-        self.started_at: float | None = None
-        self.plant_lost = False
-        self.stop_event = threading.Event()
-        self.errors: dict[str, int] = {}
-        self._chain_ready = False
-        self.exchanges = 0
-        self.repeats = 0
-        self.gc_config: dict | None = None  # run(): the garbage collector's settings for the loop
-        self.gil_probe = None  # run(), in real time: how long other threads hold the GIL (scheduler.gil)
-        self.skipped_bundles = 0  # real time, busy-waiting: samples older than a newer queued one
-        self._last_cmd: msg.ActuatorCommand | None = None
-        # report accumulators (truth only for metrics)
-        # truth-only error sums (flightstack.runtime.fastpath.accumulate_truth)
-        self._truth_acc = np.zeros(TRUTH_ACC_SIZE)
-        self._hold_from: float | None = None
-        self._auto_done = False
-        self.vehicle_service = None
-        if cfg.bridge:
-            from flightstack.runtime.vehicle_service import VehicleService
+    def _open_logger(self):
+        """The flight log (flightstack.logger) with every parameter of the store and its default,
+        the actuator limits, and the feed of parameter changes, missions and the plant's SimInfo."""
+        from flightstack.logger import actuator_limit_params, open_flight_logger
+        from flightstack.logger.feed import StackLogFeed, store_params
 
-            self.vehicle_service = VehicleService(bus, self)
+        lim = self.control.chain.limits
+        values, defaults = store_params(self.param_store)
+        limits = actuator_limit_params(lim.u_gimbal_max, lim.u_spin_min, lim.u_spin_max)
+        logger = open_flight_logger(
+            self.cfg.log_dir, params={**values, **limits}, param_defaults={**defaults, **limits},
+            info={"sys_name": "holonomic-tricopter", "ver_sw": "0.1.0",
+                  "clock": "realtime" if self.cfg.realtime else "lockstep"})
+        feed = StackLogFeed(logger, params=self.param_store, mission_store=self.mission_store,
+                            navigator=self.navigator, bus=self.bus, hat=self.vehicle_params,
+                            now=self.clock.now)
+        return logger, feed
+
+    # --- the modules' parts, by their PX4 names ------------------------------------------------------
+    @property
+    def chain(self):
+        return self.control.chain
+
+    @property
+    def estimator(self):
+        return self.estimation.estimator
+
+    @property
+    def meas(self):
+        return self.estimation.meas
+
+    @property
+    def est(self):
+        """The estimate of the latest sample (None before the first)."""
+        return self.estimation.est
+
+    @property
+    def commander(self):
+        return self.supervision.commander
+
+    @property
+    def navigator(self):
+        return self.supervision.navigator
+
+    @property
+    def mission_store(self):
+        return self.supervision.mission_store
+
+    @property
+    def gains(self) -> Gains:
+        return self.control.gains
+
+    @property
+    def logger(self):
+        return self.telemetry.logger
+
+    @property
+    def plant_lost(self) -> bool:
+        return self.supervision.plant_lost
+
+    @plant_lost.setter
+    def plant_lost(self, lost: bool) -> None:
+        self.supervision.plant_lost = bool(lost)
 
     # --- one exchange ---------------------------------------------------------------------------
     def on_bundle(self, b: msg.SensorBundle) -> msg.ActuatorCommand:
         """Run the rate groups due at this sensor sample; the command answering it, which the
-        output task has already handed to the HAL (``hal.actuate``). A repeated exchange (the plant
+        output has already handed to the HAL (``hal.actuate``). A repeated exchange (the plant
         re-sends one it got no answer to) gets the same command again, and nothing else runs."""
-        if self._last_cmd is not None and b.step == self._last_cmd.step:
+        last = self.control.last_cmd
+        if last is not None and b.step == last.step:
             self.repeats += 1
-            self.hal.actuate(self._last_cmd)
-            return self._last_cmd
-        self.bundle = b
+            self.hal.actuate(last)
+            return last
+        self.sample.bundle = b
         t = b.t if not self.cfg.realtime else self.clock.now()
-        if self.started_at is None:
-            self.started_at = t
+        if self.supervision.started_at is None:
+            self.supervision.started_at = t
         self.scheduler.step(t, events=(SENSORS,))
         self.exchanges += 1
         self._accumulate(b)
-        return self._last_cmd
-
-    # --- tasks ------------------------------------------------------------------------------------
-    def _task_sample(self, t: float) -> None:
-        """The 2 kHz group: estimator, vectoring group, command (module doc; ``fast_step``)."""
-        b = self.bundle
-        E, ch = self.estimator, self.chain
-        fly = self.commander.armed and self._chain_ready
-        imu, enc = b.imu, b.encoders
-        self._est = None
-        self._have_estimate = True
-        if b.mocap is None and not (fly and (ch.aligning or not ch.pose_started)):
-            status = fast_step(E.workspace, *ch.workspace(), self._mws, b.t, imu.gyro, imu.accel, enc.R0i,
-                               enc.angles, b.w_rel, (FLY if fly else 0) | self._mode_bundle, self.u,
-                               self.stage_ring.rows)
-            if status:
-                E.finish_sample(status, b.t, imu.gyro, imu.accel, enc.R0i, enc.angles)
-            compiled = not status & (SLOW_IMU | SLOW_ENCODERS)
-            if not compiled:
-                self._control(t, fly)
-        else:
-            compiled = False
-            E.sample(b.t, imu.gyro, imu.accel, enc.R0i, enc.angles, b.mocap)
-            self._control(t, fly)
-        t0 = time.perf_counter()
-        self._last_cmd = cmd = msg.ActuatorCommand(t=b.t, step=b.step, u=self.u.copy(),
-                                                   armed=self.commander.armed)
-        self.hal.actuate(cmd)
-        if compiled:  # the output stage of the row fast_step wrote
-            self.stage_ring.set_output(time.perf_counter() - t0)
-
-    def _control(self, t: float, fly: bool) -> None:
-        """The vectoring group through the chain's Python method (the same kernel): the first period
-        after arming runs the pose group first, and the arming alignment leads the shaper."""
-        b, E, ch = self.bundle, self.estimator, self.chain
-        measure(E.workspace, self._mws, b.imu.gyro, b.imu.accel, b.w_rel, self._mode_bundle != 0)
-        if not fly:
-            self.u[:] = 0.0
-            E.on_command(b.t, self.u)
-            return
-        if not ch.pose_started:  # the first tick after arming: no target yet
-            ch.pose_group(self.meas, self._setpoint(t))
-        out = ch.vectoring_group(self.meas)
-        self.u[:] = out.u
-        # the TA observer integrates the torque that acts until the next sample (with a compensated
-        # command delay: the commands sent earlier)
-        E.on_command(b.t, ch.u_acting)
-
-    @property
-    def est(self):
-        """The estimator's state at the latest sample (a snapshot, taken when first asked for; None
-        before the first sample)."""
-        if self._est is None and self._have_estimate:
-            self._est = self.estimator.snapshot()
-        return self._est
-
-    def _estimator_ok(self) -> bool:
-        return self.est is not None and int(self.est.faults) == 0
+        return self.control.last_cmd
 
     def _task_pose(self, t: float) -> None:
-        if not (self.commander.armed and self._chain_ready):
-            return
-        self.chain.hold_integral = self.commander.land == LandState.ON_GROUND
-        self.chain.pose_group(self.meas, self._setpoint(t))
-
-    def _setpoint(self, t: float):
-        return self.navigator.setpoint(t)
-
-    def _task_commander(self, t: float) -> None:
-        c, nav, est = self.commander, self.navigator, self.est
-        if est is None:
-            return
-        nav.observe(t, est.x0, est.v0, est.R0)
-        was_armed = c.armed
-        c.update(t, est.x0, est.v0, estimator_ok=self._estimator_ok(), saturated=self.chain.alloc_saturated,
-                 plant_ok=not self.plant_lost, home=self.mission_store.geo.home_enu,
-                 actuator_faults=self._hal_faults())
-        nav.update(t)  # flies the mode a failsafe of the commander decided
-        if self.vehicle_service is not None:
-            self.vehicle_service.serve(t)  # the bridge process' requests run here, on the stack's thread
-        if c.armed and not self._chain_ready:
-            self._start_chain(t)
-        elif c.armed and not nav.actuators_ready and not self.chain.aligning:
-            nav.set_actuators_ready(True)  # the gimbals aligned: the held trajectories start now
-        if not c.armed:
-            self._chain_ready = False
-            if was_armed:
-                nav.hold_here()
-            if (self.cfg.hover is not None and not self._auto_done
-                    and t - self.started_at >= self.cfg.arm_delay):
-                self._auto_done = True
-                ok, why = self.arm(False)
-                if ok:
-                    ok, why = self.takeoff(self.cfg.hover)
-                if not ok:
-                    log.warning("automatic take-off refused: %s", why)
-        if self._hold_from is None and c.armed and c.nav == msg.NavState.HOLD:
-            self._hold_from = t
-
-    def _hal_faults(self) -> tuple[msg.ActuatorFault, str]:
-        """The HAL's actuator faults now (``hal.faults() -> (ActuatorFault, text)``, the hardware HAL's
-        servo and ESC drivers), for the commander's actuator-fault failsafe."""
-        poll = getattr(self.hal, "faults", None)
-        return poll() if poll is not None else (msg.ActuatorFault(0), "")
-
-    def _start_chain(self, t: float) -> None:
-        """Arming: start the chain from the measured TA pointing, its tilt rate and spin (no rate
-        step), and lead the gimbals to the allocation's pointing inside the XL430 envelope before the
-        spin-up (``GimbalAlignment``: unpowered while disarmed, the wind tips them over). The
-        navigator holds its trajectories until then (``Navigator.actuators_ready``)."""
-        est = self.est
-        q = est.R0i[:, :, 2]
-        w_rel = self.meas.w_rel
-        spin = w_rel[:, 2] + np.einsum("nji,j->ni", est.R0i, est.w0)[:, 2]
-        # the pointing's rate in body 0: d/dt (^0R_i e3) = ^0R_i (^i w_{i/0} x e3), i.e. the rate
-        # ^0R_i [w_rel_1, w_rel_2, 0] perpendicular to q (Eq. (4)'s relative rate; the spin drops out)
-        tilt = w_rel.copy()
-        tilt[:, 2] = 0.0
-        w_tilt = np.einsum("nij,nj->ni", est.R0i, tilt)
-        gyro = self.meas.gyro
-        g_e3 = self.vehicle_params.g * np.array([0.0, 0.0, 1.0])
-        self.chain.reset(est.R0, q, np.maximum(spin, 0.0), gyro=gyro,
-                         accel_inertial=est.R0 @ self.meas.accel - g_e3, w_tilt=w_tilt, align=True)
-        self.navigator.set_actuators_ready(False)  # (armed by the commander itself too)
-        self._chain_ready = True
-
-    def _task_telemetry(self, t: float) -> None:
-        # the 2 kHz call's stage times into the report's and the flight log's (task_timing) statistics
-        # (the ring holds 256 samples: 40 pass between two drains)
-        self.stage_ring.drain(self.logger.log_task_timing if self.logger is not None else None)
-        self.publishers.publish(t, self.est, self.commander, self.navigator, self.chain)
-
-    def _task_logger(self, t: float) -> None:
-        L, est = self.logger, self.est
-        if L is None or est is None:
-            return
-        if self.log_feed is not None:
-            self.log_feed.poll(t)
-        L.log_local_position(t, est.x0, est.v0, est.dv0, est.R0)
-        L.log_attitude(t, est.R0, est.w0)
-        tr = self.bundle.truth if self.bundle is not None else None
-        if tr is not None:  # the plant's truth, logged for review only (never flown on)
-            L.log_groundtruth(t, tr.R0)
-        if self.commander.armed and self.navigator.last is not None:
-            sp = self.navigator.last
-            L.log_setpoint(t, sp.x, sp.v, sp.a, sp.R_d, sp.w_d)
-            f0, n0 = self.chain.wrench
-            L.log_wrench(t, f0, n0, est.R0)
-            o = self.chain.output
-            L.log_ta_states(t, o.q_d, o.psi, o.u, q=est.R0i[:, :, 2], u_raw=o.u_raw, w_rel=self.meas.w_rel,
-                            saturated=o.saturated, faults=o.vectoring_fault)
-        L.log_actuator_outputs(t, self.u)
-        texts = self.commander.text
-        while self._logged_text < len(texts):
-            L.message("INFO", texts[self._logged_text], t)
-            self._logged_text += 1
-
-    def _task_status(self, t: float) -> None:
-        self.bus.publish(SCHEDULER_STATUS, self.scheduler_status(t))
+        s = self.supervision
+        if s.flying:
+            self.control.pose(self.estimation.meas, s.setpoint(t), s.on_ground)
 
     def scheduler_status(self, t: float) -> msg.SchedulerStatus:
         tasks = [msg.TaskStatus(name=s.name, period_s=s.period_s, runs=s.runs, exec_p50_s=s.exec_p50_s,
@@ -412,98 +307,15 @@ class FlightStack:
         if n <= 3:
             log.exception("task %s failed: %s", name, exc)
         if name in ("vectoring", "pose"):
-            self.u[:] = 0.0  # failsafe: no torque from a failed law (the motors brake)
-
-    # --- VehicleApi (flightstack.mavlink.vehicle): what the MAVLink bridge calls -----------------------
-    def now(self) -> float:
-        """The stack's clock [s] (simulated time in lockstep)."""
-        return self.clock.now()
-
-    def arm(self, force: bool) -> Result:
-        """The commander arms after its pre-arm checks on the health as of now."""
-        c, nav = self.commander, self.navigator
-        c.health.estimator_ok, c.health.plant_ok = self._estimator_ok(), not self.plant_lost
-        was = c.armed
-        with nav.lock:
-            ok, why = c.request_arm(nav.t, force)
-            if ok:
-                nav.hold_here()
-        if ok and not was:
-            # until the chain has aligned the gimbals (``_start_chain``), trajectories wait
-            nav.set_actuators_ready(False)
-        return ok, why
-
-    def disarm(self, force: bool) -> Result:
-        with self.navigator.lock:
-            ok, why = self.commander.request_disarm(self.navigator.t, force)
-            if ok:
-                self.navigator.disarmed()
-        return ok, why
-
-    def takeoff(self, alt_m: float) -> Result:
-        return self.navigator.takeoff(alt_m)
-
-    def land(self) -> Result:
-        return self.navigator.land()
-
-    def rtl(self) -> Result:
-        return self.navigator.rtl()
-
-    def hold(self) -> Result:
-        return self.navigator.hold()
-
-    def reposition(self, x_enu: np.ndarray, speed: float, yaw_deg: float) -> Result:
-        return self.navigator.reposition(x_enu, speed, yaw_deg)
-
-    def set_offboard(self, enabled: bool) -> Result:
-        return self.navigator.set_offboard(enabled)
-
-    def offboard_setpoint(self, sp: OffboardSetpoint) -> None:
-        self.navigator.offboard_setpoint(sp)
-
-    def offboard_setpoint_arrived(self) -> None:
-        self.commander.offboard_setpoint_arrived(self.clock.now())
-
-    def gcs_heartbeat(self) -> None:
-        self.commander.gcs_heartbeat(self.clock.now())
-
-    def mission_start(self, first_item: int = 0) -> Result:
-        return self.navigator.mission_start(first_item)
-
-    def set_mission_current(self, seq: int) -> Result:
-        return self.mission_store.set_current(seq)
-
-    def telemetry(self) -> Telemetry:
-        est, c, nav = self.est, self.commander, self.navigator
-        text = list(c.text[self._bridge_text:])
-        self._bridge_text = len(c.text)
-        if est is None:
-            return Telemetry(t=self.now(), text=text)
-        sp = nav.last
-        zero = np.zeros(3)
-        spin = self.meas.w_rel[:, 2] + np.einsum("nji,j->ni", est.R0i, est.w0)[:, 2]
-        return Telemetry(
-            t=self.now(), x=est.x0.copy(), v=est.v0.copy(), R0=est.R0.copy(), w0=est.w0.copy(),
-            armed=c.armed, nav_state=c.nav, landed=c.land == LandState.ON_GROUND,
-            x_d=(sp.x if sp is not None else est.x0).copy(), v_d=(sp.v if sp is not None else zero).copy(),
-            R0_d=(sp.R_d if sp is not None else est.R0).copy(),
-            w_d=(sp.w_d if sp is not None else zero).copy(),
-            ta_u=self.u.copy(), ta_spin=spin, ta_angles=est.gimbal_angles[:, :2].copy(),
-            estimator_ok=self._estimator_ok(), failsafe=c.failsafe, mission_current=int(nav.mission_current),
-            mission_state=nav.mission_status(), mission_reached=nav.drain_reached(), text=text)
+            self.control.stop_torque()  # failsafe: no torque from a failed law (the motors brake)
 
     def _on_param_change(self, name: str, old: float, value: float) -> None:
-        """A parameter a ground station set takes effect at once (gains) or at the next start (rates)."""
-        try:
-            g = gains_from_store(self.param_store)
-        except ValueError as exc:  # the store's validator should have refused it already
-            log.error("parameters: %s", exc)
-            self.commander.health.params_ok = False
-            return
-        self.commander.health.params_ok = True
-        self.chain.set_gains(g)
-        self.gains = self.chain.gains
-        self.commander.params = params_from_store(self.param_store, self.commander.params)
+        """A parameter a ground station set takes effect at once (gains) or at the next start (rates):
+        each module's ``parameters_updated``."""
+        ok, why = self.control.parameters_updated(self.param_store)
+        if not ok:
+            log.error("parameters: %s", why)
+        self.supervision.parameters_updated(ok)
 
     # --- process loop ---------------------------------------------------------------------------
     def run(self) -> dict:
@@ -547,9 +359,8 @@ class FlightStack:
             limit = self.cfg.sensor_timeout if last is not None else self.cfg.startup_timeout
             if silent > limit:
                 log.error("plant lost: no sensor bundle for %.1f s; failsafe (motors stopped)", limit)
-                self.plant_lost = True
-                self.commander.report_plant_lost(self.clock.now())  # its failsafe disarms
-                self.u[:] = 0.0
+                self.supervision.report_plant_lost()  # the commander's failsafe disarms
+                self.control.stop_torque()
                 done.set()
 
         if self.cfg.spin:  # this thread busy-waits for each bundle and runs the rate groups
@@ -589,20 +400,20 @@ class FlightStack:
             self.vehicle_service.close()
         self.hal.close()
         rep = self.report(wall)
-        if self.log_feed is not None:
-            self.log_feed.close()
-        if self.logger is not None:
-            self.logger.close()
-            rep["log_file"] = str(getattr(self.logger, "path", "")) or None
+        logger = self.logger
+        self.telemetry.close()
+        if logger is not None:
+            rep["log_file"] = str(getattr(logger, "path", "")) or None
         return rep
 
     # --- report -------------------------------------------------------------------------------------
     def _accumulate(self, b: msg.SensorBundle) -> None:
         tr = b.truth
-        if tr is None or not self._have_estimate:
+        if tr is None or not self.estimation.have_estimate:
             return
         sp = self.navigator.last
-        hold = self._hold_from is not None and sp is not None and self.commander.nav == msg.NavState.HOLD
+        hold = (self.supervision.hold_from is not None and sp is not None
+                and self.commander.nav == msg.NavState.HOLD)
         m = self.meas
         accumulate_truth(self._truth_acc, m.R0, m.x0, tr.R0, tr.x0, hold, sp.x if hold else m.x0,
                          sp.R_d if hold else m.R0)
@@ -615,12 +426,8 @@ class FlightStack:
                  for s in self.scheduler.stats()}
         # the stages of the 2 kHz call (the vectoring task), from its timestamps: the samples it ran
         # compiled (the estimator's start, poses and the arming run through Python)
-        self.stage_ring.drain(self.logger.log_task_timing if self.logger is not None else None)
-        stages = {}
-        for name, h in self.stage_hist.items():
-            p50, p99 = h.quantiles((0.5, 0.99))
-            stages[name] = {"runs": h.n, "exec_p50_s": p50, "exec_p99_s": p99,
-                            "exec_max_s": h.max if h.n else 0.0}
+        self.sample.drain(self.logger.log_task_timing if self.logger is not None else None)
+        stages = self.sample.stages_report()
         acc = self._truth_acc
         n, n_hold = int(acc[TA_N]), int(acc[TA_N_HOLD])
         att_rms = math.degrees(math.sqrt(acc[TA_ATT2] / n)) if n else None
@@ -648,11 +455,26 @@ class FlightStack:
             "gc": self.gc_config,
             "gil": self.gil_probe.report() if self.gil_probe is not None else None,
             # the estimator's latched faults (by name) and counters: why a failsafe said "estimator fault"
-            "estimator": {"latched_faults": fault_names(self.estimator.health().latched),
-                          "counters": dict(self.estimator.counters)},
+            "estimator": self.estimation.report(),
             # the setpoint shaper's limits (parameter, derived envelope, effective) and its peaks
             "shaping": self.navigator.shaping_report(),
             # the parameters that differ from their defaults (set at start-up or by a ground station)
             "params_changed": {n: v for n, v in self.param_store.items()
                                if v != self.param_store.definition(n).default},
         }
+
+
+def dataflow_table() -> str:
+    """docs/architecture.md's table of the rate groups, their rates and their declared inputs and
+    outputs, from a stack built on an in-process bus."""
+    from flightstack.bus import InProcessBus
+
+    stack = FlightStack(InProcessBus(), StackConfig(log_dir=None))
+    rows = ["| task | rate [Hz] | reads | writes |", "| --- | --- | --- | --- |"]
+    for task in stack.scheduler_tasks:
+        rows.append(f"| {task.name} | {task.rate_hz:g} | {', '.join(task.inputs) or '-'} | "
+                    f"{', '.join(task.outputs)} |")
+    rows.append("")
+    rows.append("From outside the rate groups: " + ", ".join(FlightStack.EXTERNAL) + ".")
+    return "\n".join(rows)
+

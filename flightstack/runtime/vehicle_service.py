@@ -29,6 +29,7 @@ import logging
 import math
 import queue
 import threading
+from collections.abc import Callable
 
 import numpy as np
 
@@ -102,7 +103,10 @@ _REQUESTS = {
 class VehicleService:
     """Serves a MAVLink bridge process for ``vehicle`` (the stack's in-process VehicleApi) on ``bus``."""
 
-    def __init__(self, bus, vehicle: VehicleApi) -> None:
+    def __init__(self, bus, vehicle: VehicleApi, log_dir: str | None = None,
+                 current_log: Callable[[], object] = lambda: None) -> None:
+        """``log_dir``: the flight logs the bridge may list and download (None: none);
+        ``current_log()``: the path of the one being written (marked as such)."""
         self.bus = bus
         self.vehicle = vehicle
         self._inbox: queue.SimpleQueue = queue.SimpleQueue()
@@ -110,11 +114,9 @@ class VehicleService:
         self.counters = {"served": 0, "expired": 0, "heartbeats": 0, "offboard": 0}
         self._subs = [serve(bus, name, self._inbox.put) for name in _QUERIES]
         self._subs += [bus.subscribe(name, lambda msg, n=name: self._inbox.put((n, msg))) for name in _TOPICS]
-        log_dir = getattr(getattr(vehicle, "cfg", None), "log_dir", None)
         self.logs = None
         if log_dir:  # the vehicle's logger writes there: its files, the one being written marked
-            self.logs = LogServer(bus, LogFiles(log_dir, lambda: getattr(getattr(vehicle, "logger", None),
-                                                                         "path", None)))
+            self.logs = LogServer(bus, LogFiles(log_dir, current_log))
 
     def close(self) -> None:
         for s in self._subs:

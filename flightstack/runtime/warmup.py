@@ -109,8 +109,8 @@ def _flight(ideal: bool, delay_comp: float) -> None:
         for k, b in enumerate(_bundles(round(1.5 * f), 1.0 / f)):
             stack.on_bundle(b)
             if k == round(1.2 * f):
-                stack.mission_start(0)
-        stack.disarm(True)
+                stack.supervision.mission_start(0)
+        stack.supervision.disarm(True)
         for b in _bundles(20, 1.0 / f):
             stack.on_bundle(b)
         stack.report(1.0)

@@ -4,7 +4,8 @@
   ``LockstepClock`` (time advanced by the plant's sensor bundles), ``ManualClock`` (tests).
 - ``Task`` and ``Scheduler``: periodic groups released at k / rate, groups triggered by events (with a
   divider for decimation), ``step(t)`` for lockstep, ``run()``/``stop()`` for real time, per-task
-  ``stats()`` (``TaskStats``) in bounded memory (``LogHistogram``).
+  ``stats()`` (``TaskStats``) in bounded memory (``LogHistogram``); ``check_dataflow``, the tasks'
+  declared inputs and outputs.
 - ``configure_realtime``: SCHED_FIFO, affinity, timer slack, gc settings where the system permits.
 - ``flightstack.scheduler.bench``: ``bench_realtime``, ``bench_trigger``
   (``python -m flightstack.scheduler.bench``).
@@ -13,7 +14,7 @@
 """
 
 from flightstack.scheduler.clock import Clock, LockstepClock, ManualClock, MonotonicClock
-from flightstack.scheduler.core import SAME_INSTANT_S, Scheduler, Task, spread_phases
+from flightstack.scheduler.core import SAME_INSTANT_S, Scheduler, Task, check_dataflow, spread_phases
 from flightstack.scheduler.realtime import (
     LOOP_GC_THRESHOLD,
     configure_realtime,
@@ -24,7 +25,7 @@ from flightstack.scheduler.stats import LogHistogram, TaskStats
 
 __all__ = [
     "Clock", "MonotonicClock", "LockstepClock", "ManualClock",
-    "Task", "Scheduler", "SAME_INSTANT_S", "spread_phases",
+    "Task", "Scheduler", "SAME_INSTANT_S", "check_dataflow", "spread_phases",
     "TaskStats", "LogHistogram",
     "configure_realtime", "current_scheduling", "freeze_gc", "LOOP_GC_THRESHOLD",
 ]

@@ -54,7 +54,7 @@ from dataclasses import dataclass
 from flightstack.scheduler.clock import Clock, MonotonicClock
 from flightstack.scheduler.stats import LogHistogram, TaskStats
 
-__all__ = ["Task", "Scheduler", "SAME_INSTANT_S", "spread_phases"]
+__all__ = ["Task", "Scheduler", "SAME_INSTANT_S", "check_dataflow", "spread_phases"]
 
 SAME_INSTANT_S = 1e-6
 """Releases closer than this [s] are one instant, and a release this close after ``t`` counts as due at
@@ -75,6 +75,8 @@ class Task:
     releases it. priority: higher runs first among tasks due at the same instant. deadline_s: relative
     deadline [s], default 1 / rate_hz. divider, phase: a triggered task is released on events n with
     n % divider == phase (n counted from 0). offset_s: a periodic task's release offset from the epoch.
+    inputs, outputs: the names of the data the task reads and writes (a module's declared data flow,
+    checked by ``check_dataflow``; the scheduler itself only reports them).
     """
 
     name: str
@@ -86,6 +88,8 @@ class Task:
     divider: int = 1
     phase: int = 0
     offset_s: float = 0.0
+    inputs: tuple[str, ...] = ()
+    outputs: tuple[str, ...] = ()
 
     def __post_init__(self) -> None:
         if not self.name:
@@ -110,6 +114,27 @@ class Task:
     def period_s(self) -> float:
         """1 / rate_hz [s]."""
         return 1.0 / self.rate_hz
+
+
+def check_dataflow(tasks: Iterable[Task], external: Iterable[str] = ()) -> dict[str, list[str]]:
+    """The declared data flow of ``tasks``: each output's producers by name. Raises ValueError naming
+    an input that no task writes and that is not ``external`` (what arrives from outside the rate
+    groups: the bus, the HAL, the parameters), and an output written by two tasks (one writer each, as
+    a uORB topic has one advertiser per instance)."""
+    tasks = list(tasks)
+    writers: dict[str, list[str]] = {}
+    for task in tasks:
+        for name in task.outputs:
+            writers.setdefault(name, []).append(task.name)
+    twice = {n: w for n, w in writers.items() if len(w) > 1}
+    if twice:
+        raise ValueError("data written by more than one task: " + "; ".join(
+            f"{n} by {', '.join(w)}" for n, w in sorted(twice.items())))
+    known = set(writers) | set(external)
+    missing = [(task.name, n) for task in tasks for n in task.inputs if n not in known]
+    if missing:
+        raise ValueError("inputs no task writes: " + "; ".join(f"{t} reads {n}" for t, n in missing))
+    return writers
 
 
 def spread_phases(dividers: Iterable[int]) -> list[int]:

@@ -57,8 +57,8 @@ def main(argv: list[str] | None = None) -> int:
         E, ch = stack.estimator, stack.chain
         o = ch.output
         args = (E.workspace.copy(), ch.workspace()[0].copy(), ch.predictor.history.copy(), o.saturated.copy(),
-                o.vectoring_fault.copy(), stack._mws.copy())
-        u, ring = np.zeros((3, 3)), stack.stage_ring.rows.copy()
+                o.vectoring_fault.copy(), stack.estimation.workspace.copy())
+        u, ring = np.zeros((3, 3)), stack.sample.stage_ring.rows.copy()
         t0 = time.perf_counter()
         for k in range(n):
             fast_step(*args, b.t + (k0 + k) * dt, imu.gyro, imu.accel, enc.R0i, enc.angles, b.w_rel, FLY, u,
@@ -67,7 +67,7 @@ def main(argv: list[str] | None = None) -> int:
 
     def python(k0: int, n: int) -> float:
         E, ch = copy.deepcopy((stack.estimator, stack.chain))
-        mws = stack._mws.copy()
+        mws = stack.estimation.workspace.copy()
         from flightstack.control.chain import Measurement
         from flightstack.runtime.fastpath import MEASUREMENT_LAYOUT
 
