@@ -3,6 +3,8 @@ rule on its own: tests/test_failsafe.py)."""
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -24,7 +26,7 @@ def test_arming_denial_names_the_failing_check_and_force_overrides() -> None:
 def test_takeoff_detected_then_landing_and_auto_disarm() -> None:
     c = Commander()
     c.arm(0.0, {"ok": True})
-    c.takeoff(0.0)
+    assert c.request_mode(0.0, NavState.TAKEOFF, alt_m=1.0)[0]
     still = np.zeros(3)
     c.update(0.5, np.array([0.0, 0.0, Z_GROUND]), still)
     assert c.land == LandState.ON_GROUND and c.armed  # not disarmed right after arming
@@ -142,3 +144,33 @@ def test_a_takeoff_above_the_geofence_height_is_denied_by_the_commander() -> Non
     assert not ok and why == "Takeoff denied: 5.5 m above home > GF_MAX_VER_DIST 5 m"
     off = Commander(dataclasses.replace(CommanderParams(), GF_MAX_VER_DIST=0.0))  # 0: no height limit
     assert off.takeoff_allowed(500.0)[0]
+
+
+@pytest.mark.parametrize("t0", [0.0, 3.7, 120.25])
+def test_a_mode_is_entered_only_when_the_commander_finds_its_requirements_met(t0: float) -> None:
+    """request_mode: TAKEOFF, LAND, RTL and MISSION need an armed vehicle, a takeoff a finite positive
+    altitude, OFFBOARD a live setpoint stream, a reposition a vehicle in the air; a refused request
+    leaves the mode as it was, and HOLD on the ground while disarmed is IDLE."""
+    c = Commander()
+    for nav, text in ((NavState.TAKEOFF, "Takeoff denied: not armed"),
+                      (NavState.LAND, "Land denied: not armed"),
+                      (NavState.RTL, "Return denied: not armed"),
+                      (NavState.MISSION, "Mission start denied: not armed")):
+        facts = {"alt_m": 2.0} if nav == NavState.TAKEOFF else {}
+        assert c.request_mode(t0, nav, **facts) == (False, text)
+        assert c.nav == NavState.IDLE
+    assert c.request_mode(t0, NavState.HOLD) == (True, "") and c.nav == NavState.IDLE
+    ok, why = c.request_mode(t0, NavState.OFFBOARD)
+    assert not ok and "no setpoint stream" in why and c.nav == NavState.IDLE
+    c.arm(t0, checks={})
+    for alt in (math.nan, -1.0, 0.0, None):
+        ok, why = c.request_mode(t0, NavState.TAKEOFF, alt_m=alt)
+        assert not ok and why.startswith("Takeoff denied: altitude") and c.nav == NavState.IDLE
+    assert c.request_mode(t0, NavState.HOLD, reposition=True) == (False, "Reposition denied: not flying")
+    assert c.request_mode(t0, NavState.TAKEOFF, alt_m=2.0) == (True, "") and c.nav == NavState.TAKEOFF
+    assert "Mode TAKEOFF" in c.text
+    c.offboard_setpoint_arrived(t0)
+    assert c.request_mode(t0 + 0.1, NavState.OFFBOARD) == (True, "") and c.nav == NavState.OFFBOARD
+    c.land = LandState.IN_AIR
+    assert c.request_mode(t0 + 0.2, NavState.HOLD, reposition=True) == (True, "") and c.nav == NavState.HOLD
+    assert c.request_mode(t0 + 0.3, NavState.RTL) == (True, "") and c.nav == NavState.RTL

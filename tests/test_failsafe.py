@@ -272,7 +272,7 @@ def test_a_takeoff_that_ends_on_the_ground_lands() -> None:
     c = Commander()
     c.arm(0.0, {"ok": True})
     c.update(0.0, np.array([0.0, 0.0, Z_GROUND]), STILL)
-    c.takeoff(0.0)
+    assert c.request_mode(0.0, NavState.TAKEOFF, alt_m=1.0)[0]
     assert not c.takeoff_ended(3.0, 2.0 * c.params.LNDMC_ALT_MAX)  # a climb that short cannot fail
     assert c.takeoff_ended(3.0, 1.0)
     assert c.text[-2:] == ["Takeoff failed: still on the ground, landing", "Mode LAND"]

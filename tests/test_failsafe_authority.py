@@ -5,7 +5,8 @@ What is checked, precisely (``violations``):
 
 - A *request* is a call of a method named ``land``, ``rtl``, ``disarm`` or ``request_disarm``
   (``x.land()``), such a bound method handed on for a later call (a value of a dict, list, tuple or set
-  display, or a call argument: ``{3: v.land}[act]()``), or ``set_mode(..., NavState.LAND | RTL)``.
+  display, or a call argument: ``{3: v.land}[act]()``), or ``set_mode`` / ``request_mode(...,
+  NavState.LAND | RTL)``.
 - Its *guards* are the tests it depends on inside its function: every enclosing ``if`` / ``elif`` /
   ``while`` / conditional expression / ``match`` / comprehension ``if``, the earlier operands of an
   enclosing ``and`` / ``or``, and every earlier ``if`` in an enclosing block whose body ends in
@@ -18,7 +19,8 @@ What is checked, precisely (``violations``):
   action) is a condition.
 - Outside flightstack/commander, a request on a condition is a violation; so is any write to an
   attribute named ``failsafe``, setting an attribute ``nav`` to a NavState, and any call of
-  ``set_failsafe`` / ``report_failsafe``.
+  ``set_failsafe`` / ``report_failsafe``, or of ``set_mode``: a mode is entered only through the
+  commander's ``request_mode``, which decides.
   A VehicleApi facade method that forwards a user's command has no guard, so it passes.
 - flightstack/hal is not scanned: its ESC and servo drivers' ``disarm`` stop their devices (the output
   stage following the commander's armed flag, or a dying I/O thread), they request nothing of the vehicle.
@@ -104,7 +106,7 @@ def _requests(tree: ast.AST, parents: dict[ast.AST, ast.AST]):
         if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute):
             if n.func.attr in REQUESTS:
                 yield n, n.func.attr
-            elif n.func.attr == "set_mode" and any(
+            elif n.func.attr in ("set_mode", "request_mode") and any(
                     isinstance(a, ast.Attribute) and a.attr in MODES for a in n.args):
                 yield n, "set_mode"
         elif isinstance(n, ast.Attribute) and n.attr in REQUESTS and isinstance(n.ctx, ast.Load):
@@ -135,7 +137,7 @@ def violations(source: str, name: str) -> list[str]:
                     tg.attr == "nav" and "NavState" in _reads(n.value))):
                 out.append(f"{name}:{n.lineno}: writes .{tg.attr}")
         if isinstance(n, ast.Call) and isinstance(n.func, ast.Attribute) and n.func.attr in (
-                "set_failsafe", "report_failsafe"):
+                "set_failsafe", "report_failsafe", "set_mode"):
             out.append(f"{name}:{n.lineno}: {n.func.attr}")
     return out
 

@@ -7,7 +7,9 @@ at the next update, where the loss timers run), and the arm, disarm and mode req
 the state. No clocks, no I/O.
 
 The commander is above the navigator. It owns every failsafe decision (flightstack.commander.failsafe:
-one rule per condition) and every arming check (flightstack.commander.arming). A failsafe's mode is
+one rule per condition), every arming check (flightstack.commander.arming) and every change of the
+navigation state: a user's mode command, and the navigator's plan ending in a hold, ask
+``request_mode``, which enters the mode when its requirements hold (``mode_refusal``). A failsafe's mode is
 handed to the navigator as a request (``take_request``), which the navigator flies; a disarm the
 commander does itself.
 
@@ -19,6 +21,7 @@ land detector's ON_GROUND / IN_AIR.
 from __future__ import annotations
 
 import enum
+import math
 import threading
 from dataclasses import dataclass, fields, replace
 
@@ -92,6 +95,11 @@ def params_from_store(store, base: CommanderParams | None = None) -> CommanderPa
     changes = {f.name: int(vals[f.name]) if f.type == "int" else float(vals[f.name])
                for f in fields(CommanderParams) if f.name in vals}
     return replace(base, **changes)
+
+
+#: the modes a disarmed vehicle cannot enter, with the request's name in the refusal
+_NEEDS_ARMED = {NavState.TAKEOFF: "Takeoff", NavState.LAND: "Land", NavState.RTL: "Return",
+                NavState.MISSION: "Mission start"}
 
 
 class Commander:
@@ -177,13 +185,43 @@ class Commander:
         return True, ""
 
     def set_mode(self, t: float, nav: NavState) -> None:
+        """The commander's own switch (a request goes through ``request_mode``, a failsafe through
+        its rule)."""
         if nav != self.nav:
             self.nav = nav
             self._changed_at = t
             self.say(f"Mode {nav.name}")
 
-    def takeoff(self, t: float) -> None:
-        self.set_mode(t, NavState.TAKEOFF)
+    # --- mode requests: the commander decides which mode is entered ------------------------------
+    def mode_refusal(self, t: float, nav: NavState, *, alt_m: float | None = None,
+                     reposition: bool = False) -> str:
+        """Why the navigation state ``nav`` may not be entered at ``t`` ('' when it may; PX4's mode
+        requirements). TAKEOFF, LAND, RTL and MISSION need an armed vehicle; a TAKEOFF a finite,
+        positive ``alt_m`` [m above home] inside the geofence's height (``takeoff_allowed``); OFFBOARD a
+        live setpoint stream (``offboard_available``); a ``reposition`` (HOLD at a new place) a vehicle
+        in the air."""
+        if reposition:
+            return "" if self.armed and self.land == LandState.IN_AIR else "Reposition denied: not flying"
+        what = _NEEDS_ARMED.get(nav)
+        if what is not None and not self.armed:
+            return f"{what} denied: not armed"
+        if nav == NavState.TAKEOFF:
+            if alt_m is None or not math.isfinite(alt_m) or alt_m <= 0.0:
+                return f"Takeoff denied: altitude {alt_m}"
+            return self.takeoff_allowed(alt_m)[1]
+        if nav == NavState.OFFBOARD:
+            return self.offboard_available(t)[1]
+        return ""
+
+    def request_mode(self, t: float, nav: NavState, **facts) -> tuple[bool, str]:
+        """A request to enter ``nav`` (a user's command, or the navigator's plan ending in a hold):
+        entered when ``mode_refusal`` finds nothing against it, as (ok, reason). A HOLD asked of a
+        disarmed vehicle is IDLE. ``facts``: those ``mode_refusal`` takes."""
+        why = self.mode_refusal(t, nav, **facts)
+        if why:
+            return False, why
+        self.set_mode(t, NavState.IDLE if nav == NavState.HOLD and not self.armed else nav)
+        return True, ""
 
     def takeoff_allowed(self, alt_m: float) -> tuple[bool, str]:
         """A takeoff to ``alt_m`` [m above home] stays inside the geofence's height (GF_MAX_VER_DIST; 0:

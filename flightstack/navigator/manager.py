@@ -198,16 +198,12 @@ class Navigator:
 
     def takeoff(self, alt_m: float) -> Result:
         with self.lock:
-            if not self.armed:
-                return False, "Takeoff denied: not armed"
-            if not math.isfinite(alt_m) or alt_m <= 0.0:
-                return False, f"Takeoff denied: altitude {alt_m}"
-            ok, why = self.commander.takeoff_allowed(alt_m)  # the commander decides
+            # the commander decides (armed, the altitude, the geofence's height)
+            ok, why = self.commander.request_mode(self.t, NavState.TAKEOFF, alt_m=alt_m)
             if not ok:
                 return False, why
             home = self.mission_store.geo.home_enu
             x1 = np.array([self.x[0], self.x[1], home[2] + alt_m])
-            self.commander.takeoff(self.t)
             self.takeoff_climb = float(x1[2] - self.x[2])
             self.fly_to(x1, float(self.params["MPC_TKO_SPEED"]), "hold")
             return True, ""
@@ -222,9 +218,9 @@ class Navigator:
 
     def land(self) -> Result:
         with self.lock:
-            if not self.armed:
-                return False, "Land denied: not armed"
-            self.commander.set_mode(self.t, NavState.LAND)
+            ok, why = self.commander.request_mode(self.t, NavState.LAND)
+            if not ok:
+                return False, why
             # level out on the way down; aim a little below the gear so the land detector sees the
             # touchdown
             x1 = np.array([self.x[0], self.x[1], self.ground_height - 0.05])
@@ -249,11 +245,11 @@ class Navigator:
         Level, heading held; each leg a shaped rest-to-rest transition at the mission speeds
         (MPC_Z_V_AUTO_UP, MPC_XY_CRUISE, MPC_Z_V_AUTO_DN)."""
         with self.lock:
-            if not self.armed:
-                return False, "Return denied: not armed"
+            ok, why = self.commander.request_mode(self.t, NavState.RTL)
+            if not ok:
+                return False, why
             P = self.params
             home = self.mission_store.geo.home_enu
-            self.commander.set_mode(self.t, NavState.RTL)
             start = self.shaper.x if self._shaping else self.x
             dest, name = self.return_point(start)
             self.rtl_target = dest
@@ -293,8 +289,9 @@ class Navigator:
         from flightstack.frames import R0_from_h_deg
 
         with self.lock:
-            if not self.armed or self.commander.land != LandState.IN_AIR:
-                return False, "Reposition denied: not flying"
+            why = self.commander.mode_refusal(self.t, NavState.HOLD, reposition=True)
+            if why:
+                return False, why
             x = np.asarray(x1, dtype=float)
             start = self.shaper.x if self._shaping else self.x
             x = np.where(np.isfinite(x), x, start)
@@ -307,7 +304,9 @@ class Navigator:
                 R1 = self.level()
             v = float(speed) if math.isfinite(speed) and speed > 0.0 else float(self.params["MPC_XY_CRUISE"])
             v = min(v, float(self.params["MPC_XY_VEL_MAX"]))
-            self.commander.set_mode(self.t, NavState.HOLD)
+            ok, why = self.commander.request_mode(self.t, NavState.HOLD, reposition=True)
+            if not ok:
+                return False, why
             self.progress = None
             if self.mission_state == 3:
                 self.mission_state = 4  # paused
@@ -316,7 +315,7 @@ class Navigator:
 
     def hold(self) -> Result:
         with self.lock:
-            self.commander.set_mode(self.t, NavState.HOLD if self.armed else NavState.IDLE)
+            self.commander.request_mode(self.t, NavState.HOLD)  # (IDLE while disarmed)
             self.hold_here()
             self.progress = None
             if self.mission_state == 3:
@@ -327,12 +326,14 @@ class Navigator:
         with self.lock:
             if not enabled:
                 return self.hold()
-            ok, why = self.commander.offboard_available(self.t)  # the commander decides
-            if not ok:
+            why = self.commander.mode_refusal(self.t, NavState.OFFBOARD)  # the commander decides
+            if why:
                 return False, why
             if self.offboard is None:
                 return False, "Offboard denied: no setpoint"
-            self.commander.set_mode(self.t, NavState.OFFBOARD)
+            ok, why = self.commander.request_mode(self.t, NavState.OFFBOARD)
+            if not ok:
+                return False, why
             self.hold_here()
             self.progress = None
             return True, ""
@@ -399,7 +400,9 @@ class Navigator:
                        self.x[2])
         alt = max(float(first_z) - home_z, float(self.x[2]) - home_z + float(self.params["MIS_TAKEOFF_ALT"]))
         x1 = np.array([self.x[0], self.x[1], home_z + alt])
-        self.commander.set_mode(self.t, NavState.MISSION)
+        ok, why = self.commander.request_mode(self.t, NavState.MISSION)
+        if not ok:
+            return False, why
         self.commander.say(f"Takeoff to {alt:.1f} m above home")
         self.takeoff_climb = float(x1[2] - self.x[2])
         self.fly_to(x1, float(self.params["MPC_TKO_SPEED"]), "mission", R1=self.level())
@@ -410,8 +413,9 @@ class Navigator:
 
     def mission_start(self, first_item: int = 0) -> Result:
         with self.lock:
-            if not self.armed:
-                return False, "Mission start denied: not armed"
+            why = self.commander.mode_refusal(self.t, NavState.MISSION)  # the commander decides
+            if why:
+                return False, why
             if self._needs_takeoff(first_item):
                 return self._mission_takeoff(first_item)
             try:
@@ -421,7 +425,9 @@ class Navigator:
                 plan = self.mission_store.start(StartPose(x0, R0), self.t, first_item)
             except MissionError as exc:
                 return False, f"Mission start denied: {exc.text}"
-            self.commander.set_mode(self.t, NavState.MISSION)
+            ok, why = self.commander.request_mode(self.t, NavState.MISSION)
+            if not ok:
+                return False, why
             if not self.actuators_ready:  # validated now, timed from when the actuators are ready
                 self._deferred = lambda: self._deferred_start(first_item)
                 self.traj = None
@@ -439,7 +445,7 @@ class Navigator:
         ok, why = self.mission_start(first_item)
         if not ok:
             self.commander.say(why)
-            self.commander.set_mode(self.t, NavState.HOLD)
+            self.commander.request_mode(self.t, NavState.HOLD)
 
     def _follow(self) -> None:
         """Fly the mode a failsafe of the commander decided (PX4's navigator on a new nav_state); a
@@ -506,7 +512,7 @@ class Navigator:
                         ok, why = self.mission_start(self._mission_first)  # from the top of the climb
                         if not ok:
                             c.say(why)
-                            c.set_mode(t, NavState.HOLD)
+                            c.request_mode(t, NavState.HOLD)
                 elif after == "land":
                     self.land()
                 elif after == "mission_rtl" and c.nav == NavState.MISSION:
@@ -518,7 +524,7 @@ class Navigator:
                 elif c.nav == NavState.TAKEOFF and c.takeoff_ended(t, self.takeoff_climb):
                     self._follow()  # the land detector never saw it leave the ground: the commander lands
                 elif c.nav in (NavState.TAKEOFF, NavState.MISSION, NavState.RTL):
-                    c.set_mode(t, NavState.HOLD)
+                    c.request_mode(t, NavState.HOLD)  # the mode's plan ended: the commander holds
             if self._rtl_land_at is not None and (c.nav != NavState.RTL or t >= self._rtl_land_at):
                 land_now = c.nav == NavState.RTL
                 self._rtl_land_at = None
