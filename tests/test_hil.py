@@ -164,6 +164,8 @@ def test_hardware_in_the_loop_bench(tmp_path) -> None:
     # the commander's failsafe lands
     faults = hal["faults"]
     assert [(f["id"], f["kind"]) for f in faults] == [(12, "no_response")], faults
+    print(f"servo 12 latched no_response {1e3 * (faults[0]['t_sim'] - t_fault):.2f} ms of simulated time "
+          "after it fell silent")
     assert 0.0 <= faults[0]["t_sim"] - t_fault <= 0.0025
     assert dev["injections"][0]["done_t"] == pytest.approx(t_fault)
     assert "Failsafe: actuator fault (servo 12 no_response)" in msgs and "Mode LAND" in msgs

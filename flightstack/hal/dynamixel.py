@@ -42,8 +42,8 @@ Faults (``faults()``, latched until ``clear_faults``; counted in reads, which ar
 * ``no_response``: ``miss_limit`` (2) consecutive reads without a valid status from a servo (a
   silent servo, or every packet of it corrupted) -> raised at the 2nd read. A read with a silent
   servo lasts its wire time plus about two receive timeouts (the fast read fails, the same-cycle
-  plain SYNC READ waits the missing status out): about 2 x (0.5 + 2 latency_ms) ms, measured
-  6-9 ms at latency_ms = 2 against the simulated bus.
+  plain SYNC READ waits the missing status out): about 2 x (0.5 + 2 latency_ms) ms (the measured
+  time is in docs/measured.md, "The hardware HAL").
 * ``hardware_error`` (Alert bit or Hardware Error Status), ``overheat`` (>= overheat_c, 70 degC by
   default, below the servo's own 72 degC shutdown), ``torque_off`` (a shutdown took the torque),
   ``bus_watchdog`` (the servo stopped itself): at the first read that shows it (0.4-0.6 ms).

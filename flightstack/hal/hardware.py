@@ -38,7 +38,7 @@ Two pacing modes:
 
 Fault times (from the cause to ``faults()``; the commander polls at 50 Hz, so add <= 20 ms of
 stack time to act): a silent servo ``miss_limit`` (2) reads, i.e. 2 ``read_every`` cycles (1-2 ms
-at 2 kHz writes, read_every 2; measured 1.0-1.5 ms of simulated time on the bench) plus the
+at 2 kHz writes, read_every 2; docs/measured.md, "The hardware HAL", has the measured times) plus the
 failing reads' receive timeouts (2 x ``latency_ms`` each, wall time); from then on the others are
 read every ``fault_read_every`` cycles; a servo hardware error, overheat or torque-off at the next
 read (<= ``read_every`` cycles); brown-out 2 reads; an ESC fault code at the next telemetry reply
