@@ -64,15 +64,11 @@ _WS, _WS_LEN = _layout(_WS_PARTS)
 
 
 @njit(cache=True)
-def _advance(ws, m33, m43, y, u, n, nsteps, hold_u, sample, s_state, s_geom, cursor, block):
-    """One chunk of ``Plant.step`` in one compiled call from step n: the actuators' hold of command
-    u (when hold_u), the DefaultGust at n dt (when the workspace holds one), ``nsteps`` RKMK4
-    steps, and, when ``sample``, the SensorSuite sample of the final state at its instant
-    (n + nsteps) dt (``sim.sensors.sample_into`` with the suite's ``sampler_args``).
-
-    Returns (-1, -1) if u is not finite (nothing stepped), else the sample's (flags, row)
-    ((0, -1) without one).
-    """
+def plant_steps(ws, m33, m43, y, u, n, nsteps, hold_u):
+    """``nsteps`` integration steps of the plant's packed state (``Plant.workspace`` and y) from step
+    n: the actuators' hold of command u (when hold_u), the DefaultGust at n dt (when the workspace
+    holds one; any other wind is the one ``set_wind`` wrote), the RKMK4 steps. False if u is not
+    finite (nothing stepped)."""
     mp = ws[_W_MP:_W_LIM]
     lim = ws[_W_LIM:_W_ACT]
     act = ws[_W_ACT:_W_ARM]
@@ -80,7 +76,7 @@ def _advance(ws, m33, m43, y, u, n, nsteps, hold_u, sample, s_state, s_geom, cur
     hold = m33[_M33_HOLD]
     stats = ws[_W_STATS:_W_WIND]
     if hold_u and not command_hold(mp, y, u, mode, lim, act, hold, stats):
-        return -1, -1
+        return False
     acc = ws[_W_ACC:_W_STATS]
     dt = ws[_W_DT]
     wind = ws[_W_WIND:_W_GUST]
@@ -102,8 +98,43 @@ def _advance(ws, m33, m43, y, u, n, nsteps, hold_u, sample, s_state, s_geom, cur
     else:
         rkmk4_steps(mp, y, hold, mode, act, nsteps, dt, f_user, n_user, wind, cda, arm, rho, air, feet, gp,
                     anchors, ground, acc, u_applied, stats)
+    return True
+
+
+@njit(cache=True)
+def set_wind(ws, w):
+    """The wind (3,) [m/s] of the next ``plant_steps`` for a wind the kernel does not evaluate."""
+    for a in range(3):
+        ws[_W_WIND + a] = w[a]
+
+
+@njit(cache=True)
+def plant_acc(ws):
+    """The accelerations at the present state (dv0, dw0, dw: (15,)), a view of the workspace."""
+    return ws[_W_ACC:_W_STATS]
+
+
+@njit(cache=True)
+def plant_u_applied(m33):
+    """The torque (3, 3) acting on each TA now, frame i, a view of the workspace."""
+    return m33[_M33_UAPP]
+
+
+@njit(cache=True)
+def _advance(ws, m33, m43, y, u, n, nsteps, hold_u, sample, s_state, s_geom, cursor, block):
+    """One chunk of ``Plant.step`` in one compiled call from step n: ``plant_steps``, and, when
+    ``sample``, the SensorSuite sample of the final state at its instant (n + nsteps) dt
+    (``sim.sensors.sample_into`` with the suite's ``sampler_args``).
+
+    Returns (-1, -1) if u is not finite (nothing stepped), else the sample's (flags, row)
+    ((0, -1) without one).
+    """
+    if not plant_steps(ws, m33, m43, y, u, n, nsteps, hold_u):
+        return -1, -1
     if not sample:
         return 0, -1
+    acc = ws[_W_ACC:_W_STATS]
+    dt = ws[_W_DT]
     return sample_into(y[6:15].reshape((3, 3)), y[15:18], acc[0:3], y[18:45].reshape((3, 3, 3)), y[0:3],
                        (n + nsteps) * dt, s_state, s_geom, cursor, block)
 
@@ -216,6 +247,22 @@ class Plant:
         return part
 
     # --- state access -----------------------------------------------------------------------
+    def workspace(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(ws, m33, m43): the packed state that ``plant_steps`` advances with ``y``, for a compiled
+        loop that steps the plant itself (sim.harness.fastloop), bound to the plant's present wind:
+        a DefaultGust is evaluated inside the kernel; for any other (``wind_in_python``) the loop
+        writes each chunk's wind (``set_wind``)."""
+        if self.wind is not self._wind_bound:
+            self._bind_wind(self.wind)
+        return self._ws, self._m33, self._m43
+
+    @property
+    def wind_in_python(self) -> bool:
+        """The wind is not one the kernel evaluates (see ``workspace``)."""
+        if self.wind is not self._wind_bound:
+            self._bind_wind(self.wind)
+        return self._wind_py
+
     @property
     def t(self) -> float:
         """Simulated time [s]."""

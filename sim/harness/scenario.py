@@ -25,6 +25,7 @@ from flightstack.frames import R0_from_h_deg, h_deg_from_R0
 from flightstack.model import PAPER_ERRORS, VehicleParams
 from flightstack.navigator import PoseSetpoint, PoseTrajectory, PoseWaypoint, figure_r_waypoints
 from flightstack.navigator.modes import hold_setpoint
+from flightstack.runtime.fastpath import MEASUREMENT_LAYOUT
 from sim.dynamics import PlantState, w_rel_from_state
 from sim.harness.fastloop import run_periods
 from sim.harness.metrics import nutation_peak, nutation_rate, nutation_spectrum, psi0_many, psi_true
@@ -192,14 +193,16 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
     wall0 = time.perf_counter()
     noise = rng.normal(size=(n + 1, 6)) * np.array([pos_sigma] * 3 + [vel_sigma] * 3)
     # period 0's measurement: the sample the plant took at t = 0
-    meas = Measurement(np.zeros(3), np.zeros(3), np.eye(3), np.zeros(3), np.zeros(3), np.zeros((3, 3, 3)),
-                       np.zeros((3, 3)))
+    mws = np.zeros(MEASUREMENT_LAYOUT.size)  # what the chain flies on, packed (Measurement's views)
+    meas = Measurement(**MEASUREMENT_LAYOUT.views(mws))
+    meas.R0[:] = np.eye(3)
+    meas.ta_gain[:] = 1.0
     y = plant.y
     w_rel_from_state(y, meas.w_rel)
     meas.x0[:] = y[0:3] + noise[0, 0:3]
     meas.v0[:] = y[3:6] + noise[0, 3:6]
     meas.R0[:], meas.gyro[:], meas.accel[:], meas.R0i[:] = smp.R0_est, smp.gyro, smp.accel, smp.encoders
-    loop = _CompiledPeriods(plant, sensors, chain, meas, rec)
+    loop = _CompiledPeriods(plant, sensors, chain, mws, rec)
     k = 0
     while k < n:
         t = k / f_vec
@@ -272,36 +275,30 @@ def _log_period(flog, t: float, meas: Measurement, sp: PoseSetpoint, chain: Cont
 
 
 class _CompiledPeriods:
-    """Runs the vectoring periods between two pose updates through ``sim.harness.fastloop`` with
-    the plant's, the sensors' and the chain's own state arrays (they stay the objects' state)."""
+    """Runs the vectoring periods between two pose updates through ``sim.harness.fastloop`` over the
+    plant's, the sensors', the chain's and the measurement's packed state (bound once; they stay the
+    objects' state)."""
 
-    def __init__(self, plant: Plant, sensors: SensorSuite, chain: ControlChain, meas: Measurement,
+    def __init__(self, plant: Plant, sensors: SensorSuite, chain: ControlChain, mws: np.ndarray,
                  rec: _Recorder) -> None:
-        self.plant, self.sensors, self.chain, self.meas, self.rec = plant, sensors, chain, meas, rec
+        self.plant, self.sensors, self.chain, self.mws, self.rec = plant, sensors, chain, mws, rec
         self.steps = round(1.0 / (chain.gains.rates.vectoring_hz * plant.dt))
-        act = plant.actuators
-        self._plant_args = (plant._mp, act.hold, act.mode, act.lim, act.act, self.steps, plant.dt,
-                            plant._zero43, plant._zero43)
-        self._air = (plant._cda, plant._arm, plant._rho, plant.wind is not None, plant._feet, plant._gp,
-                     plant._anchors, plant.ground, plant.acc, plant.u_applied, plant.stats)
-        o = chain.output
-        self._chain_args = chain.workspace() + (chain._q_d, o.u)
-        m = meas
-        self._meas_args = (m.x0, m.v0, m.R0, m.gyro, m.accel, m.R0i, m.w_rel, m.ta_gain)
+        self._chain_ws = chain.workspace()
 
     def run(self, k: int, m: int, noise: np.ndarray) -> None:
         plant, chain = self.plant, self.chain
+        ws = plant.workspace()
+        wind_given = plant.wind_in_python
         winds = np.zeros((m, 3))
-        if plant.wind is not None:
+        if wind_given:
             for j in range(m):
                 winds[j] = plant.wind.velocity((plant.n + j * self.steps) * plant.dt)
         z_imu, z_att = self.sensors.draw(m)
         rec = self.rec
         chain.start_periods()
-        _, ok = run_periods(m, plant.y, *self._plant_args, winds, *self._air,
-                                z_imu, z_att, *self.sensors.kernel_args(), noise,
-                                *self._chain_args, *self._meas_args,
-                                rec.y[k : k + m], rec.u[k : k + m], rec.q_d[k : k + m], rec.sat[k : k + m])
+        _, ok = run_periods(m, *ws, plant.y, plant.n, self.steps, winds, wind_given, z_imu, z_att,
+                            self.sensors.kernel_args(), noise, *self._chain_ws, self.mws,
+                            rec.y[k : k + m], rec.u[k : k + m], rec.q_d[k : k + m], rec.sat[k : k + m])
         plant.n += m * self.steps
         if not ok:
             raise ValueError("actuator command is not finite")
