@@ -18,7 +18,7 @@ import time
 import numpy as np
 
 from flightstack.model import VehicleParams
-from sim.plant import Plant, _advance, initial_state
+from sim.plant import Plant, _advance, initial_state, plant_steps
 from sim.sensors import SensorSuite
 from sim.wind import DefaultGust
 
@@ -76,9 +76,10 @@ def breakdown(calls: int = 20000, steps: int = 5, repeats: int = 5, seed: int = 
     the Python wrapper, the sample and the steps.
     """
     plant, us = _bench_setup(1e-4, 0.0, seed, calls)
-    suite = plant._suite
-    assert suite is not None
-    ws, m33, m43, y = plant._ws, plant._m33, plant._m43, plant.y
+    suite = plant.sensors
+    assert isinstance(suite, SensorSuite)
+    ws, m33, m43 = plant.workspace()
+    y = plant.y
     gust = DefaultGust()
     start = plant.n + 30000  # past the wind's ramp: the full gust
 
@@ -94,7 +95,7 @@ def breakdown(calls: int = 20000, steps: int = 5, repeats: int = 5, seed: int = 
 
     def bare(n: int) -> None:
         for k in range(calls):
-            _advance(ws, m33, m43, y, us[k], start + steps * k, n, True, False, *plant._no_sampler)
+            plant_steps(ws, m33, m43, y, us[k], start + steps * k, n, True)
 
     def gust_python() -> None:
         for k in range(calls):
