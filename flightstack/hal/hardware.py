@@ -341,10 +341,10 @@ class HardwareActuators:
     # --- the stack's side --------------------------------------------------------------------------
     def actuate(self, cmd: msg.ActuatorCommand) -> None:
         """Hand ``cmd`` to the I/O thread (latest wins; never blocks on I/O)."""
-        st = self.stack
-        est = getattr(st, "est", None) if st is not None else None
+        st = self.stack  # (a FlightStack: its estimate and the sample the command answers)
+        est = st.est if st is not None else None
         p = _Pending(cmd, None if est is None else est.R0i, None if est is None else est.w_rel,
-                     getattr(st, "bundle", None), time.monotonic())
+                     st.bundle if st is not None else None, time.monotonic())
         with self._cv:
             if self._pending is not None:
                 self.counts["overwritten"] += 1

@@ -239,6 +239,11 @@ class FlightStack:
         return self.estimation.est
 
     @property
+    def bundle(self) -> msg.SensorBundle | None:
+        """The sensor sample being served (the HAL's read-back compares against its truth)."""
+        return self.sample.bundle
+
+    @property
     def commander(self):
         return self.supervision.commander
 
