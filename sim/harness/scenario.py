@@ -181,6 +181,7 @@ def run_scenario(name: str, cfg: RunConfig | None = None, out_dir: Path | str | 
 
     n = int(round(duration * f_vec))
     rec = _Recorder(n)
+    rec.t[:] = np.arange(n) / f_vec
     flog = None
     if out_dir is not None:
         flog = _open_log(Path(out_dir) / "flight.ulg", name, cfg, gains, truth, hat, wind, chain, scen)
@@ -284,13 +285,15 @@ class _CompiledPeriods:
         self.plant, self.sensors, self.chain, self.mws, self.rec = plant, sensors, chain, mws, rec
         self.steps = round(1.0 / (chain.gains.rates.vectoring_hz * plant.dt))
         self._chain_ws = chain.workspace()
+        self._calm = np.zeros((chain.pose_every, 3))  # the winds argument when the kernel evaluates it
 
     def run(self, k: int, m: int, noise: np.ndarray) -> None:
         plant, chain = self.plant, self.chain
         ws = plant.workspace()
         wind_given = plant.wind_in_python
-        winds = np.zeros((m, 3))
+        winds = self._calm
         if wind_given:
+            winds = np.zeros((m, 3))
             for j in range(m):
                 winds[j] = plant.wind.velocity((plant.n + j * self.steps) * plant.dt)
         z_imu, z_att = self.sensors.draw(m)
@@ -302,7 +305,6 @@ class _CompiledPeriods:
         plant.n += m * self.steps
         if not ok:
             raise ValueError("actuator command is not finite")
-        rec.t[k : k + m] = (k + np.arange(m)) / chain.gains.rates.vectoring_hz
 
 
 class _Recorder:
