@@ -286,6 +286,22 @@ class _CompiledPeriods:
         self.steps = round(1.0 / (chain.gains.rates.vectoring_hz * plant.dt))
         self._chain_ws = chain.workspace()
         self._calm = np.zeros((chain.pose_every, 3))  # the winds argument when the kernel evaluates it
+        # the sensor normals, drawn a block of pose periods ahead (the same rows as one draw a run)
+        self._block = 256 * chain.pose_every
+        self._z: tuple[np.ndarray, np.ndarray] = sensors.draw(0)
+        self._zk = 0
+
+    def _draw(self, m: int) -> tuple[np.ndarray, np.ndarray]:
+        """The next m samples' normals (``SensorSuite.draw`` rows, in order)."""
+        z_imu, z_att = self._z
+        if self._zk + m > len(z_imu):
+            more = self.sensors.draw(max(self._block, m))
+            self._z = z_imu, z_att = (np.concatenate([z_imu[self._zk:], more[0]]),
+                                      np.concatenate([z_att[self._zk:], more[1]]))
+            self._zk = 0
+        k = self._zk
+        self._zk = k + m
+        return z_imu[k : k + m], z_att[k : k + m]
 
     def run(self, k: int, m: int, noise: np.ndarray) -> None:
         plant, chain = self.plant, self.chain
@@ -296,7 +312,7 @@ class _CompiledPeriods:
             winds = np.zeros((m, 3))
             for j in range(m):
                 winds[j] = plant.wind.velocity((plant.n + j * self.steps) * plant.dt)
-        z_imu, z_att = self.sensors.draw(m)
+        z_imu, z_att = self._draw(m)
         rec = self.rec
         chain.start_periods()
         _, ok = run_periods(m, *ws, plant.y, plant.n, self.steps, winds, wind_given, z_imu, z_att,
