@@ -432,6 +432,34 @@ def R0_w0_dw0_from_h_deg(
     return R0, np.array([q, p, -r]), np.array([dq, dp, -dr])
 
 
+@njit(cache=True)
+def pose_from_h_deg_into(D: np.ndarray, out: np.ndarray) -> None:
+    """``R0_w0_dw0_from_h_deg`` compiled, for the trajectories' 500 Hz evaluation: D (4, 6) rows the
+    derivatives 0..3 of (x1, x2, x3, yaw, pitch, roll) (h in columns 3:6, [deg], [deg/s], [deg/s^2]);
+    out (15,) gets R0 (row-major 9), w0 (3) and dw0 (3), bit for bit the scalar path's arithmetic."""
+    d = _DEG
+    yaw, pitch, roll = D[0, 3] * d, D[0, 4] * d, D[0, 5] * d
+    yd, pd, rd = D[1, 3] * d, D[1, 4] * d, D[1, 5] * d
+    ydd, pdd, rdd = D[2, 3] * d, D[2, 4] * d, D[2, 5] * d
+    cy, sy = math.cos(yaw), math.sin(yaw)
+    cp, sp = math.cos(pitch), math.sin(pitch)
+    cr, sr = math.cos(roll), math.sin(roll)
+    r00, r01, r02 = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
+    r10, r11, r12 = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
+    r20, r21, r22 = -sp, cp * sr, cp * cr
+    out[0], out[1], out[2] = r11, r10, -r12
+    out[3], out[4], out[5] = r01, r00, -r02
+    out[6], out[7], out[8] = -r21, -r20, r22
+    p = -sp * yd + rd
+    q = cp * sr * yd + cr * pd
+    r = cp * cr * yd - sr * pd
+    dp = -sp * ydd + rdd - cp * pd * yd
+    dq = cp * sr * ydd + cr * pdd + (-sp * sr * pd + cp * cr * rd) * yd - sr * rd * pd
+    dr = cp * cr * ydd - sr * pdd + (-sp * cr * pd - cp * sr * rd) * yd - cr * rd * pd
+    out[9], out[10], out[11] = q, p, -r
+    out[12], out[13], out[14] = dq, dp, -dr
+
+
 # --- scalar fast paths: one vector or matrix in plain floats, for per-sample writers (the logger) ---------
 # The permutation P as index and sign: (P x)[i] = _S[i] * x[_I[i]], derived from P (the one definition);
 # tests check these against enu_to_ned, body_rfu_to_frd, R0_to_ned_frd and quat_ned_frd_from_R0.

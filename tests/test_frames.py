@@ -256,3 +256,21 @@ def test_the_compiled_h_is_the_python_composition_bit_for_bit(seed: int) -> None
         assert np.array_equal(fr.h_deg_from_R0(R0), ref), R0
         locked += abs(abs(ref[1]) - 90.0) < 1e-6
     assert locked > 1000
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_compiled_pose_from_h_is_the_scalar_path_bit_for_bit(seed: int) -> None:
+    """frames.pose_from_h_deg_into (the trajectories' compiled evaluation) against
+    R0_w0_dw0_from_h_deg over random angles (unwrapped, gimbal lock included) and rates."""
+    from flightstack.frames import R0_w0_dw0_from_h_deg, pose_from_h_deg_into
+
+    rng = np.random.default_rng(seed)
+    out = np.empty(15)
+    for k in range(500):
+        D = rng.normal(scale=200.0, size=(4, 6))
+        if k % 50 == 0:
+            D[0, 4] = 90.0 * rng.choice([-1.0, 1.0])  # pitch at gimbal lock
+        pose_from_h_deg_into(D, out)
+        R0, w0, dw0 = R0_w0_dw0_from_h_deg(D[0, 3:].tolist(), D[1, 3:].tolist(), D[2, 3:].tolist())
+        assert np.array_equal(out[0:9].reshape(3, 3), R0) and np.array_equal(out[9:12], w0)
+        assert np.array_equal(out[12:15], dw0)

@@ -181,7 +181,9 @@ class PoseTrajectory:
         t = float(t)
         D = self._axes_at(t)
         h, hd, hdd = D[0, 3:], D[1, 3:], D[2, 3:]
-        R_d, w_d, dw_d = frames.R0_w0_dw0_from_h_deg(h.tolist(), hd.tolist(), hdd.tolist())
+        att = np.empty(15)
+        frames.pose_from_h_deg_into(D, att)
+        R_d, w_d, dw_d = att[0:9].reshape(3, 3), att[9:12], att[12:15]
         return PoseSetpoint(
             t=t,
             x=D[0, :3],
