@@ -487,7 +487,18 @@ def quat_ned_frd(R0: Any) -> tuple[float, float, float, float]:
     The same Shepperd extraction as :func:`flightstack.frames.quat_from_R` (pivot on the largest of
     w^2, x^2, y^2, z^2), for one matrix in scalar math, far cheaper than frames' batch form
     (docs/measured.md, Costs).
+    A float64 (3, 3) array goes through the compiled form (``quat_ned_frd_into``), bit for bit this
+    arithmetic.
     """
+    if type(R0) is np.ndarray and R0.dtype == np.float64 and R0.shape == (3, 3):
+        out = np.empty(4)
+        quat_ned_frd_into(R0, out)
+        return tuple(out.tolist())
+    return quat_ned_frd_scalar(R0)
+
+
+def quat_ned_frd_scalar(R0: Any) -> tuple[float, float, float, float]:
+    """``quat_ned_frd`` in Python floats, for any nested sequence (the compiled form's oracle)."""
     (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R_ned_frd(R0)
     tr = m00 + m11 + m22
     c = (tr, m00 - m11 - m22, m11 - m00 - m22, m22 - m00 - m11)
@@ -506,6 +517,41 @@ def quat_ned_frd(R0: Any) -> tuple[float, float, float, float]:
     if q[0] < 0.0:
         n = -n
     return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
+
+
+
+@njit(cache=True)
+def quat_ned_frd_into(R0: np.ndarray, out: np.ndarray) -> None:
+    """``quat_ned_frd_scalar`` compiled, for one float64 (3, 3) R0 into out (4,)."""
+    m00, m01, m02 = R0[_I[0], _I[0]] * (_S[0] * _S[0]), R0[_I[0], _I[1]] * (_S[0] * _S[1]), \
+        R0[_I[0], _I[2]] * (_S[0] * _S[2])
+    m10, m11, m12 = R0[_I[1], _I[0]] * (_S[1] * _S[0]), R0[_I[1], _I[1]] * (_S[1] * _S[1]), \
+        R0[_I[1], _I[2]] * (_S[1] * _S[2])
+    m20, m21, m22 = R0[_I[2], _I[0]] * (_S[2] * _S[0]), R0[_I[2], _I[1]] * (_S[2] * _S[1]), \
+        R0[_I[2], _I[2]] * (_S[2] * _S[2])
+    tr = m00 + m11 + m22
+    c0, c1, c2, c3 = tr, m00 - m11 - m22, m11 - m00 - m22, m22 - m00 - m11
+    k, ck = 0, c0  # the first largest, as max() picks
+    if c1 > ck:
+        k, ck = 1, c1
+    if c2 > ck:
+        k, ck = 2, c2
+    if c3 > ck:
+        k, ck = 3, c3
+    r = math.sqrt(pmax(1.0 + ck, 1e-300))
+    h = 0.5 / r
+    if k == 0:
+        q0, q1, q2, q3 = 0.5 * r, (m21 - m12) * h, (m02 - m20) * h, (m10 - m01) * h
+    elif k == 1:
+        q0, q1, q2, q3 = (m21 - m12) * h, 0.5 * r, (m01 + m10) * h, (m02 + m20) * h
+    elif k == 2:
+        q0, q1, q2, q3 = (m02 - m20) * h, (m01 + m10) * h, 0.5 * r, (m12 + m21) * h
+    else:
+        q0, q1, q2, q3 = (m10 - m01) * h, (m02 + m20) * h, (m12 + m21) * h, 0.5 * r
+    n = math.sqrt(q0 * q0 + q1 * q1 + q2 * q2 + q3 * q3)
+    if q0 < 0.0:
+        n = -n
+    out[0], out[1], out[2], out[3] = q0 / n, q1 / n, q2 / n, q3 / n
 
 
 def yaw_ned(R0: Any) -> float:

@@ -274,3 +274,18 @@ def test_compiled_pose_from_h_is_the_scalar_path_bit_for_bit(seed: int) -> None:
         R0, w0, dw0 = R0_w0_dw0_from_h_deg(D[0, 3:].tolist(), D[1, 3:].tolist(), D[2, 3:].tolist())
         assert np.array_equal(out[0:9].reshape(3, 3), R0) and np.array_equal(out[9:12], w0)
         assert np.array_equal(out[12:15], dw0)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_compiled_quaternion_is_the_scalar_path_bit_for_bit(seed: int) -> None:
+    """The logger's quat_ned_frd (compiled for arrays) against its Python arithmetic, over random
+    rotations and the pivots' edge cases (half turns about each axis, the identity)."""
+    from scipy.spatial.transform import Rotation
+
+    from flightstack.frames import quat_ned_frd, quat_ned_frd_scalar
+
+    Rs = list(Rotation.random(400, random_state=seed).as_matrix())
+    Rs += [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])]
+    for R in Rs:
+        R = np.ascontiguousarray(R)
+        assert quat_ned_frd(R) == quat_ned_frd_scalar(R.tolist())
