@@ -269,7 +269,8 @@ def _log_period(flog, t: float, meas: Measurement, sp: PoseSetpoint, chain: Cont
     flog.log_local_position(t, meas.x0, meas.v0, None, meas.R0)
     flog.log_attitude(t, meas.R0, w0)
     flog.log_setpoint(t, sp.x, sp.v, sp.a, sp.R_d, sp.w_d)
-    flog.log_wrench(t, chain.wrench[0], chain.wrench[1], meas.R0)
+    f0, n0 = chain.wrench
+    flog.log_wrench(t, f0, n0, meas.R0)
     flog.log_ta_states(t, out.q_d, out.psi, out.u, q=meas.R0i[:, :, 2], u_raw=out.u_raw, w_rel=meas.w_rel,
                        saturated=out.saturated, faults=out.vectoring_fault)
     flog.log_actuator_outputs(t, out.u)
