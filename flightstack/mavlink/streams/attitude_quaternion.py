@@ -13,9 +13,8 @@ MAV = mavlink2
 
 
 def build(ctx: StreamContext, mav: MAV.MAVLink, tel: Telemetry, now: float) -> object:
-    Rn = frames.R0_to_ned_frd(np.asarray(tel.R0))
+    q = frames.quat_ned_frd(np.asarray(tel.R0, dtype=float))  # (one compiled call)
     w = frames.body_rfu_to_frd(np.asarray(tel.w0))
-    q = frames.quat_from_R(Rn)
     return mav.attitude_quaternion_encode(time_boot_ms(now), *q, *w)
 
 

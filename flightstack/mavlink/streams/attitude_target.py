@@ -13,7 +13,7 @@ MAV = mavlink2
 
 
 def build(ctx: StreamContext, mav: MAV.MAVLink, tel: Telemetry, now: float) -> object:
-    q = frames.quat_ned_frd_from_R0(np.asarray(tel.R0_d))
+    q = frames.quat_ned_frd(np.asarray(tel.R0_d, dtype=float))  # (one compiled call)
     w = frames.body_rfu_to_frd(np.nan_to_num(np.asarray(tel.w_d)))
     tm = MAV.ATTITUDE_TARGET_TYPEMASK_THROTTLE_IGNORE
     return mav.attitude_target_encode(time_boot_ms(now), tm, list(q), *w, 0.0)

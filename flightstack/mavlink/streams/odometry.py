@@ -17,7 +17,7 @@ MAV = mavlink2
 def build(ctx: StreamContext, mav: MAV.MAVLink, tel: Telemetry, now: float) -> object:
     Rn = frames.R0_to_ned_frd(np.asarray(tel.R0))
     w = frames.body_rfu_to_frd(np.asarray(tel.w0))
-    q = frames.quat_from_R(Rn)
+    q = frames.quat_ned_frd(np.asarray(tel.R0, dtype=float))  # (one compiled call)
     x = frames.enu_to_ned(np.asarray(tel.x))
     v = frames.enu_to_ned(np.asarray(tel.v))
     vb = Rn.T @ v  # ODOMETRY velocity in the child frame (body FRD), as PX4
