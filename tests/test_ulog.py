@@ -576,3 +576,47 @@ def test_logging_cost_per_record(tmp_path: Path) -> None:
     assert stats["ok"] and stats["records_written"] == 4 * 3 * n
     print("\nper-record cost [us]:", {k: round(c, 2) for k, c in cost.items()}, f"not due: {not_due:.2f}")
     # speed is measured and printed here, not asserted (benchmarks: the figures above)
+
+
+@pytest.mark.parametrize("seed", [1, 2, 3])
+def test_task_timing_in_batches_writes_the_records_of_one_call_a_run(tmp_path: Path, seed: int) -> None:
+    """log_task_timing_many (the 2 kHz call's stages, drained in batches of uneven length) writes
+    the same task_timing records as log_task_timing called once a run."""
+    rng = np.random.default_rng(seed)
+    n = 3000
+    t = np.arange(n) / 2000.0
+    ex = {name: rng.lognormal(-10.0, 0.5, n) for name in ("estimator", "vectoring", "output")}
+    one = FlightLogger(tmp_path, params=actuator_limit_params(), path=tmp_path / "one.ulg", utc=UTC)
+    many = FlightLogger(tmp_path, params=actuator_limit_params(), path=tmp_path / "many.ulg", utc=UTC)
+    for k in range(n):
+        for name, x in ex.items():
+            one.log_task_timing(float(t[k]), name, float(x[k]))
+    cuts = np.unique(np.concatenate([[0, n], rng.integers(1, n, 120)]))
+    for a, b in zip(cuts[:-1], cuts[1:], strict=True):
+        for name, x in ex.items():
+            many.log_task_timing_many(t[a:b], name, x[a:b])
+    one.close()
+    many.close()
+    got = {}
+    for lg in (one, many):
+        ul = ULog(str(lg.path))
+        got[lg] = {d.multi_id: d.data for d in ul.data_list if d.name == "task_timing"}
+    assert got[one].keys() == got[many].keys() and len(got[one]) == 3
+    for k, d in got[one].items():
+        assert len(d["timestamp"]) > 10
+        for field, v in d.items():
+            np.testing.assert_array_equal(got[many][k][field], v, err_msg=field)
+
+
+def test_a_histogram_counts_a_batch_as_one_value_at_a_time() -> None:
+    from flightstack.scheduler.stats import LogHistogram
+
+    rng = np.random.default_rng(4)
+    xs = list(rng.lognormal(-9.0, 2.0, 5000)) + [0.0, -1.0, 1e-9, 1e-8, 10.0, 11.0, math.inf]
+    a, b = LogHistogram(), LogHistogram()
+    for x in xs:
+        a.add(x)
+    b.add_many(xs[:1234])
+    b.add_many(xs[1234:])
+    assert (a.counts, a.blocks, a.n) == (b.counts, b.blocks, b.n)
+    assert (a.total, a.min, a.max) == (b.total, b.min, b.max)

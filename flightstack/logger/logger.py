@@ -769,6 +769,49 @@ class FlightLogger:
             return self._fail("task_timing", e)
 
 
+    def log_task_timing_many(self, t: np.ndarray, task: int | str, exec_s: np.ndarray) -> bool:
+        """``log_task_timing`` for n runs of ``task`` at times t (n,) [s] that took exec_s (n,) [s],
+        with no jitter and no overrun (the 2 kHz call's stages, drained in a batch): the same records
+        as n calls, in one pass over the arrays between two due records. True if a record was
+        written."""
+        try:
+            k = task if isinstance(task, int) else self._task_index[task]
+            n = len(t)
+            if n == 0:
+                return False
+            acc = self._timing.get(k)
+            if acc is None:
+                acc = self._timing[k] = [float(t[0]), -1.0, 0.0, 0.0, 0.0, 0.0, 0.0]
+            tp = self._topics.get("task_timing")
+            ts_all = (np.asarray(t, dtype=float) * 1e6 + 0.5).astype(np.int64)  # as int(t * 1e6 + 0.5)
+            ex = np.asarray(exec_s, dtype=float)
+            wrote, i = False, 0
+            while i < n:
+                due = np.flatnonzero(ts_all[i:] >= tp.next_us[k]) if tp is not None and not self._closed \
+                    else np.empty(0, dtype=np.int64)
+                j = n if due.size == 0 else i + int(due[0]) + 1  # runs i..j-1; the last one is due
+                seg = ex[i:j].tolist()
+                acc[1] += j - i
+                acc[2] += j - i
+                s = acc[3]
+                for x in seg:  # summed in order, as one call a run does
+                    s += x
+                acc[3] = s
+                m = max(seg)
+                if m > acc[4]:
+                    acc[4] = m
+                if due.size:
+                    tj, ts = float(t[j - 1]), int(ts_all[j - 1])
+                    period = (tj - acc[0]) / acc[1] * 1e6 if acc[1] > 0 else math.nan
+                    wrote = self._put(tp, ts, (period, acc[3] / acc[2] * 1e6, acc[4] * 1e6, acc[5] * 1e6,
+                                               int(acc[2]), int(acc[6])), k) or wrote
+                    acc[0], acc[1], acc[2], acc[3], acc[4], acc[5] = tj, 0.0, 0.0, 0.0, 0.0, 0.0
+                i = j
+            return wrote
+        except Exception as e:  # noqa: BLE001
+            return self._fail("task_timing", e)
+
+
 class DisabledLogger:
     """Stands in for a FlightLogger that could not open: every call is a no-op returning False;
     ``error`` says why, ``path`` is None."""
@@ -789,7 +832,7 @@ class DisabledLogger:
 
     due = log = message = param = info = flush = log_mission_items = log_mission_waypoints = _noop
     log_local_position = log_attitude = log_setpoint = log_wrench = _noop
-    log_ta_states = log_actuator_outputs = log_task_timing = _noop
+    log_ta_states = log_actuator_outputs = log_task_timing = log_task_timing_many = _noop
 
     def close(self) -> dict[str, Any]:
         return {"ok": False, "disabled": True, "error": self.error}

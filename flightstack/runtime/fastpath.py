@@ -133,19 +133,17 @@ class StageRing:
 
     def drain(self, log_timing=None) -> None:
         """Move the rows written since the last drain into the histograms, and into
-        ``log_timing(t, stage, seconds)`` when given (older rows, overwritten before a drain, are lost:
-        drain at least once per ``depth`` samples)."""
+        ``log_timing(t (n,), stage, seconds (n,))`` when given (``FlightLogger.log_task_timing_many``;
+        older rows, overwritten before a drain, are lost: drain at least once per ``depth`` samples)."""
         n = int(self.rows[0, 0])
         depth = self.rows.shape[0] - 1
-        hist = [self.histograms[name] for name in STAGES]
-        for k in range(max(self._read, n - depth), n):
-            row = self.rows[k % depth + 1]
-            t = float(row[0])
+        k0 = max(self._read, n - depth)
+        if n > k0:
+            rows = self.rows[np.arange(k0, n) % depth + 1]  # in the order they were written
             for j, name in enumerate(STAGES):
-                x = float(row[1 + j])
-                hist[j].add(x)
+                self.histograms[name].add_many(rows[:, 1 + j].tolist())
                 if log_timing is not None:
-                    log_timing(t, name, x)
+                    log_timing(rows[:, 0], name, rows[:, 1 + j])
         self._read = n
 
 

@@ -431,7 +431,7 @@ class FlightStack:
                  for s in self.scheduler.stats()}
         # the stages of the 2 kHz call (the vectoring task), from its timestamps: the samples it ran
         # compiled (the estimator's start, poses and the arming run through Python)
-        self.sample.drain(self.logger.log_task_timing if self.logger is not None else None)
+        self.sample.drain(self.logger.log_task_timing_many if self.logger is not None else None)
         stages = self.sample.stages_report()
         acc = self._truth_acc
         n, n_hold = int(acc[TA_N]), int(acc[TA_N_HOLD])

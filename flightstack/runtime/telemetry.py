@@ -101,7 +101,7 @@ class TelemetryModule:
         (task_timing) statistics (the ring holds 256 samples, 40 pass between two drains), then the
         topics."""
         L = self.logger
-        self.sample.drain(L.log_task_timing if L is not None else None)
+        self.sample.drain(L.log_task_timing_many if L is not None else None)
         s = self.supervision
         self.publishers.publish(t, self.estimation.est, s.commander, s.navigator, self.control.chain)
 

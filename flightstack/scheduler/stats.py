@@ -65,6 +65,33 @@ class LogHistogram:
         if x > self.max:
             self.max = x
 
+    def add_many(self, xs) -> None:
+        """Count each value of the sequence ``xs`` (floats), as ``add`` would one by one (its body
+        inlined: a drain of the 2 kHz call's stage times adds hundreds at a time)."""
+        lo, hi, nb, scale, off = self.lo, self.hi, self._nb, self._scale, self._off
+        counts, blocks = self.counts, self.blocks
+        total, mn, mx = self.total, self.min, self.max
+        for x in xs:
+            if x < lo:
+                i = 0
+            elif x >= hi:
+                i = nb + 1
+            else:
+                i = int(_log(x) * scale - off)
+                if i > nb:
+                    i = nb
+                elif i < 1:
+                    i = 1
+            counts[i] += 1
+            blocks[i // BLOCK] += 1
+            total += x
+            if x < mn:
+                mn = x
+            if x > mx:
+                mx = x
+        self.n += len(xs)
+        self.total, self.min, self.max = total, mn, mx
+
     def reset(self) -> None:
         """Forget every value."""
         self.counts = [0] * (self._nb + 2)
