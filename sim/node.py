@@ -89,6 +89,7 @@ class PlantNodeConfig:
     command_delay: CommandDelay | None = None
     realtime_spin_s: float = REALTIME_SPIN_S
     spawn: tuple[float, float] = (0.0, 0.0)
+    timeline: str | None = None  # lockstep: record each exchange's timestamps into this .npy
 
 
 class RealtimeDeadlines:
@@ -189,6 +190,10 @@ class PlantNode:
         # congestion, never in the way of the exchange; on its own phase, not sim_info's
         self._truth_every = max(1, round(cfg.vectoring_hz / TRUTH_RATE_HZ))
         self.latency_ns: list[int] = []
+        # the plant's side of the exchange's timeline (sim.harness.timeline), when asked for: per
+        # exchange its index, the bundle's publication, the answer's arrival, its application [s]
+        self.stamps: list[tuple[float, float, float, float]] | None = [] if cfg.timeline else None
+        self._t_applied = 0.0
         self.stack_lost = False
         # set once the stack's starting heartbeat said READY (flightstack.bus.startup): from then
         # on the dead-peer timeout holds from the first exchange
@@ -253,6 +258,7 @@ class PlantNode:
         at each arrival; a delay beyond the period lands in a later one), or never (unanswered)."""
         if self._draw_delay is None:
             self._apply(cmd)
+            self._t_applied = time.perf_counter()
             self.plant.step(self._u, steps=self.steps)
         else:
             self._period_delayed(cmd)
@@ -288,6 +294,8 @@ class PlantNode:
             self._run_realtime(wall0)
         else:
             self._run_lockstep(wall0)
+        if self.stamps is not None:
+            np.save(cfg.timeline, np.array(self.stamps, dtype=float).reshape(-1, 4))
         return self.report(time.perf_counter() - wall0)
 
     def _done(self) -> bool:
@@ -319,8 +327,10 @@ class PlantNode:
             if done.is_set() or cmd.step != self.k:
                 return  # a late or repeated answer
             self.latency_ns.append(time.perf_counter_ns() - state["t_pub"])
-            state["last"] = time.perf_counter()
+            state["last"] = arrived = time.perf_counter()
             self.period(cmd)
+            if self.stamps is not None:
+                self.stamps.append((float(cmd.step), state["t_pub"] * 1e-9, arrived, self._t_applied))
             if speed is not None:
                 ahead = (self.k * period) / speed - (time.perf_counter() - wall0)
                 if ahead > 0.002:

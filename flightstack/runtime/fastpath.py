@@ -131,6 +131,12 @@ class StageRing:
         if k:
             self.rows[(k - 1) % (self.rows.shape[0] - 1) + 1, 3] = seconds
 
+    def latest(self) -> tuple[float, float]:
+        """(estimator, vectoring) stage times [s] of the row written last."""
+        k = int(self.rows[0, 0])
+        row = self.rows[(k - 1) % (self.rows.shape[0] - 1) + 1]
+        return float(row[1]), float(row[2])
+
     def drain(self, log_timing=None) -> None:
         """Move the rows written since the last drain into the histograms, and into
         ``log_timing(t (n,), stage, seconds (n,))`` when given (``FlightLogger.log_task_timing_many``;

@@ -11,6 +11,7 @@ gimbals' alignment leading the shaper).
 
 from __future__ import annotations
 
+import math
 import time
 
 from flightstack.estimator.packed import SLOW_ENCODERS, SLOW_IMU
@@ -45,6 +46,7 @@ class SampleTask:
         # the stage times of the compiled call, drained by the telemetry task
         self.stage_hist = {name: LogHistogram() for name in STAGES}
         self.stage_ring = StageRing(self.stage_hist)
+        self.stamps = None  # a runtime.timeline.StackStamps when the exchange's timeline is recorded
 
     def run(self, t: float) -> None:
         b = self.bundle
@@ -52,6 +54,7 @@ class SampleTask:
         fly = self.supervision.flying
         est.begin_sample()
         chain = ctl.chain
+        t_call = time.perf_counter()
         if b.mocap is None and not (fly and (chain.aligning or not chain.pose_started)):
             imu, enc = b.imu, b.encoders
             status = fast_step(est.estimator.workspace, *chain.workspace(), est.workspace, b.t, imu.gyro,
@@ -68,8 +71,12 @@ class SampleTask:
             self._python(t, fly)
         t0 = time.perf_counter()
         ctl.output(b.t, b.step, self.supervision.commander.armed)
+        t1 = time.perf_counter()
         if compiled:  # the output stage of the row fast_step wrote
-            self.stage_ring.set_output(time.perf_counter() - t0)
+            self.stage_ring.set_output(t1 - t0)
+        if self.stamps is not None:
+            row = self.stage_ring.latest() if compiled else (math.nan, math.nan)
+            self.stamps.add(b.step, t_call, row[0], row[1], t1)
 
     def _python(self, t: float, fly: bool) -> None:
         """The vectoring group through the modules' Python methods (the same kernels)."""

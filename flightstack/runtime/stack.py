@@ -95,6 +95,7 @@ class StackConfig:
     w_rel_source: str = "estimator"  # or "bundle": the ESC/servo velocity feedback
     spin: bool = False  # busy-wait for each sensor bundle (keeps the CPU out of idle)
     params: tuple[tuple[str, float], ...] = ()  # start-up parameter values (name, value), in order
+    timeline: str | None = None  # record the exchange's timestamps into this .npy (runtime.timeline)
 
 
 class BusActuators:
@@ -150,6 +151,10 @@ class FlightStack:
         self.telemetry = TelemetryModule(bus, self.sample, self.supervision, logger, log_feed,
                                          status=self.scheduler_status)
         self.scheduler = Scheduler(self.clock, self._tasks(), on_error=self._task_error)
+        if cfg.timeline:
+            from flightstack.runtime.timeline import StackStamps
+
+            self.sample.stamps = StackStamps(cfg.timeline)
         self.dataflow = check_dataflow(self.scheduler_tasks, self.EXTERNAL)
         self.exchanges = 0
         self.repeats = 0
@@ -339,7 +344,11 @@ class FlightStack:
         f = self.gains.rates.vectoring_hz
         last_t = None if self.cfg.duration is None else self.cfg.duration - 1.0 / f
 
+        stamps = self.sample.stamps
+
         def on_sensors(b: msg.SensorBundle) -> None:
+            if stamps is not None:
+                stamps.handler = time.perf_counter()
             if done.is_set():
                 return
             if self.cfg.realtime and self.scheduler.realtime_config is None:
@@ -404,6 +413,8 @@ class FlightStack:
         if self.vehicle_service is not None:
             self.vehicle_service.close()
         self.hal.close()
+        if self.sample.stamps is not None:
+            self.sample.stamps.save()
         rep = self.report(wall)
         logger = self.logger
         self.telemetry.close()

@@ -46,6 +46,10 @@ def _common(p: argparse.ArgumentParser) -> None:
     p.add_argument("--spin", action=argparse.BooleanOptionalAction, default=False,
                    help="busy-wait for each exchange instead of blocking: a CPU at 100 %%, no idle wake-ups; "
                         "the process' other threads then wait for the GIL (default off)")
+    p.add_argument("--timeline", default=None,
+                   help="lockstep: record each exchange's timestamps (sim, stack: into this .npy; sitl: into "
+                        "this directory, and the report gets the timeline of one exchange: "
+                        "sim.harness.timeline)")
 
 
 def add_parsers(sub) -> None:
@@ -314,7 +318,8 @@ def cmd_sim(args) -> int:
     counter = compile_counter()
     cfg = PlantNodeConfig(seed=args.seed, ideal=args.ideal, speed=args.speed, realtime=args.realtime,
                           duration=args.duration, publish_truth=not args.no_truth, spin=bool(args.spin),
-                          actuators=args.actuators or ("gimbal" if args.gimbal else "paper"))
+                          actuators=args.actuators or ("gimbal" if args.gimbal else "paper"),
+                          timeline=args.timeline)
     from flightstack.bus.shm import ExchangeBus
     from flightstack.bus.startup import ExchangeError, ExchangeOffer
 
@@ -530,7 +535,7 @@ def cmd_stack(args) -> int:
     bridge = not args.no_mavlink
     cfg = StackConfig(vehicle=args.vehicle, hover=args.hover, ideal=args.ideal, paper_laws=args.paper_laws,
                       realtime=args.realtime, duration=args.duration, log_dir=args.log_dir or None,
-                      bridge=bridge, spin=bool(args.spin), params=tuple(args.param))
+                      bridge=bridge, spin=bool(args.spin), params=tuple(args.param), timeline=args.timeline)
     from flightstack.bus.shm import ExchangeBus
     from flightstack.bus.startup import PeerStartup
 
@@ -679,9 +684,24 @@ def cmd_sitl(args) -> int:
                      extra_stack_args=["--log-dir", args.log_dir,
                                        *(["--no-mavlink"] if args.no_mavlink else []),
                                        *(f"--param={n}={v!r}" for n, v in args.param)])
+    stamps = None
+    if args.timeline:
+        if args.vehicles is not None or args.realtime:
+            raise SystemExit("--timeline: one vehicle, in lockstep")
+        Path(args.timeline).mkdir(parents=True, exist_ok=True)
+        stamps = str(Path(args.timeline) / "plant.npy"), str(Path(args.timeline) / "stack.npy")
+        cfg.extra_sim_args = [*cfg.extra_sim_args, "--timeline", stamps[0]]
+        cfg.extra_stack_args = [*cfg.extra_stack_args, "--timeline", stamps[1]]
     if args.vehicles is not None and args.view:
         raise SystemExit("--view shows one vehicle: not with --vehicles")
     report = run_sitl(cfg)
+    if stamps is not None and all(Path(f).exists() for f in stamps):
+        from sim.harness.timeline import gaps, table
+
+        report["timeline"] = gaps(*stamps)
+        print(table(report["timeline"]))
+        if args.report:
+            _write(report, args.report)
     if not args.report:
         summary = {k: v for k, v in report.items()
                    if k not in ("plant", "stack", "bridge", "world", "vehicles")}

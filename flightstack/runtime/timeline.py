@@ -1,0 +1,37 @@
+"""Timestamps of one lockstep exchange on the stack's side, for the exchange's timeline
+(sim.harness.timeline joins them with the plant's by exchange index).
+
+Per answered sample: its exchange index, when the bundle reached the stack's handler (after the
+transport and the decode), when the estimator's and the vectoring group's stages of the compiled
+call ended, and when the command had been handed to the HAL. All on CLOCK_MONOTONIC
+(``time.perf_counter``), which every process of a host shares. Off unless asked for: it costs an
+append per sample.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+__all__ = ["StackStamps", "STACK_COLUMNS"]
+
+#: the columns of ``StackStamps.save``'s array
+STACK_COLUMNS = ("step", "handler", "estimator_done", "vectoring_done", "command_written")
+
+
+class StackStamps:
+    """The stack's side of the timeline (see module doc)."""
+
+    def __init__(self, path: str) -> None:
+        self.path = path
+        self.rows: list[tuple[float, float, float, float, float]] = []
+        self.handler = math.nan  # set by the run loop as each bundle reaches it
+
+    def add(self, step: int, t_call: float, est_s: float, vec_s: float, written: float) -> None:
+        """One sample: the compiled call began at ``t_call`` and its estimator and vectoring stages
+        took ``est_s`` and ``vec_s`` [s] (NaN when the sample ran through Python)."""
+        self.rows.append((float(step), self.handler, t_call + est_s, t_call + est_s + vec_s, written))
+
+    def save(self) -> None:
+        np.save(self.path, np.array(self.rows, dtype=float).reshape(-1, len(STACK_COLUMNS)))
