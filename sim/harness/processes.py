@@ -386,6 +386,8 @@ def world_spawns(n: int, spawn: list) -> list[tuple[float, float]]:
 def cmd_world(args) -> int:
     """The plants of N vehicles in one process (sim.world), each on its own keys on one zenoh session,
     each with its own start-up handshake and exchange with its stack."""
+    if args.timeline:
+        raise SystemExit("--timeline records one vehicle's exchange (tricopter sitl, sim or stack)")
     from flightstack.bus import ZenohBus
     from flightstack.bus.shm import ExchangeBus
     from flightstack.bus.startup import ExchangeError, ExchangeOffer, PeerStartup, StartupBeacon
