@@ -264,7 +264,7 @@ def test_the_stack_alone_starts_its_bridge_as_a_child_and_stops_it(tmp_path) -> 
 def test_the_timeline_of_an_exchange_is_in_order_on_one_clock(tmp_path, seed: int) -> None:
     """``tricopter sitl --timeline DIR``: the plant's and the stack's timestamps of each exchange,
     joined by index, come in the order of the exchange (publish, stack handler, estimator, vectoring,
-    command written, plant wake, applied) on the host's one clock, and the plant's own sample-to-answer
+    output begun, plant wake, applied) on the host's one clock, and the plant's own sample-to-answer
     latency lies inside the timeline's sample-to-applied."""
     report = tmp_path / "r.json"
     r = subprocess.run([*CLI, "sitl", "--speed", "max", "--hover", "0.5", "--duration", "2",
@@ -277,7 +277,8 @@ def test_the_timeline_of_an_exchange_is_in_order_on_one_clock(tmp_path, seed: in
     tl = rep["timeline"]
     assert tl["samples"] > 0.8 * 4000  # the compiled call answered nearly all (not the estimator's start)
     for name in ("publish -> stack handler", "handler -> estimator done", "estimator -> vectoring done",
-                 "vectoring -> command written", "written -> plant wake", "plant wake -> applied"):
+                 "vectoring -> output begun", "output begun -> plant wake", "plant wake -> applied",
+                 "output call (begun -> returned)"):
         assert tl[name]["min_us"] >= 0.0, (name, tl[name])
     whole = tl["sample -> applied"]
     assert rep["plant"]["exchange_latency_p50_s"] * 1e6 <= whole["p50_us"] + 1.0

@@ -76,7 +76,7 @@ class SampleTask:
             self.stage_ring.set_output(t1 - t0)
         if self.stamps is not None:
             row = self.stage_ring.latest() if compiled else (math.nan, math.nan)
-            self.stamps.add(b.step, t_call, row[0], row[1], t1)
+            self.stamps.add(b.step, t_call, row[0], row[1], t0, t1)
 
     def _python(self, t: float, fly: bool) -> None:
         """The vectoring group through the modules' Python methods (the same kernels)."""

@@ -6,12 +6,14 @@ host's CLOCK_MONOTONIC), joined by exchange index:
 2. stack handler: the bundle reaches the stack's handler (the transport, the wake-up and the decode
    lie between 1 and 2);
 3. estimator done; 4. vectoring done: the compiled call's stages;
-5. command written: the ActuatorCommand handed to the HAL (its encode and the mailbox's write);
+5. output begun: the ActuatorCommand goes to the HAL (its message, encode and the mailbox's write lie
+   between 5 and 6, with the transport and the plant's wake-up);
 6. plant wake: the command reaches the plant's handler;
 7. command applied: the plant holds it and integrates the period.
 
-``gaps`` gives p50, p99 and max of each step and of 1 -> 7 (sample to applied), over the samples the
-compiled call answered.
+``gaps`` gives p50, p99, min and max of each step, of 1 -> 7 (sample to applied), and of the output
+call itself (begun -> returned: the stack's thread may return from it after the plant woke), over
+the samples the compiled call answered.
 """
 
 from __future__ import annotations
@@ -26,10 +28,11 @@ __all__ = ["GAPS", "gaps", "table"]
 GAPS = (("publish -> stack handler", "publish", "handler"),
         ("handler -> estimator done", "handler", "estimator_done"),
         ("estimator -> vectoring done", "estimator_done", "vectoring_done"),
-        ("vectoring -> command written", "vectoring_done", "command_written"),
-        ("written -> plant wake", "command_written", "plant_wake"),
+        ("vectoring -> output begun", "vectoring_done", "output_begun"),
+        ("output begun -> plant wake", "output_begun", "plant_wake"),
         ("plant wake -> applied", "plant_wake", "applied"),
-        ("sample -> applied", "publish", "applied"))
+        ("sample -> applied", "publish", "applied"),
+        ("output call (begun -> returned)", "output_begun", "output_returned"))
 _PLANT_COLUMNS = ("step", "publish", "plant_wake", "applied")
 
 
