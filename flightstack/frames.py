@@ -407,36 +407,21 @@ def R0_w0_dw0_from_h_deg(
         w0  = P E(pitch, roll) h_dot                              (^0 omega_0, RFU)
         dw0 = P (E(pitch, roll) h_ddot + dE/dt h_dot)             (d/dt ^0 omega_0, RFU)
 
-    with S(w0) = R0^T dR0/dt. Written out in scalar math for the 500 Hz setpoint path.
+    with S(w0) = R0^T dR0/dt. The arithmetic is ``pose_from_h_deg_into``'s, the trajectories' compiled
+    500 Hz evaluation.
     """
-    yaw, pitch, roll = (float(a) * _DEG for a in h)
-    yd, pd, rd = (float(a) * _DEG for a in h_dot)
-    ydd, pdd, rdd = (float(a) * _DEG for a in h_ddot)
-    cy, sy = math.cos(yaw), math.sin(yaw)
-    cp, sp = math.cos(pitch), math.sin(pitch)
-    cr, sr = math.cos(roll), math.sin(roll)
-    # R_ned_frd = Rz Ry Rx entries
-    r00, r01, r02 = cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr
-    r10, r11, r12 = sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr
-    r20, r21, r22 = -sp, cp * sr, cp * cr
-    R0 = np.array([[r11, r10, -r12], [r01, r00, -r02], [-r21, -r20, r22]])
-    # omega_frd = E @ [yd, pd, rd]
-    p = -sp * yd + rd
-    q = cp * sr * yd + cr * pd
-    r = cp * cr * yd - sr * pd
-    # d/dt omega_frd = E @ h_ddot + dE/dt @ h_dot
-    dp = -sp * ydd + rdd - cp * pd * yd
-    dq = cp * sr * ydd + cr * pdd + (-sp * sr * pd + cp * cr * rd) * yd - sr * rd * pd
-    dr = cp * cr * ydd - sr * pdd + (-sp * cr * pd - cp * sr * rd) * yd - cr * rd * pd
-    # RFU = P FRD: [q, p, -r]
-    return R0, np.array([q, p, -r]), np.array([dq, dp, -dr])
+    D = np.zeros((4, 6))
+    D[0, 3:], D[1, 3:], D[2, 3:] = h, h_dot, h_ddot
+    out = np.empty(15)
+    pose_from_h_deg_into(D, out)
+    return out[0:9].reshape(3, 3), out[9:12], out[12:15]
 
 
 @njit(cache=True)
 def pose_from_h_deg_into(D: np.ndarray, out: np.ndarray) -> None:
-    """``R0_w0_dw0_from_h_deg`` compiled, for the trajectories' 500 Hz evaluation: D (4, 6) rows the
-    derivatives 0..3 of (x1, x2, x3, yaw, pitch, roll) (h in columns 3:6, [deg], [deg/s], [deg/s^2]);
-    out (15,) gets R0 (row-major 9), w0 (3) and dw0 (3), bit for bit the scalar path's arithmetic."""
+    """``R0_w0_dw0_from_h_deg`` in one compiled call, for the trajectories' 500 Hz evaluation: D (4, 6)
+    rows the derivatives 0..3 of (x1, x2, x3, yaw, pitch, roll) (h in columns 3:6, [deg], [deg/s],
+    [deg/s^2]); out (15,) gets R0 (row-major 9), w0 (3) and dw0 (3)."""
     d = _DEG
     yaw, pitch, roll = D[0, 3] * d, D[0, 4] * d, D[0, 5] * d
     yd, pd, rd = D[1, 3] * d, D[1, 4] * d, D[1, 5] * d
@@ -485,44 +470,20 @@ def quat_ned_frd(R0: Any) -> tuple[float, float, float, float]:
     """(w, x, y, z), w >= 0, unit, of R_ned_frd = P R0 P for the paper's R0 = ^I R_0 (3, 3).
 
     The same Shepperd extraction as :func:`flightstack.frames.quat_from_R` (pivot on the largest of
-    w^2, x^2, y^2, z^2), for one matrix in scalar math, far cheaper than frames' batch form
-    (docs/measured.md, Costs).
-    A float64 (3, 3) array goes through the compiled form (``quat_ned_frd_into``), bit for bit this
-    arithmetic.
+    w^2, x^2, y^2, z^2), for one matrix in one compiled call (``quat_ned_frd_into``), far cheaper
+    than frames' batch form (docs/measured.md, Costs).
     """
-    if type(R0) is np.ndarray and R0.dtype == np.float64 and R0.shape == (3, 3):
-        out = np.empty(4)
-        quat_ned_frd_into(R0, out)
-        return tuple(out.tolist())
-    return quat_ned_frd_scalar(R0)
-
-
-def quat_ned_frd_scalar(R0: Any) -> tuple[float, float, float, float]:
-    """``quat_ned_frd`` in Python floats, for any nested sequence (the compiled form's oracle)."""
-    (m00, m01, m02), (m10, m11, m12), (m20, m21, m22) = R_ned_frd(R0)
-    tr = m00 + m11 + m22
-    c = (tr, m00 - m11 - m22, m11 - m00 - m22, m22 - m00 - m11)
-    k = max(range(4), key=c.__getitem__)
-    r = math.sqrt(max(1.0 + c[k], 1e-300))
-    h = 0.5 / r
-    if k == 0:
-        q = (0.5 * r, (m21 - m12) * h, (m02 - m20) * h, (m10 - m01) * h)
-    elif k == 1:
-        q = ((m21 - m12) * h, 0.5 * r, (m01 + m10) * h, (m02 + m20) * h)
-    elif k == 2:
-        q = ((m02 - m20) * h, (m01 + m10) * h, 0.5 * r, (m12 + m21) * h)
-    else:
-        q = ((m10 - m01) * h, (m02 + m20) * h, (m12 + m21) * h, 0.5 * r)
-    n = math.sqrt(q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3])
-    if q[0] < 0.0:
-        n = -n
-    return (q[0] / n, q[1] / n, q[2] / n, q[3] / n)
-
+    m = np.ascontiguousarray(R0, dtype=float)
+    if m.shape != (3, 3):
+        raise ValueError(f"quat_ned_frd: R0 must be (3, 3), got {m.shape}")
+    out = np.empty(4)
+    quat_ned_frd_into(m, out)
+    return tuple(out.tolist())
 
 
 @njit(cache=True)
 def quat_ned_frd_into(R0: np.ndarray, out: np.ndarray) -> None:
-    """``quat_ned_frd_scalar`` compiled, for one float64 (3, 3) R0 into out (4,)."""
+    """``quat_ned_frd`` of one float64 (3, 3) R0 into out (4,)."""
     m00, m01, m02 = R0[_I[0], _I[0]] * (_S[0] * _S[0]), R0[_I[0], _I[1]] * (_S[0] * _S[1]), \
         R0[_I[0], _I[2]] * (_S[0] * _S[2])
     m10, m11, m12 = R0[_I[1], _I[0]] * (_S[1] * _S[0]), R0[_I[1], _I[1]] * (_S[1] * _S[1]), \

@@ -258,7 +258,8 @@ class PlantNode:
         at each arrival; a delay beyond the period lands in a later one), or never (unanswered)."""
         if self._draw_delay is None:
             self._apply(cmd)
-            self._t_applied = time.perf_counter()
+            if self.stamps is not None:
+                self._t_applied = time.perf_counter()
             self.plant.step(self._u, steps=self.steps)
         else:
             self._period_delayed(cmd)

@@ -261,8 +261,10 @@ def test_the_compiled_h_is_the_python_composition_bit_for_bit(seed: int) -> None
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_compiled_pose_from_h_is_the_scalar_path_bit_for_bit(seed: int) -> None:
     """frames.pose_from_h_deg_into (the trajectories' compiled evaluation) against
-    R0_w0_dw0_from_h_deg over random angles (unwrapped, gimbal lock included) and rates."""
-    from flightstack.frames import R0_w0_dw0_from_h_deg, pose_from_h_deg_into
+    the Python arithmetic it replaced (tests/frames_reference.py) over random angles (unwrapped,
+    gimbal lock included) and rates."""
+    from flightstack.frames import pose_from_h_deg_into
+    from tests.frames_reference import R0_w0_dw0_from_h_deg
 
     rng = np.random.default_rng(seed)
     out = np.empty(15)
@@ -278,11 +280,12 @@ def test_compiled_pose_from_h_is_the_scalar_path_bit_for_bit(seed: int) -> None:
 
 @pytest.mark.parametrize("seed", [1, 2, 3])
 def test_compiled_quaternion_is_the_scalar_path_bit_for_bit(seed: int) -> None:
-    """The logger's quat_ned_frd (compiled for arrays) against its Python arithmetic, over random
-    rotations and the pivots' edge cases (half turns about each axis, the identity)."""
+    """The logger's quat_ned_frd (compiled) against its Python arithmetic (tests/frames_reference.py),
+    over random rotations and the pivots' edge cases (half turns about each axis, the identity)."""
     from scipy.spatial.transform import Rotation
 
-    from flightstack.frames import quat_ned_frd, quat_ned_frd_scalar
+    from flightstack.frames import quat_ned_frd
+    from tests.frames_reference import quat_ned_frd as quat_ned_frd_scalar
 
     Rs = list(Rotation.random(400, random_state=seed).as_matrix())
     Rs += [np.eye(3), np.diag([1.0, -1.0, -1.0]), np.diag([-1.0, 1.0, -1.0]), np.diag([-1.0, -1.0, 1.0])]
