@@ -13,6 +13,7 @@ import pytest
 
 from flightstack.bus import free_endpoint
 from sim.harness.sitl import SitlConfig, run_sitl
+from tests.procs import stop
 
 # in the "wall_clock" group: not beside the in-process device tests (tests/test_vesc.py)
 pytestmark = [pytest.mark.timeout(300), pytest.mark.xdist_group("wall_clock")]
@@ -267,12 +268,16 @@ def test_the_timeline_of_an_exchange_is_in_order_on_one_clock(tmp_path, seed: in
     output begun, plant wake, applied) on the host's one clock, and the plant's own sample-to-answer
     latency lies inside the timeline's sample-to-applied."""
     report = tmp_path / "r.json"
-    r = subprocess.run([*CLI, "sitl", "--speed", "max", "--hover", "0.5", "--duration", "2",
-                        "--seed", str(seed), *QUIET, "--report", str(report),
-                        "--timeline", str(tmp_path / "stamps")],
-                       capture_output=True, text=True, timeout=240)
-    assert r.returncode == 0, r.stderr[-2000:]
-    assert "| sample -> applied |" in r.stdout
+    proc = subprocess.Popen([*CLI, "sitl", "--speed", "max", "--hover", "0.5", "--duration", "2",
+                             "--seed", str(seed), *QUIET, "--report", str(report),
+                             "--timeline", str(tmp_path / "stamps")],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True)
+    try:
+        out, err = proc.communicate(timeout=240)
+    finally:
+        stop(proc, 5.0, group=True)  # the launcher and the processes it started, by its own id
+    assert proc.returncode == 0, err[-2000:]
+    assert "| sample -> applied |" in out
     rep = json.loads(report.read_text())
     tl = rep["timeline"]
     assert tl["samples"] > 0.8 * 4000  # the compiled call answered nearly all (not the estimator's start)
